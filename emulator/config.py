@@ -1,0 +1,101 @@
+"""The emulator's section of the rig configuration (``[emulator]`` in rig.toml)."""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from protocol.config import Section
+from protocol.messages import N_JOINTS
+
+Six = list[float]
+
+
+class Hydraulics(Section):
+    """Per-joint hydraulic velocity loop (joint 1 .. 6)."""
+
+    tau_s: Six = Field(
+        default=[0.25, 0.25, 0.2, 0.15, 0.15, 0.1],
+        min_length=N_JOINTS,
+        max_length=N_JOINTS,
+        description="first-order lag time constant of each joint's velocity loop, s",
+    )
+    accel_limit_rad_s2: Six = Field(
+        default=[0.6, 0.6, 0.6, 1.2, 1.2, 3.0],
+        min_length=N_JOINTS,
+        max_length=N_JOINTS,
+        description="acceleration saturation of each joint, rad/s^2",
+    )
+    deadband: float = Field(
+        0.02, ge=0.0, le=0.2, description="valve deadband as a fraction of the joint's max speed"
+    )
+
+    @model_validator(mode="after")
+    def _positive(self) -> Hydraulics:
+        for name in ("tau_s", "accel_limit_rad_s2"):
+            values = getattr(self, name)
+            if any(not 0.005 <= v <= 100.0 for v in values):
+                raise ValueError(f"{name} entries must lie in [0.005, 100], got {values}")
+        return self
+
+
+class Resolver(Section):
+    bits: int = Field(18, ge=10, le=24, description="resolver resolution, bits per turn")
+    noise_rad: float = Field(
+        1e-5, ge=0.0, le=1e-2, description="standard deviation of position noise, rad"
+    )
+    seed: int | None = Field(None, description="seed of the noise generator; none = random")
+
+
+class Gripper(Section):
+    jaw_speed_m_s: float = Field(0.05, gt=0.0, le=0.5, description="jaw opening/closing speed, m/s")
+    jaw_initial_opening_m: float = Field(0.0, ge=0.0, le=0.1, description="jaw opening at boot, m")
+    tool_stroke_s: float = Field(
+        2.0, gt=0.05, le=30.0, description="time for the gripping tool to open or close fully, s"
+    )
+    tool_initial_opening: float = Field(
+        1.0, ge=0.0, le=1.0, description="gripping-tool opening at boot, 0 closed .. 1 open"
+    )
+
+
+class EmulatorConfig(Section):
+    internal_rate_hz: float = Field(
+        1000.0, ge=500.0, le=5000.0, description="plant integration and control rate, Hz"
+    )
+    feedback_rate_hz: float = Field(
+        100.0, ge=10.0, le=200.0, description="rate of the feedback and status frames, Hz"
+    )
+    slow_rate_hz: float = Field(
+        10.0, ge=1.0, le=50.0, description="rate of the heartbeat and rx-error frames, Hz"
+    )
+    watchdog_timeout_s: float = Field(
+        0.1, ge=0.02, le=1.0, description="longest gap between valid velocity commands, s"
+    )
+    stop_ramp_s: float = Field(
+        0.2, ge=0.0, le=2.0, description="ramp to zero velocity on watchdog, disable, hold, s"
+    )
+    estop_ramp_s: float = Field(0.05, ge=0.0, le=1.0, description="ramp to zero on e-stop, s")
+    boot_time_s: float = Field(0.2, ge=0.0, le=60.0, description="time spent in BOOT, s")
+    overrun_fault_s: float = Field(
+        0.5, ge=0.05, le=10.0, description="a single loop stall this long latches FAULT, s"
+    )
+    e2e_max_delta: int = Field(
+        3, ge=1, le=14, description="largest alive-counter step accepted (gaps = lost frames)"
+    )
+    e2e_resync_s: float = Field(
+        1.0, ge=0.1, le=60.0, description="silence after which a cyclic ID starts a new sequence, s"
+    )
+    limit_flag_margin_rad: float = Field(
+        1e-3, ge=0.0, le=0.05, description="a joint this close to a hard stop is flagged, rad"
+    )
+    initial_positions_deg: Six = Field(
+        default=[0.0, 20.0, -60.0, 40.0, 0.0, 0.0],
+        min_length=N_JOINTS,
+        max_length=N_JOINTS,
+        description="joint angles at boot, deg",
+    )
+    faults: list[str] = Field(
+        default_factory=list, description="faults to inject, as `uw3hil emulator --fault` specs"
+    )
+    hydraulics: Hydraulics = Hydraulics()
+    resolver: Resolver = Resolver()
+    gripper: Gripper = Gripper()

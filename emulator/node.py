@@ -1,0 +1,305 @@
+"""The emulated UW3 controller as a CAN node: read -> update -> write, at a fixed rate.
+
+`read` drains the frames the receive thread queued and passes each through the E2E
+receiver: a rejected frame is counted and never applied. `update` runs the state machine
+and integrates the plant. `write` sends feedback at the feedback rate, status at once on
+a state change, and the slow frames. Nothing raises out of a cycle: an error latches
+FAULT (INTERNAL) and stops the arm.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import can
+import numpy as np
+
+from protocol.codec import Codec, Frame
+from protocol.e2e import E2EReceiver, Verdict
+from protocol.messages import (
+    ControllerState,
+    ControllerStatus,
+    ControlMode,
+    FaultCode,
+    GripperState,
+    Heartbeat,
+    JointPositions,
+    JointVelocities,
+    Request,
+    RxErrorCounts,
+    ValveCommand,
+)
+from protocol.timing import FixedRateRunner
+from protocol.urdf import Robot, load_robot
+
+from .config import EmulatorConfig
+from .controller import Controller
+from .faults import Faults, FaultSpec
+from .gripper import Actuator
+from .plant import Plant
+
+log = logging.getLogger(__name__)
+
+PROTOCOL_VERSION = 1
+MAX_STEP_S = 0.002  # a stalled loop catches up in steps no longer than this
+FEEDBACK_FRAMES = (JointPositions, JointVelocities, GripperState, ControllerStatus)
+
+
+class EmulatorNode:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: EmulatorConfig | None = None,
+        robot: Robot | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        self.bus = bus
+        self.config = config or EmulatorConfig()
+        self.clock = clock
+        rng = rng or np.random.default_rng(self.config.resolver.seed)
+        self.codec = Codec()
+        consumed = {
+            fid: spec
+            for fid, spec in self.codec.protected_messages().items()
+            if self.codec.db.get_message_by_frame_id(fid).senders == ["Backend"]
+        }
+        self.receiver = E2EReceiver(consumed, self.config.e2e_max_delta, self.config.e2e_resync_s)
+        self.range_errors = 0
+        self.tx_errors = 0
+        self.plant = Plant(robot or load_robot(), self.config, rng)
+        gripper = self.config.gripper
+        self.jaw = Actuator(gripper.jaw_initial_opening_m, 0.1, gripper.jaw_speed_m_s)
+        self.tool = Actuator(gripper.tool_initial_opening, 1.0, 1.0 / gripper.tool_stroke_s)
+        self.controller = Controller(self.config, self.plant, self.jaw, self.tool)
+        self.faults = Faults(rng, [FaultSpec.parse(s) for s in self.config.faults])
+        self.runner = FixedRateRunner(self.config.internal_rate_hz, clock=clock)
+
+        self.inbox: deque[tuple[can.Message, float]] = deque()
+        self.echo = {"A": 0, "B": 0, "request": 0}
+        self._tx_counters: dict[str, int] = {}
+        self._frozen = np.zeros(6)
+        self.start_time = clock()
+        self.controller.boot_until = (
+            self.start_time + self.config.boot_time_s + self.faults.boot_delay()
+        )
+        self._last_cycle = self.start_time
+        self._next_feedback = self.start_time
+        self._next_slow = self.start_time
+        self._last_status: ControllerStatus | None = None
+        self._was_at_rest = True
+        self._rx_thread: threading.Thread | None = None
+        self._loop_thread: threading.Thread | None = None
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def start(self) -> None:
+        """Run the receive thread and the control loop in the background."""
+        self._rx_thread = threading.Thread(target=self.receive_forever, daemon=True)
+        self._loop_thread = threading.Thread(target=self.runner.run, args=(self.cycle,))
+        self._rx_thread.start()
+        self._loop_thread.start()
+
+    def stop(self) -> None:
+        self.runner.stop()
+        for thread in (self._loop_thread, self._rx_thread):
+            if thread is not None:
+                thread.join(timeout=2.0)
+
+    def receive_forever(self) -> None:
+        while not self.runner.stopped:
+            try:
+                msg = self.bus.recv(timeout=0.1)
+            except Exception as exc:  # a broken bus must not kill the node silently
+                log.error("CAN receive failed: %s", exc)
+                time.sleep(0.1)
+                continue
+            if msg is not None:
+                self.inbox.append((msg, self.clock()))
+
+    def elapsed(self, now: float) -> float:
+        return now - self.start_time
+
+    # -- the cycle --------------------------------------------------------------------------
+    def cycle(self, now: float, period: float) -> None:
+        try:
+            self.read(now)
+            self.update(now)
+            self.write(now)
+        except Exception:
+            log.exception("emulator cycle failed; latching FAULT")
+            self.controller.fault(FaultCode.INTERNAL, now)
+
+    def read(self, now: float) -> None:
+        while self.inbox:
+            msg, received = self.inbox.popleft()
+            self.handle(msg, received)
+
+    def handle(self, msg: can.Message, now: float) -> Verdict:
+        verdict = self.receiver.check(msg.arbitration_id, msg.data, now)
+        name = self.codec.name_of(msg.arbitration_id)
+        # Stopping is always safe: a stop with a good CRC is obeyed even when its
+        # counter is out of step (two stop buttons share the ID); it is still counted.
+        if name == "UW3_EStop" and verdict in (Verdict.REPEATED, Verdict.SEQUENCE):
+            self.controller.estop(now)
+        if not verdict.accepted:
+            return verdict
+        frame = self.codec.decode(msg)
+        if self.codec.out_of_range(frame):
+            self.range_errors += 1
+            return verdict
+        self._apply(frame, now)
+        return verdict
+
+    def _apply(self, frame: Frame, now: float) -> None:
+        s = frame.signals
+        if frame.name == "UW3_EStop":
+            self.controller.estop(now)
+        elif frame.name == "UW3_ControlRequest":
+            self.echo["request"] = frame.counter
+            self.controller.request(Request(int(s["Request"])), ControlMode(int(s["Mode"])), now)
+        elif frame.name == "UW3_JointVelCmd_A":
+            self.echo["A"] = frame.counter
+            self.controller.command("A", (s["J1_VelCmd"], s["J2_VelCmd"], s["J3_VelCmd"]), now)
+        elif frame.name == "UW3_JointVelCmd_B":
+            self.echo["B"] = frame.counter
+            self.controller.command(
+                "B",
+                (s["J4_VelCmd"], s["J5_VelCmd"], s["J6_VelCmd"]),
+                now,
+                jaw=ValveCommand(int(s["JawCmd"])),
+                tool=ValveCommand(int(s["ToolCmd"])),
+            )
+
+    def update(self, now: float) -> None:
+        gap = now - self._last_cycle
+        self._last_cycle = now
+        elapsed = self.elapsed(now)
+        if gap > self.config.overrun_fault_s and self.controller.state != ControllerState.FAULT:
+            self.controller.fault(FaultCode.LOOP_OVERRUN, now)
+        self.plant.stuck = self.faults.joints("stuck", elapsed)
+        failed = self.faults.joints("encoder", elapsed)
+        self._frozen = np.where(
+            failed & ~self.controller.encoder_failed, self.plant.q, self._frozen
+        )
+        self.controller.encoder_failed = failed
+        self.controller.update(now)
+        steps = max(1, math.ceil(gap / MAX_STEP_S))
+        for k in range(steps):
+            dt = gap / steps
+            self.plant.step(now - gap + (k + 1) * dt, dt)
+            self.jaw.step(dt)
+            self.tool.step(dt)
+
+    def write(self, now: float) -> None:
+        elapsed = self.elapsed(now)
+        if self.controller.state == ControllerState.BOOT and self.faults.boot_delay():
+            return  # a delayed boot is silent
+        status = self.status()
+        came_to_rest = self.plant.stopping and self.plant.at_rest and not self._was_at_rest
+        self._was_at_rest = self.plant.at_rest
+        if now >= self._next_feedback or came_to_rest:  # a stop is confirmed at once
+            if now >= self._next_feedback:
+                self._next_feedback = _next(
+                    self._next_feedback, now, 1 / self.config.feedback_rate_hz
+                )
+            if self.controller.state != ControllerState.BOOT:
+                for message in (self.positions(), self.velocities(), self.gripper_state()):
+                    self._send(message, now, elapsed)
+            self._send(status, now, elapsed)
+        elif status != self._last_status:
+            self._send(status, now, elapsed)
+        self._last_status = status
+        if now >= self._next_slow:
+            self._next_slow = _next(self._next_slow, now, 1 / self.config.slow_rate_hz)
+            self._send(self.rx_errors(), now, elapsed)
+            self._send(self.heartbeat(), now, elapsed)
+        for msg in self.faults.due(now):
+            self._transmit(msg)
+
+    # -- what goes out ----------------------------------------------------------------------
+    def positions(self) -> JointPositions:
+        q = self.plant.measured_positions()
+        q = np.where(self.controller.encoder_failed, self._frozen_reported(), q)
+        return JointPositions(tuple(q))
+
+    def _frozen_reported(self) -> np.ndarray:
+        p = self.plant
+        return np.where(
+            p.continuous,
+            (self._frozen + math.pi) % (2 * math.pi) - math.pi,
+            np.clip(self._frozen, p.lower, p.upper),
+        )
+
+    def velocities(self) -> JointVelocities:
+        return JointVelocities(tuple(self.plant.measured_velocities()))
+
+    def gripper_state(self) -> GripperState:
+        return GripperState(self.jaw.state, self.jaw.opening, self.tool.state, self.tool.opening)
+
+    def status(self) -> ControllerStatus:
+        c = self.controller
+        return ControllerStatus(
+            state=c.state,
+            mode=c.mode,
+            request_result=c.request_result,
+            last_request=c.last_request,
+            fault_code=c.fault_code,
+            cmd_echo_a=self.echo["A"],
+            cmd_echo_b=self.echo["B"],
+            request_echo=self.echo["request"],
+            joint_faults=tuple(bool(f) for f in c.encoder_failed),
+            jaw_fault=self.jaw.failed,
+            tool_fault=self.tool.failed,
+            at_min=tuple(bool(f) for f in self.plant.at_min),
+            at_max=tuple(bool(f) for f in self.plant.at_max),
+        )
+
+    def rx_errors(self) -> RxErrorCounts:
+        n = self.receiver.counts
+        return RxErrorCounts(
+            crc=n[Verdict.CRC],
+            unknown_id=n[Verdict.UNKNOWN_ID],
+            repeated=n[Verdict.REPEATED],
+            sequence=n[Verdict.SEQUENCE],
+            length=n[Verdict.LENGTH],
+            range=self.range_errors,
+        )
+
+    def heartbeat(self) -> Heartbeat:
+        stats = self.runner.stats
+        return Heartbeat(
+            self.controller.state,
+            PROTOCOL_VERSION,
+            self.elapsed(self.clock()),
+            stats.percentile(99),
+            stats.overruns,
+        )
+
+    def _send(self, message, now: float, elapsed: float) -> None:
+        for name, signals in message.frames().items():
+            counter = self._tx_counters.get(name, -1) + 1
+            self._tx_counters[name] = counter % 16
+            msg = self.codec.encode(name, signals, counter)
+            for out in self.faults.outgoing(msg, now, elapsed):
+                self._transmit(out)
+
+    def _transmit(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except Exception as exc:  # a full queue or a lost server must not stop the loop
+            self.tx_errors += 1
+            if self.tx_errors == 1 or self.tx_errors % 1000 == 0:
+                log.warning("CAN send failed (%d so far): %s", self.tx_errors, exc)
+
+
+def _next(deadline: float, now: float, period: float) -> float:
+    """The next deadline after ``now`` on the grid ``deadline + k * period``."""
+    deadline += period
+    if deadline <= now:
+        deadline += period * math.ceil((now - deadline) / period)
+    return deadline

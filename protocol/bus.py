@@ -1,0 +1,83 @@
+"""One factory for every CAN bus of the rig, honouring python-can's configuration.
+
+Precedence: explicit arguments, then python-can's own chain (``can.rc``, the
+``CAN_INTERFACE`` / ``CAN_CHANNEL`` environment variables, ``~/.canrc`` and friends).
+When none of them names an interface, the rig's default applies: SocketCAN on
+``vcan0`` where this kernel has it, else the loopback `uw3hil bus` server over
+python-can-remote.
+"""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from .errors import BusUnavailable
+
+REMOTE_PORT = 54701
+DEFAULT_REMOTE_CHANNEL = f"ws://127.0.0.1:{REMOTE_PORT}/"
+VIRTUAL_CHANNEL = "uw3"
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """Which interface and channel to open, and the other python-can options."""
+
+    interface: str
+    channel: str
+    options: tuple[tuple[str, Any], ...] = ()
+
+    def describe(self) -> str:
+        return f"interface {self.interface!r}, channel {self.channel!r}"
+
+
+def socketcan_available(channel: str = "vcan0") -> bool:
+    """True when the kernel speaks AF_CAN and the network interface exists."""
+    if not hasattr(socket, "AF_CAN"):
+        return False
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError:
+        return False
+    return Path("/sys/class/net", channel).exists()
+
+
+def resolve(interface: str | None = None, channel: str | None = None, **options: Any) -> BusSpec:
+    """Merge arguments with python-can's configuration and the rig's defaults."""
+    given = {k: v for k, v in {"interface": interface, "channel": channel}.items() if v}
+    try:
+        config = dict(can.util.load_config(config={**options, **given}))
+    except can.CanInterfaceNotImplementedError as exc:
+        if given.get("interface"):
+            raise BusUnavailable(
+                f"unknown CAN interface {given['interface']!r}; "
+                f"known: {', '.join(sorted(can.VALID_INTERFACES))}"
+            ) from None
+        config = {**options, **given}
+        if "unknown interface type" not in str(exc).lower():
+            raise BusUnavailable(str(exc)) from None
+    interface = config.pop("interface", None)
+    channel = config.pop("channel", None)
+    if not interface:
+        interface = "socketcan" if socketcan_available() else "remote"
+    if not channel:
+        channel = {"socketcan": "vcan0", "remote": DEFAULT_REMOTE_CHANNEL}.get(
+            interface, VIRTUAL_CHANNEL
+        )
+    options = {k: v for k, v in config.items() if v is not None}
+    return BusSpec(str(interface), str(channel), tuple(sorted(options.items())))
+
+
+def open_bus(
+    interface: str | None = None, channel: str | None = None, **options: Any
+) -> can.BusABC:
+    """Open a bus; an unreachable one raises `BusUnavailable` naming interface and channel."""
+    spec = resolve(interface, channel, **options)
+    try:
+        return can.Bus(interface=spec.interface, channel=spec.channel, **dict(spec.options))
+    except Exception as exc:  # python-can raises many kinds; wrap them once, here.
+        raise BusUnavailable(f"cannot open CAN bus ({spec.describe()}): {exc}") from exc

@@ -1,0 +1,91 @@
+"""The rig configuration: one TOML file, one pydantic model per section.
+
+Every parameter of the rig that is not in the URDF or the DBC lives in one file
+(default: `protocol/rig.toml`; another with ``--config`` or ``UW3HIL_CONFIG``). Each
+package owns the model of its section and validates it at start-up. Any value can be
+overridden from the environment: ``UW3HIL_<SECTION>__<KEY>[__<SUBKEY>]=<TOML value>``,
+e.g. ``UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S=0.2``.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from . import DEFAULT_CONFIG_PATH
+from .errors import ConfigError
+
+ENV_PREFIX = "UW3HIL_"
+ENV_CONFIG_PATH = "UW3HIL_CONFIG"
+
+Model = TypeVar("Model", bound=BaseModel)
+
+
+class Section(BaseModel):
+    """Base of every section model: unknown keys are errors, not silently ignored."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def config_path(path: str | Path | None = None) -> Path:
+    return Path(path or os.environ.get(ENV_CONFIG_PATH) or DEFAULT_CONFIG_PATH)
+
+
+def read_config(path: str | Path | None = None, environ: Mapping[str, str] | None = None) -> dict:
+    """The raw configuration: the TOML file with the environment's overrides applied."""
+    file = config_path(path)
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"rig configuration {file} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"rig configuration {file}: {exc}") from None
+    environ = os.environ if environ is None else environ
+    for key, text in environ.items():
+        if key.startswith(ENV_PREFIX) and "__" in key:
+            _override(data, key[len(ENV_PREFIX) :].lower().split("__"), _parse_value(text))
+    return data
+
+
+def load_section(
+    name: str,
+    model: type[Model],
+    path: str | Path | None = None,
+    environ: Mapping[str, str] | None = None,
+) -> Model:
+    """Validate one section; every problem is reported with its dotted key."""
+    data = read_config(path, environ).get(name, {})
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(describe_errors(name, exc)) from None
+
+
+def describe_errors(section: str, exc: ValidationError) -> str:
+    problems = []
+    for error in exc.errors():
+        key = ".".join(str(p) for p in (section, *error["loc"]))
+        shown = "" if error["type"] == "missing" else f" (got {error.get('input')!r})"
+        problems.append(f"{key}: {error['msg']}{shown}")
+    return "invalid rig configuration: " + "; ".join(problems)
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _override(data: dict, keys: list[str], value: Any) -> None:
+    for key in keys[:-1]:
+        child = data.setdefault(key, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"cannot override {'.'.join(keys)}: {key} is not a table")
+        data = child
+    data[keys[-1]] = value

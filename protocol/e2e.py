@@ -1,0 +1,116 @@
+"""End-to-end protection of every UW3 frame (AUTOSAR E2E profile 2 style).
+
+Layout, for a frame of n >= 2 bytes:
+  byte 0         CRC-8/AUTOSAR (poly 0x2F, init 0xFF, xor-out 0xFF) over bytes 1 .. n-1
+                 followed by one byte, the message's data ID (DBC attribute ``E2EDataID``);
+  byte 1 bits 0-3  alive counter, +1 (mod 16) for every new frame of that ID.
+
+The receiver accepts a frame whose counter advanced by 1 .. ``max_delta`` (a gap counts
+as lost frames); a counter that did not advance is a repeat, any other jump is out of
+sequence. Both are rejected, and the rejected counter becomes the reference, so a sender
+that restarted is accepted again from its second frame. The first valid frame of an ID
+starts its sequence; so does the next frame of a *cyclic* ID after ``resync_s`` of
+silence (a command stream that stopped that long has tripped the watchdog anyway).
+Event frames never resync by time: a replayed request is rejected however old it is.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+from cantools.autosar.end_to_end import compute_profile2_crc
+
+COUNTER_MODULO = 16
+
+
+def crc8(payload: bytes | bytearray, data_id: int) -> int:
+    """The CRC of a protected payload (byte 0 is ignored, it is where the CRC goes)."""
+    crc = compute_profile2_crc(bytes(payload), data_id)
+    if crc is None:
+        raise ValueError("an E2E-protected frame needs at least 2 bytes")
+    return crc
+
+
+def protect(payload: bytes | bytearray, data_id: int, counter: int) -> bytes:
+    """Write the alive counter and then the CRC into an encoded payload."""
+    out = bytearray(payload)
+    out[1] = (out[1] & 0xF0) | (counter % COUNTER_MODULO)
+    out[0] = crc8(out, data_id)
+    return bytes(out)
+
+
+def counter_of(payload: bytes | bytearray) -> int:
+    return payload[1] & 0x0F
+
+
+class Verdict(enum.Enum):
+    """What the receiver made of one frame; only OK and LOST frames may be applied."""
+
+    OK = "ok"
+    LOST = "ok, after lost frames"
+    UNKNOWN_ID = "unknown id"
+    LENGTH = "wrong length"
+    CRC = "bad crc"
+    REPEATED = "repeated counter"
+    SEQUENCE = "out-of-sequence counter"
+
+    @property
+    def accepted(self) -> bool:
+        return self in (Verdict.OK, Verdict.LOST)
+
+
+@dataclass(frozen=True)
+class ProtectedMessage:
+    """What the receiver must know about one frame ID."""
+
+    frame_id: int
+    name: str
+    length: int
+    data_id: int
+    cyclic: bool
+
+
+@dataclass
+class _Sequence:
+    last_counter: int | None = None
+    last_time: float = float("-inf")
+
+
+@dataclass
+class E2EReceiver:
+    """Checks frames in arrival order. Not thread-safe: feed it from one thread."""
+
+    messages: dict[int, ProtectedMessage]
+    max_delta: int = 3
+    resync_s: float = 1.0
+    counts: dict[Verdict, int] = field(default_factory=lambda: dict.fromkeys(Verdict, 0))
+    _sequences: dict[int, _Sequence] = field(default_factory=dict)
+
+    def check(self, frame_id: int, data: bytes | bytearray, now: float) -> Verdict:
+        verdict = self._verdict(frame_id, data, now)
+        self.counts[verdict] += 1
+        return verdict
+
+    def _verdict(self, frame_id: int, data: bytes | bytearray, now: float) -> Verdict:
+        spec = self.messages.get(frame_id)
+        if spec is None:
+            return Verdict.UNKNOWN_ID
+        if len(data) != spec.length:
+            return Verdict.LENGTH
+        if crc8(data, spec.data_id) != data[0]:
+            return Verdict.CRC
+        seq = self._sequences.setdefault(frame_id, _Sequence())
+        counter = counter_of(data)
+        fresh = seq.last_counter is None or (spec.cyclic and now - seq.last_time > self.resync_s)
+        delta = 1 if fresh else (counter - seq.last_counter) % COUNTER_MODULO
+        seq.last_counter, seq.last_time = counter, now
+        if delta == 0:
+            return Verdict.REPEATED
+        if delta > self.max_delta:
+            return Verdict.SEQUENCE
+        return Verdict.OK if delta == 1 else Verdict.LOST
+
+    def reset(self) -> None:
+        """Forget every sequence: the next frame of each ID starts a new one."""
+        self._sequences.clear()

@@ -1,0 +1,145 @@
+"""A small reader for `uw3.urdf`: joints with limits, and links with visual geometry.
+
+Only what the rig uses is read (joint origins, axes, limits, mimics; box and cylinder
+visuals). Angles in radians, lengths in metres.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+from . import URDF_PATH
+
+
+def _floats(text: str | None, default: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in (text or default).split())
+
+
+@dataclass(frozen=True)
+class Origin:
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def parse(cls, element: ET.Element | None) -> Origin:
+        if element is None:
+            return cls()
+        return cls(_floats(element.get("xyz"), "0 0 0"), _floats(element.get("rpy"), "0 0 0"))
+
+
+@dataclass(frozen=True)
+class Joint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin: Origin
+    axis: tuple[float, float, float]
+    lower: float
+    upper: float
+    velocity: float
+    mimic: str | None = None
+
+    @property
+    def continuous(self) -> bool:
+        return self.type == "continuous"
+
+    @property
+    def actuated(self) -> bool:
+        return self.type in ("revolute", "continuous", "prismatic") and self.mimic is None
+
+
+@dataclass(frozen=True)
+class Visual:
+    link: str
+    origin: Origin
+    shape: str
+    """"box" (size = x, y, z) or "cylinder" (size = radius, length along local z)."""
+    size: tuple[float, ...]
+    rgba: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Robot:
+    name: str
+    joints: tuple[Joint, ...]
+    visuals: tuple[Visual, ...]
+
+    def joint(self, name: str) -> Joint:
+        for joint in self.joints:
+            if joint.name == name:
+                return joint
+        raise KeyError(f"no joint {name!r} in {self.name}")
+
+    @property
+    def arm_joints(self) -> tuple[Joint, ...]:
+        """The six revolute/continuous arm joints, base to wrist."""
+        return tuple(j for j in self.joints if j.type in ("revolute", "continuous"))
+
+
+def _joint(element: ET.Element) -> Joint:
+    kind = element.get("type", "fixed")
+    limit = element.find("limit")
+    lower, upper = (-math.inf, math.inf) if kind == "continuous" else (0.0, 0.0)
+    velocity = math.inf
+    if limit is not None:
+        if kind != "continuous":
+            lower = float(limit.get("lower", "0"))
+            upper = float(limit.get("upper", "0"))
+        velocity = float(limit.get("velocity", "inf"))
+    axis = element.find("axis")
+    mimic = element.find("mimic")
+    return Joint(
+        name=element.get("name", ""),
+        type=kind,
+        parent=element.find("parent").get("link"),
+        child=element.find("child").get("link"),
+        origin=Origin.parse(element.find("origin")),
+        axis=_floats(None if axis is None else axis.get("xyz"), "1 0 0"),
+        lower=lower,
+        upper=upper,
+        velocity=velocity,
+        mimic=None if mimic is None else mimic.get("joint"),
+    )
+
+
+def _visuals(root: ET.Element) -> list[Visual]:
+    colours = {
+        m.get("name"): _floats(m.find("color").get("rgba"), "0.5 0.5 0.5 1")
+        for m in root.findall("material")
+        if m.find("color") is not None
+    }
+    visuals = []
+    for link in root.findall("link"):
+        for visual in link.findall("visual"):
+            geometry = visual.find("geometry")
+            material = visual.find("material")
+            rgba = colours.get(material.get("name") if material is not None else None)
+            for shape in geometry:
+                if shape.tag == "box":
+                    size = _floats(shape.get("size"), "0 0 0")
+                elif shape.tag == "cylinder":
+                    size = (float(shape.get("radius")), float(shape.get("length")))
+                else:
+                    continue
+                visuals.append(
+                    Visual(
+                        link.get("name"),
+                        Origin.parse(visual.find("origin")),
+                        shape.tag,
+                        size,
+                        rgba or (0.5, 0.5, 0.5, 1.0),
+                    )
+                )
+    return visuals
+
+
+@cache
+def load_robot(path: Path = URDF_PATH) -> Robot:
+    root = ET.parse(path).getroot()
+    joints = tuple(_joint(j) for j in root.findall("joint"))
+    return Robot(root.get("name", ""), joints, tuple(_visuals(root)))

@@ -1,0 +1,52 @@
+"""`uw3hil bus`: a loopback python-can-remote server sharing one CAN channel between
+processes; the rig's bus where the kernel has no SocketCAN."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+
+from can_remote.server import RemoteServer
+
+from protocol.bus import REMOTE_PORT, VIRTUAL_CHANNEL
+
+log = logging.getLogger("uw3hil.bus")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (loopback)")
+    parser.add_argument("--port", type=int, default=REMOTE_PORT, help="TCP port")
+    parser.add_argument(
+        "--serve-interface",
+        default="virtual",
+        help="the python-can interface the server bridges (virtual: a shared in-memory bus)",
+    )
+    parser.add_argument("--serve-channel", default=VIRTUAL_CHANNEL, help="its channel")
+
+
+def run(args: argparse.Namespace) -> int:
+    # Every client connection opens its own bus on this one channel; for `virtual`
+    # that is what joins them into one bus.
+    server = RemoteServer(
+        args.host, args.port, interface=args.serve_interface, channel=args.serve_channel
+    )
+    for name in ("can_remote", "can_remote.server", "can_remote.protocol"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    log.info(
+        "CAN bus server on ws://%s:%d/ (%s channel %r)",
+        args.host,
+        server.server_port,
+        args.serve_interface,
+        args.serve_channel,
+    )
+    stop.wait()
+    server.shutdown()
+    server.server_close()
+    return 0

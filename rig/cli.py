@@ -1,0 +1,57 @@
+"""The `uw3hil` command: one entry point, one subcommand per program of the rig."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from protocol.errors import ProtocolError
+
+# subcommand -> (module with add_arguments/run, one-line help)
+COMMANDS = {
+    "sim": ("rig.sim", "start the whole rig (bus server where needed, emulator) until Ctrl-C"),
+    "bus": ("rig.bus_server", "run the loopback CAN bus server (python-can-remote)"),
+    "emulator": ("emulator.app", "run the emulated UW3 controller on a CAN bus"),
+    "can": ("rig.can_tools", "frame table, log decoding, live monitor, recording"),
+    "bench": ("rig.bench", "measure the rig's timing figures on real processes"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="uw3hil",
+        description="CAN-bus HIL emulator and operator backend for the UW3 manipulator.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("-q", "--quiet", action="store_true", help="log warnings only")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        command = sub.add_parser(name, help=help_text, description=help_text)
+        command.set_defaults(module=module)
+        importlib.import_module(module).add_arguments(command)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING if args.quiet else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return importlib.import_module(args.module).run(args)
+    except KeyboardInterrupt:
+        return 130
+    except (ProtocolError, ValueError, OSError) as exc:
+        if args.debug:
+            raise
+        print(f"uw3hil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,289 @@
+"""The DBC and the URDF agree; the DBC follows the frame layout rules; the URDF's shape."""
+
+import math
+import xml.etree.ElementTree as ET
+
+import pytest
+from protocol_oracles import raw_bounds
+
+from protocol import DBC_PATH, URDF_PATH
+from protocol.codec import Codec, load_database
+from protocol.errors import EncodeError
+from protocol.urdf import load_robot
+
+DB = load_database(DBC_PATH)
+MESSAGES = {m.name: m for m in DB.messages}
+ROBOT = load_robot(URDF_PATH)
+URDF_ROOT = ET.parse(URDF_PATH).getroot()
+
+# DBC joint i is the i-th arm joint, base to wrist (URDF comment: "Titan-like order").
+ARM_JOINTS = (
+    "shoulder_azimuth",
+    "shoulder_pitch",
+    "elbow_pitch",
+    "wrist_pitch",
+    "wrist_yaw",
+    "wrist_roll",
+)
+CONTINUOUS_JOINT = 6
+TCP_RESOLUTION_M = 0.2e-3
+# The URDF comment: "about 2.05 m reach".
+NOMINAL_REACH_M = 2.05
+REACH_TOLERANCE_M = 0.01
+# DBC limits are written with 8 decimals (J6_Pos: -3.14159265): half the last digit.
+DBC_DIGITS_TOLERANCE = 0.5e-8
+JAW_OPENING_M = 0.1
+TCP_OFFSET_X_M = 0.15
+URDF_TOLERANCE = 1e-12
+CAN_STANDARD_ID_MAX = 0x7FF
+CAN_CLASSIC_MAX_LENGTH = 8
+
+
+def joint_signal(prefix, suffix, joint):
+    group = "A" if joint <= 3 else "B"
+    return MESSAGES[f"{prefix}_{group}"].get_signal_by_name(f"J{joint}_{suffix}")
+
+
+def urdf_joint(name):
+    (element,) = (j for j in URDF_ROOT.findall("joint") if j.get("name") == name)
+    return element
+
+
+def raw_physical_range(signal):
+    lo, hi = raw_bounds(signal)
+    return lo * signal.scale + signal.offset, hi * signal.scale + signal.offset
+
+
+def chain_to_tcp():
+    """The joints from the base to the TCP link, in order."""
+    by_child = {j.child: j for j in ROBOT.joints}
+    chain, link = [], "tcp"
+    while link in by_child:
+        joint = by_child[link]
+        chain.append(joint)
+        link = joint.parent
+    return chain[::-1]
+
+
+def lever_m(joint_name):
+    """Distance along the chain from a joint to the TCP: the sum of the joint offsets
+    after it (an upper bound of its distance to the TCP in any pose)."""
+    chain = chain_to_tcp()
+    names = [j.name for j in chain]
+    after = chain[names.index(joint_name) + 1 :]
+    return sum(math.dist((0.0, 0.0, 0.0), j.origin.xyz) for j in after)
+
+
+# -- DBC vs URDF ------------------------------------------------------------------------
+
+
+def test_arm_joints_are_the_six_joints_base_to_wrist():
+    assert tuple(j.name for j in ROBOT.arm_joints) == ARM_JOINTS
+    assert [j.name for j in chain_to_tcp()] == [*ARM_JOINTS, "tcp_fixed"]
+
+
+@pytest.mark.parametrize("joint", range(1, 6))
+def test_position_limits_fit_the_dbc(joint):
+    urdf = ROBOT.joint(ARM_JOINTS[joint - 1])
+    signal = joint_signal("UW3_JointPos", "Pos", joint)
+    assert signal.minimum <= urdf.lower < urdf.upper <= signal.maximum
+    raw_lo, raw_hi = raw_physical_range(signal)
+    assert raw_lo <= urdf.lower
+    assert raw_hi >= urdf.upper
+
+
+def test_continuous_joint_6_covers_minus_pi_to_pi():
+    assert ROBOT.joint(ARM_JOINTS[CONTINUOUS_JOINT - 1]).continuous
+    signal = joint_signal("UW3_JointPos", "Pos", CONTINUOUS_JOINT)
+    # 16 bits over one full turn.
+    assert signal.length == 16
+    assert signal.scale * (1 << signal.length) == pytest.approx(2 * math.pi, abs=1e-12)
+    assert signal.minimum <= -math.pi + DBC_DIGITS_TOLERANCE
+    assert signal.maximum >= math.pi - signal.scale - DBC_DIGITS_TOLERANCE
+    assert signal.maximum < math.pi
+    raw_lo, raw_hi = raw_physical_range(signal)
+    assert raw_lo <= -math.pi + DBC_DIGITS_TOLERANCE
+    assert raw_hi >= math.pi - signal.scale - DBC_DIGITS_TOLERANCE
+
+
+def joint6_frame(angle):
+    return {"J4_Pos": 0.0, "J5_Pos": 0.0, "J6_Pos": angle}
+
+
+def test_codec_encodes_minus_pi_for_joint_6():
+    signal = joint_signal("UW3_JointPos", "Pos", CONTINUOUS_JOINT)
+    codec = Codec()
+    frame = codec.decode(codec.encode("UW3_JointPos_B", joint6_frame(-math.pi), 0))
+    assert frame.signals["J6_Pos"] == pytest.approx(-math.pi, abs=signal.scale / 2)
+
+
+# An 18-bit resolver (the emulator's default) reads pi - 2 pi / 2**18 just below +pi.
+RESOLVER_LSB_18 = 2 * math.pi / (1 << 18)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=EncodeError,
+    reason="BUG: J6 wrapped to [-pi, pi) is not fully encodable: values above "
+    "J6_Pos max + scale/2 = 3.1415447 (codec.py _checked) raise EncodeError",
+)
+@pytest.mark.parametrize(
+    "angle",
+    [math.pi - RESOLVER_LSB_18, math.nextafter(math.pi, 0.0)],
+    ids=["pi-resolver_lsb", "pi-ulp"],
+)
+def test_codec_encodes_every_wrapped_angle_of_joint_6(angle):
+    codec = Codec()
+    frame = codec.decode(codec.encode("UW3_JointPos_B", joint6_frame(angle), 0))
+    signal = joint_signal("UW3_JointPos", "Pos", CONTINUOUS_JOINT)
+    # Either the nearest step below +pi or the same angle wrapped to -pi.
+    error = abs((frame.signals["J6_Pos"] - angle + math.pi) % (2 * math.pi) - math.pi)
+    assert error <= signal.scale
+
+
+def test_reach_from_the_urdf_joint_origins():
+    assert lever_m(ARM_JOINTS[0]) == pytest.approx(NOMINAL_REACH_M, abs=REACH_TOLERANCE_M)
+
+
+@pytest.mark.parametrize("joint", range(1, 7))
+def test_one_position_step_moves_the_tcp_less_than_0_2_mm(joint):
+    signal = joint_signal("UW3_JointPos", "Pos", joint)
+    lever = lever_m(ARM_JOINTS[joint - 1])
+    assert lever > 0
+    assert signal.scale * lever < TCP_RESOLUTION_M
+
+
+def test_worst_case_quantisation_of_all_joints_is_below_0_2_mm_at_the_tcp():
+    # Each reading is off by at most half a step; the TCP errors add up at worst.
+    total = sum(
+        joint_signal("UW3_JointPos", "Pos", j).scale / 2 * lever_m(ARM_JOINTS[j - 1])
+        for j in range(1, 7)
+    )
+    assert total < TCP_RESOLUTION_M
+
+
+@pytest.mark.parametrize("joint", range(1, 7))
+@pytest.mark.parametrize(("prefix", "suffix"), [("UW3_JointVelCmd", "VelCmd"), ("UW3_JointVel", "Vel")])
+def test_velocity_signals_cover_the_urdf_velocity_limit(prefix, suffix, joint):
+    limit = ROBOT.joint(ARM_JOINTS[joint - 1]).velocity
+    assert math.isfinite(limit)
+    assert limit > 0
+    signal = joint_signal(prefix, suffix, joint)
+    assert signal.minimum <= -limit
+    assert signal.maximum >= limit
+    assert signal.is_signed
+    assert signal.length == 16
+    raw_lo, raw_hi = raw_physical_range(signal)
+    assert raw_lo <= signal.minimum
+    assert raw_hi >= signal.maximum
+
+
+def test_jaw_opening_signal_matches_the_urdf_jaw():
+    jaw = ROBOT.joint("jaw")
+    signal = MESSAGES["UW3_GripperState"].get_signal_by_name("JawOpening")
+    assert signal.minimum == 2 * jaw.lower == 0
+    assert signal.maximum == pytest.approx(2 * jaw.upper, abs=URDF_TOLERANCE)
+    assert raw_physical_range(signal)[1] >= signal.maximum
+
+
+# -- DBC layout rules -------------------------------------------------------------------
+
+
+def test_estop_has_the_highest_priority_id():
+    assert min(DB.messages, key=lambda m: m.frame_id).name == "UW3_EStop"
+    ids = [m.frame_id for m in DB.messages]
+    assert len(set(ids)) == len(ids)
+
+
+def test_every_message_has_its_own_e2e_data_id():
+    ids = {}
+    for m in DB.messages:
+        assert "E2EDataID" in m.dbc.attributes, m.name
+        ids[m.name] = m.dbc.attributes["E2EDataID"].value
+    assert all(0 < i <= 0xFF for i in ids.values())
+    assert len(set(ids.values())) == len(ids)
+
+
+@pytest.mark.parametrize("message", DB.messages, ids=lambda m: m.name)
+def test_e2e_header_layout(message):
+    crc = message.get_signal_by_name("CRC")
+    counter = message.get_signal_by_name("AliveCounter")
+    assert (crc.start, crc.length, crc.byte_order, crc.is_signed) == (0, 8, "little_endian", False)
+    assert (counter.start, counter.length, counter.byte_order, counter.is_signed) == (
+        8,
+        4,
+        "little_endian",
+        False,
+    )
+
+
+@pytest.mark.parametrize("message", DB.messages, ids=lambda m: m.name)
+def test_frame_id_and_length(message):
+    assert not message.is_extended_frame
+    assert 0 <= message.frame_id <= CAN_STANDARD_ID_MAX
+    assert 2 <= message.length <= CAN_CLASSIC_MAX_LENGTH
+
+
+def test_every_cyclic_message_has_a_cycle_time():
+    cyclic = [m for m in DB.messages if m.send_type != "Event"]
+    assert len(cyclic) == len(DB.messages) - 2
+    for m in cyclic:
+        assert "GenMsgCycleTime" in m.dbc.attributes, m.name
+        assert m.dbc.attributes["GenMsgCycleTime"].value > 0, m.name
+    events = {m.name for m in DB.messages if m.send_type == "Event"}
+    assert events == {"UW3_EStop", "UW3_ControlRequest"}
+
+
+# -- the URDF ---------------------------------------------------------------------------
+
+
+def test_urdf_has_six_revolute_or_continuous_joints_and_a_prismatic_jaw():
+    kinds = [j.get("type") for j in URDF_ROOT.findall("joint")]
+    assert sum(k in ("revolute", "continuous") for k in kinds) == 6
+    assert kinds.count("continuous") == 1
+    assert urdf_joint(ARM_JOINTS[-1]).get("type") == "continuous"
+    jaw = ROBOT.joint("jaw")
+    assert jaw.type == "prismatic"
+    assert jaw.actuated
+    assert jaw.lower == 0
+    assert 2 * jaw.upper == pytest.approx(JAW_OPENING_M, abs=URDF_TOLERANCE)
+    assert ROBOT.joint("jaw_mirror").mimic == "jaw"
+    assert not ROBOT.joint("jaw_mirror").actuated
+
+
+def test_tcp_is_0_15_m_beyond_the_wrist_roll_along_x():
+    tcp = ROBOT.joint("tcp_fixed")
+    assert tcp.type == "fixed"
+    assert tcp.child == "tcp"
+    assert tcp.parent == ROBOT.joint("wrist_roll").child
+    assert tcp.origin.xyz == pytest.approx((TCP_OFFSET_X_M, 0.0, 0.0), abs=URDF_TOLERANCE)
+    assert tcp.origin.rpy == pytest.approx((0.0, 0.0, 0.0), abs=URDF_TOLERANCE)
+
+
+@pytest.mark.parametrize("name", [j.get("name") for j in URDF_ROOT.findall("joint")])
+def test_urdf_parser_agrees_with_elementtree(name):
+    element = urdf_joint(name)
+    joint = ROBOT.joint(name)
+    assert joint.type == element.get("type")
+    assert joint.parent == element.find("parent").get("link")
+    assert joint.child == element.find("child").get("link")
+    xyz = [float(v) for v in element.find("origin").get("xyz").split()]
+    assert joint.origin.xyz == pytest.approx(xyz, abs=URDF_TOLERANCE)
+    limit = element.find("limit")
+    if limit is None:
+        return
+    assert joint.velocity == float(limit.get("velocity"))
+    if element.get("type") == "continuous":
+        assert (joint.lower, joint.upper) == (-math.inf, math.inf)
+    else:
+        assert (joint.lower, joint.upper) == (float(limit.get("lower")), float(limit.get("upper")))
+        axis = [float(v) for v in element.find("axis").get("xyz").split()]
+        assert joint.axis == pytest.approx(axis, abs=URDF_TOLERANCE)
+
+
+def test_urdf_spot_values():
+    # A couple of values read straight from the file, compared with the parser's.
+    elbow = urdf_joint("elbow_pitch").find("limit")
+    assert float(elbow.get("lower")) == ROBOT.joint("elbow_pitch").lower == -2.356194
+    roll = urdf_joint("wrist_roll").find("limit")
+    assert float(roll.get("velocity")) == ROBOT.joint("wrist_roll").velocity == 1.047198
