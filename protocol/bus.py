@@ -9,6 +9,7 @@ python-can-remote.
 
 from __future__ import annotations
 
+import os
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,14 +53,15 @@ def resolve(interface: str | None = None, channel: str | None = None, **options:
     try:
         config = dict(can.util.load_config(config={**options, **given}))
     except can.CanInterfaceNotImplementedError as exc:
-        if given.get("interface"):
+        # python-can raises this both for an unknown name and for no name at all.
+        named = given.get("interface") or os.environ.get("CAN_INTERFACE")
+        if named:
             raise BusUnavailable(
-                f"unknown CAN interface {given['interface']!r}; "
-                f"known: {', '.join(sorted(can.VALID_INTERFACES))}"
+                f"unknown CAN interface {named!r}; known: {', '.join(sorted(can.VALID_INTERFACES))}"
             ) from None
-        config = {**options, **given}
-        if "unknown interface type" not in str(exc).lower():
+        if "none" not in str(exc).lower():
             raise BusUnavailable(str(exc)) from None
+        config = {**options, "channel": given.get("channel") or os.environ.get("CAN_CHANNEL")}
     interface = config.pop("interface", None)
     channel = config.pop("channel", None)
     if not interface:

@@ -9,6 +9,7 @@ The E2E counter and CRC are filled in here, never by the caller.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -131,8 +132,11 @@ def _checked(message: Message, signals: Mapping[str, float]) -> dict[str, float]
     checked = {}
     for name, value in signals.items():
         signal = known[name]
-        if not isinstance(value, int | float) or not math.isfinite(value):
-            raise EncodeError(f"{message.name}.{name}: {value!r} is not a finite number")
+        if not isinstance(value, numbers.Real) or not math.isfinite(value):
+            raise EncodeError(
+                f"{message.name}.{name}: {value!r} is not a finite number; allowed: "
+                f"[{signal.minimum}, {signal.maximum}]{f' {signal.unit}' if signal.unit else ''}"
+            )
         if not _within(signal, value):
             unit = f" {signal.unit}" if signal.unit else ""
             raise EncodeError(

@@ -32,20 +32,23 @@ class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-def config_path(path: str | Path | None = None) -> Path:
-    return Path(path or os.environ.get(ENV_CONFIG_PATH) or DEFAULT_CONFIG_PATH)
+def config_path(path: str | Path | None = None, environ: Mapping[str, str] | None = None) -> Path:
+    environ = os.environ if environ is None else environ
+    return Path(path or environ.get(ENV_CONFIG_PATH) or DEFAULT_CONFIG_PATH)
 
 
 def read_config(path: str | Path | None = None, environ: Mapping[str, str] | None = None) -> dict:
     """The raw configuration: the TOML file with the environment's overrides applied."""
-    file = config_path(path)
+    environ = os.environ if environ is None else environ
+    file = config_path(path, environ)
     try:
         data = tomllib.loads(file.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"rig configuration {file} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"rig configuration {file} cannot be read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"rig configuration {file}: {exc}") from None
-    environ = os.environ if environ is None else environ
     for key, text in environ.items():
         if key.startswith(ENV_PREFIX) and "__" in key:
             _override(data, key[len(ENV_PREFIX) :].lower().split("__"), _parse_value(text))

@@ -5,13 +5,19 @@ Layout, for a frame of n >= 2 bytes:
                  followed by one byte, the message's data ID (DBC attribute ``E2EDataID``);
   byte 1 bits 0-3  alive counter, +1 (mod 16) for every new frame of that ID.
 
-The receiver accepts a frame whose counter advanced by 1 .. ``max_delta`` (a gap counts
-as lost frames); a counter that did not advance is a repeat, any other jump is out of
-sequence. Both are rejected, and the rejected counter becomes the reference, so a sender
-that restarted is accepted again from its second frame. The first valid frame of an ID
-starts its sequence; so does the next frame of a *cyclic* ID after ``resync_s`` of
-silence (a command stream that stopped that long has tripped the watchdog anyway).
-Event frames never resync by time: a replayed request is rejected however old it is.
+The receiver accepts a frame whose counter advanced by 1 .. ``max_delta`` (mod 16) from
+the last *accepted* frame of its ID (a gap counts as lost frames); a counter that did
+not advance is a repeat, any other step is out of sequence. Both are rejected and leave
+the reference where it was, so no replayed frame can move it. The first valid frame of
+an ID starts its sequence; so does the next frame of a *cyclic* ID after ``resync_s`` of
+silence (a command stream that stopped that long has tripped the watchdog anyway). A
+sender that restarts within that time is accepted again once its counter comes round
+into the window (at most 16 frames). Event frames never resync by time: a sender reads
+the controller's echo of its last accepted counter and continues from there.
+
+A 4-bit counter cannot tell a frame 13 .. 15 frames old from one 1 .. 3 ahead: this
+scheme detects repeated, lost and stale frames of a faulty sender or gateway; it is not
+a defence against a deliberate attacker on the bus.
 """
 
 from __future__ import annotations
@@ -104,11 +110,11 @@ class E2EReceiver:
         counter = counter_of(data)
         fresh = seq.last_counter is None or (spec.cyclic and now - seq.last_time > self.resync_s)
         delta = 1 if fresh else (counter - seq.last_counter) % COUNTER_MODULO
-        seq.last_counter, seq.last_time = counter, now
         if delta == 0:
             return Verdict.REPEATED
         if delta > self.max_delta:
             return Verdict.SEQUENCE
+        seq.last_counter, seq.last_time = counter, now
         return Verdict.OK if delta == 1 else Verdict.LOST
 
     def reset(self) -> None:

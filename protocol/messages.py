@@ -8,6 +8,7 @@ signals. Joint-indexed tuples are ordered joint 1 .. 6.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import ClassVar
@@ -146,12 +147,25 @@ class MotionCommand:
         )
 
 
+ROLL_LSB = 2 * math.pi / 65536
+"""J6_Pos's scale in the DBC: the continuous roll is a signed 16-bit turn."""
+
+
+def wrap_roll(angle: float) -> float:
+    """The roll angle on the wire's grid, wrapped to [-pi, pi) (raw -32768 .. 32767)."""
+    raw = round(angle / ROLL_LSB)
+    return (((raw + 32768) % 65536) - 32768) * ROLL_LSB
+
+
 @dataclass(frozen=True)
 class JointPositions:
+    """Joint angles, rad; joint 6 (continuous roll) travels wrapped to [-pi, pi)."""
+
     positions: tuple[float, ...]
 
     def frames(self) -> FrameSignals:
-        return _joint_frames("UW3_JointPos", "Pos", self.positions)
+        positions = (*self.positions[:5], wrap_roll(self.positions[5]))
+        return _joint_frames("UW3_JointPos", "Pos", positions)
 
     @classmethod
     def from_frames(cls, frames: Mapping[str, Signals]) -> JointPositions:

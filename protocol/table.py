@@ -16,18 +16,25 @@ def worst_case_bits(length: int) -> int:
 
 
 def _signal_summary(message: Message) -> str:
+    """Each signal as ``name start+length [min, max] unit ×scale`` or with its value table."""
     parts = []
     for s in message.signals:
         if s.name in E2E_SIGNALS:
             continue
-        unit = f" {s.unit}" if s.unit else ""
+        where = f"{s.name} {s.start}+{s.length}{'s' if s.is_signed else ''}"
         if s.choices:
-            parts.append(f"{s.name} (enum)")
+            values = ", ".join(f"{int(k)} {v}" for k, v in s.choices.items())
+            parts.append(f"{where} {{{values}}}")
         elif s.length == 1:
-            parts.append(f"{s.name} (flag)")
+            parts.append(f"{where} flag")
         else:
-            parts.append(f"{s.name} [{s.minimum:g}, {s.maximum:g}]{unit} @ {s.scale:g}")
+            unit = f" {s.unit}" if s.unit else ""
+            offset = f" {s.offset:+g}" if s.offset else ""
+            parts.append(f"{where} [{s.minimum:g}, {s.maximum:g}]{unit} ×{s.scale:g}{offset}")
     return "; ".join(parts)
+
+
+SIGNALS_HEADER = "Signals: name start+length(s = signed) [min, max] unit ×scale +offset"
 
 
 def frame_rows(db: Database | None = None) -> list[dict[str, str]]:
@@ -43,7 +50,7 @@ def frame_rows(db: Database | None = None) -> list[dict[str, str]]:
                 "Cycle": f"{cycle} ms" if cycle else "event",
                 "Sender": ", ".join(m.senders),
                 "E2E data ID": f"0x{data_id_of(m):02X}",
-                "Signals (SI units, [min, max] @ resolution)": _signal_summary(m),
+                SIGNALS_HEADER: _signal_summary(m),
             }
         )
     return rows
@@ -97,3 +104,18 @@ def load_summary() -> str:
     lines = ["| Loop | Worst-case bus load at 1 Mbit/s |", "|---|---|"]
     lines += [f"| {label} | {bus_load(c, f) * 100:.1f} % |" for label, c, f in cases]
     return "\n".join(lines)
+
+
+BEGIN = "<!-- frame-table:begin -->"
+END = "<!-- frame-table:end -->"
+
+
+def generated_section() -> str:
+    return f"{BEGIN}\n{markdown_table()}\n\n{load_summary()}\n{END}"
+
+
+def with_table(readme: str) -> str:
+    """``readme`` with its generated section replaced by the DBC's current table."""
+    head, _, rest = readme.partition(BEGIN)
+    _, _, tail = rest.partition(END)
+    return head + generated_section() + tail

@@ -11,16 +11,22 @@ from typing import TextIO
 import can
 from cantools.logreader import Parser
 
+from protocol import PACKAGE_DIR
 from protocol.cli_args import add_bus_arguments, bus_from_args
 from protocol.codec import Codec
 from protocol.e2e import E2EReceiver, Verdict
-from protocol.table import load_summary, markdown_table, text_table
+from protocol.table import load_summary, markdown_table, text_table, with_table
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="can_command", required=True, metavar="COMMAND")
     p = sub.add_parser("list", help="the frame table from the DBC")
     p.add_argument("--markdown", action="store_true", help="as a Markdown table with signals")
+    p.add_argument(
+        "--update-readme",
+        action="store_true",
+        help="rewrite the generated frame table in protocol/README.md",
+    )
     p = sub.add_parser("decode", help="decode a candump log (file or stdin) through the DBC")
     p.add_argument("file", nargs="?", help="log file (candump -l or candump output); - = stdin")
     p = sub.add_parser("monitor", help="live decoded view of a bus")
@@ -39,7 +45,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
-    if args.markdown:
+    if args.update_readme:
+        readme = PACKAGE_DIR / "README.md"
+        readme.write_text(with_table(readme.read_text(encoding="utf-8")), encoding="utf-8")
+        print(f"updated {readme}")
+    elif args.markdown:
         print(markdown_table())
         print()
         print(load_summary())

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from protocol.bus import open_bus
 from protocol.client import UW3Client
+from protocol.messages import ControllerState
 
 
 def free_port() -> int:
@@ -60,9 +61,12 @@ def wait_for_bus(
 
 
 def wait_for_controller(interface: str, channel: str, timeout: float) -> bool:
+    """True once the controller reports a state past BOOT."""
     bus = open_bus(interface, channel)
     try:
-        return UW3Client(bus).wait_for(lambda c: c.status is not None, timeout)
+        return UW3Client(bus).wait_for(
+            lambda c: c.status is not None and c.status.state != ControllerState.BOOT, timeout
+        )
     finally:
         bus.shutdown()
 

@@ -1,7 +1,8 @@
 """Fixtures shared by the protocol tests."""
 
 import pytest
-from protocol_oracles import bitwise_crc8_autosar
+
+from .protocol_oracles import bitwise_crc8_autosar
 
 
 @pytest.fixture(scope="session")

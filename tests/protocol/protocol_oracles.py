@@ -44,4 +44,3 @@ def raw_range_within_limits(signal):
         hi -= 1
     assert lo <= hi, f"{signal.name}: no raw value maps into its DBC range"
     return lo, hi
-

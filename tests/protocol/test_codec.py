@@ -3,7 +3,6 @@
 import math
 
 import pytest
-from protocol_oracles import physical, raw_bounds, raw_range_within_limits
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -29,6 +28,8 @@ from protocol.messages import (
     RxErrorCounts,
     ValveCommand,
 )
+
+from .protocol_oracles import physical, raw_bounds, raw_range_within_limits
 
 CODEC = Codec()
 MESSAGES = {m.name: m for m in CODEC.db.messages}
@@ -136,7 +137,8 @@ def test_counter_wraps_modulo_16():
 
 def all_payload_signals():
     return [
-        pytest.param(m, s, id=f"{m.name}.{s.name}") for m in CODEC.db.messages
+        pytest.param(m, s, id=f"{m.name}.{s.name}")
+        for m in CODEC.db.messages
         for s in payload_signals(m)
     ]
 
@@ -174,11 +176,6 @@ def test_non_numbers_raise_naming_message_and_signal(message, signal, bad):
     assert_names(info.value, message, signal)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG codec.py _checked: the EncodeError for NaN/inf/non-numbers names message and "
-    "signal but not the allowed range",
-)
 @pytest.mark.parametrize("bad", [math.nan, math.inf, "0"], ids=repr)
 def test_non_numbers_error_names_the_range(bad):
     message = MESSAGES["UW3_JointVelCmd_A"]
@@ -370,7 +367,9 @@ def test_heartbeat_round_trip(state, version, uptime, jitter, overruns):
     lag = (uptime - back.uptime_s) % UPTIME_WRAP_S
     assert min(lag, UPTIME_WRAP_S - lag) <= UPTIME_TOLERANCE_S
     # Jitter saturates at the DBC maximum; overruns wrap at the signal width.
-    assert back.cycle_jitter_p99_s == pytest.approx(min(jitter, JITTER.maximum), abs=tolerance(JITTER))
+    assert back.cycle_jitter_p99_s == pytest.approx(
+        min(jitter, JITTER.maximum), abs=tolerance(JITTER)
+    )
     assert back.loop_overruns == overruns % (1 << OVERRUNS.length)
 
 

@@ -118,9 +118,8 @@ def test_out_of_bounds_environment_value_names_the_dotted_key(write):
 
 
 def test_bounds_are_inclusive(write):
-    assert load(write(f"[emulator]\nwatchdog_timeout_s = {WATCHDOG_MAX_S}\n")).watchdog_timeout_s == (
-        WATCHDOG_MAX_S
-    )
+    path = write(f"[emulator]\nwatchdog_timeout_s = {WATCHDOG_MAX_S}\n")
+    assert load(path).watchdog_timeout_s == WATCHDOG_MAX_S
 
 
 @pytest.mark.parametrize(
@@ -192,11 +191,6 @@ def test_config_error_is_a_value_error():
     assert issubclass(ConfigError, ValueError)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG config.py read_config: only FileNotFoundError and TOMLDecodeError are wrapped; "
-    "a non-UTF-8 file raises UnicodeDecodeError, a directory IsADirectoryError",
-)
 @pytest.mark.parametrize("kind", ["not-utf8", "directory"])
 def test_unreadable_file_is_a_config_error(tmp_path, kind):
     path = tmp_path / "rig.toml"

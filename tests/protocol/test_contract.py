@@ -4,12 +4,14 @@ import math
 import xml.etree.ElementTree as ET
 
 import pytest
-from protocol_oracles import raw_bounds
 
 from protocol import DBC_PATH, URDF_PATH
 from protocol.codec import Codec, load_database
 from protocol.errors import EncodeError
+from protocol.messages import JointPositions
 from protocol.urdf import load_robot
+
+from .protocol_oracles import raw_bounds
 
 DB = load_database(DBC_PATH)
 MESSAGES = {m.name: m for m in DB.messages}
@@ -121,24 +123,30 @@ def test_codec_encodes_minus_pi_for_joint_6():
 RESOLVER_LSB_18 = 2 * math.pi / (1 << 18)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=EncodeError,
-    reason="BUG: J6 wrapped to [-pi, pi) is not fully encodable: values above "
-    "J6_Pos max + scale/2 = 3.1415447 (codec.py _checked) raise EncodeError",
-)
 @pytest.mark.parametrize(
     "angle",
-    [math.pi - RESOLVER_LSB_18, math.nextafter(math.pi, 0.0)],
-    ids=["pi-resolver_lsb", "pi-ulp"],
+    [math.pi - RESOLVER_LSB_18, math.nextafter(math.pi, 0.0), -math.pi, 3 * math.pi - 1e-9],
+    ids=["pi-resolver_lsb", "pi-ulp", "-pi", "beyond-one-turn"],
 )
-def test_codec_encodes_every_wrapped_angle_of_joint_6(angle):
+def test_every_roll_angle_is_encodable_wrapped(angle):
+    """The typed message wraps J6 onto the wire's grid: no angle of the continuous roll
+    can be out of range (the codec itself stays strict)."""
     codec = Codec()
-    frame = codec.decode(codec.encode("UW3_JointPos_B", joint6_frame(angle), 0))
+    positions = JointPositions((0.0, 0.0, 0.0, 0.0, 0.0, angle))
+    frames = {
+        name: codec.decode(codec.encode(name, signals, 0)).signals
+        for name, signals in positions.frames().items()
+    }
+    back = JointPositions.from_frames(frames).positions[5]
     signal = joint_signal("UW3_JointPos", "Pos", CONTINUOUS_JOINT)
-    # Either the nearest step below +pi or the same angle wrapped to -pi.
-    error = abs((frame.signals["J6_Pos"] - angle + math.pi) % (2 * math.pi) - math.pi)
+    error = abs((back - angle + math.pi) % (2 * math.pi) - math.pi)
     assert error <= signal.scale
+    assert -math.pi - signal.scale / 2 <= back < math.pi
+
+
+def test_the_codec_stays_strict_about_j6_beyond_its_range():
+    with pytest.raises(EncodeError, match="J6_Pos"):
+        Codec().encode("UW3_JointPos_B", joint6_frame(math.pi - 1e-6), 0)
 
 
 def test_reach_from_the_urdf_joint_origins():
@@ -163,7 +171,9 @@ def test_worst_case_quantisation_of_all_joints_is_below_0_2_mm_at_the_tcp():
 
 
 @pytest.mark.parametrize("joint", range(1, 7))
-@pytest.mark.parametrize(("prefix", "suffix"), [("UW3_JointVelCmd", "VelCmd"), ("UW3_JointVel", "Vel")])
+@pytest.mark.parametrize(
+    ("prefix", "suffix"), [("UW3_JointVelCmd", "VelCmd"), ("UW3_JointVel", "Vel")]
+)
 def test_velocity_signals_cover_the_urdf_velocity_limit(prefix, suffix, joint):
     limit = ROBOT.joint(ARM_JOINTS[joint - 1]).velocity
     assert math.isfinite(limit)

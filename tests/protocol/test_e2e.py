@@ -5,10 +5,11 @@ import itertools
 import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
-from protocol_oracles import bitwise_crc8_autosar
 
 from protocol.codec import Codec
 from protocol.e2e import E2EReceiver, Verdict, crc8, protect
+
+from .protocol_oracles import bitwise_crc8_autosar
 
 CODEC = Codec()
 MESSAGES = {m.name: m for m in CODEC.db.messages}
@@ -178,7 +179,8 @@ def test_every_1_2_3_bit_corruption_is_rejected(name):
 
 
 SAME_LENGTH_PEERS = sorted(
-    m.name for m in CODEC.db.messages
+    m.name
+    for m in CODEC.db.messages
     if any(o.length == m.length and o is not m for o in CODEC.db.messages)
 )
 
@@ -189,9 +191,7 @@ def test_masqueraded_frame_under_another_id_is_a_crc_error(name):
     # same length (e.g. a wrong DBC on one side) never passes.
     msg = CODEC.encode(name, mid_values(name), 3)
     frame_id, data = msg.arbitration_id, bytes(msg.data)
-    others = [
-        m for m in CODEC.db.messages if m.length == len(data) and m.frame_id != frame_id
-    ]
+    others = [m for m in CODEC.db.messages if m.length == len(data) and m.frame_id != frame_id]
     assert others
     for other in others:
         assert receiver().check(other.frame_id, data, 0.0) is Verdict.CRC, other.name
@@ -259,30 +259,23 @@ def test_repeated_counter_is_rejected(name):
 
 
 @pytest.mark.parametrize("delta", range(MAX_DELTA + 1, COUNTER_MODULO))
-def test_jump_beyond_max_delta_is_out_of_sequence(delta):
-    rx = receiver()
-    assert rx.check(*frame(CYCLIC_CMD, 12), 0.0) is Verdict.OK
-    verdict = rx.check(*frame(CYCLIC_CMD, 12 + delta), TICK_S)
-    assert verdict is Verdict.SEQUENCE
-    assert not verdict.accepted
-
-
-@pytest.mark.parametrize("delta", range(2, MAX_DELTA + 1))
-def test_gap_up_to_max_delta_counts_as_lost_but_is_accepted(delta):
-    rx = receiver()
-    assert rx.check(*frame(CYCLIC_CMD, 14), 0.0) is Verdict.OK
-    verdict = rx.check(*frame(CYCLIC_CMD, 14 + delta), TICK_S)
-    assert verdict is Verdict.LOST
-    assert verdict.accepted
-
-
-@pytest.mark.parametrize("delta", range(MAX_DELTA + 1, COUNTER_MODULO))
-def test_resync_after_out_of_sequence_frame(delta):
-    # A sender that restarted: its first frame is rejected, its second is accepted.
+def test_rejected_frames_leave_the_reference_where_it_was(delta):
     rx = receiver()
     assert rx.check(*frame(CYCLIC_CMD, 3), 0.0) is Verdict.OK
     assert rx.check(*frame(CYCLIC_CMD, 3 + delta), TICK_S) is Verdict.SEQUENCE
-    assert rx.check(*frame(CYCLIC_CMD, 3 + delta + 1), 2 * TICK_S) is Verdict.OK
+    # The sequence still continues from counter 3, not from the rejected one.
+    assert rx.check(*frame(CYCLIC_CMD, 4), 2 * TICK_S) is Verdict.OK
+
+
+@pytest.mark.parametrize("restart_at", range(COUNTER_MODULO))
+def test_a_restarted_sender_is_accepted_within_sixteen_frames(restart_at):
+    rx = receiver()
+    for k in range(restart_at + 1):
+        assert rx.check(*frame(CYCLIC_CMD, k), k * TICK_S).accepted
+    verdicts = [rx.check(*frame(CYCLIC_CMD, k), (restart_at + 1 + k) * TICK_S) for k in range(32)]
+    first = next(i for i, v in enumerate(verdicts) if v.accepted)
+    assert first < COUNTER_MODULO
+    assert all(v.accepted for v in verdicts[first:]), "once back in step it stays in step"
 
 
 def test_sequences_are_per_id():
@@ -341,34 +334,36 @@ operations = st.lists(
 
 @settings(max_examples=150, deadline=None)
 @given(ops=operations)
-def test_replay_after_a_later_genuine_frame_is_never_accepted(ops):
+def test_replays_are_accepted_only_when_their_counter_aliases_a_coming_frame(ops):
     """Genuine frames interleaved with exact copies of earlier genuine frames.
 
-    A replay that arrives right after a genuine frame of its ID is rejected, unless it is
-    so old (13 .. 15 frames, mod 16) that its counter aliases a frame still to come. (A
-    replay right after another replay is not covered: see the xfail below.)
+    A replay is rejected unless its counter happens to lie 1 .. 3 ahead of the last
+    accepted frame of its ID (a frame 13 .. 15 frames old, mod 16); a rejected frame
+    never moves the sequence, so after a replay the genuine stream goes on unharmed.
     """
     rx = receiver()
     sent = {name: [] for name in STREAMS}  # genuine frames so far, per ID
-    previous = dict.fromkeys(STREAMS)  # ("genuine", index) or ("replay", index)
+    last_accepted: dict[str, int] = {}
     tally = dict.fromkeys(Verdict, 0)
     for step, (kind, name, pick) in enumerate(ops):
         now = step * TICK_S
         if kind == "genuine":
             index = len(sent[name])
             sent[name].append(vel_cmd(name, index))
-            verdict = rx.check(*sent[name][index], now)
         elif not sent[name]:
             continue
         else:
             index = pick % len(sent[name])
-            verdict = rx.check(*sent[name][index], now)
-            if previous[name] and previous[name][0] == "genuine":
-                age = (previous[name][1] - index) % COUNTER_MODULO
-                assert verdict.accepted == (age >= ALIASING_AGE), (age, verdict)
-                event(f"replay after genuine, accepted={verdict.accepted}")
+        counter = index % COUNTER_MODULO
+        verdict = rx.check(*sent[name][index], now)
+        if name in last_accepted:
+            ahead = (counter - last_accepted[name]) % COUNTER_MODULO
+            assert verdict.accepted == (1 <= ahead <= MAX_DELTA), (kind, ahead, verdict)
+            if kind == "replay":
+                event(f"replay accepted={verdict.accepted}")
+        if verdict.accepted:
+            last_accepted[name] = counter
         tally[verdict] += 1
-        previous[name] = (kind, index)
     assert rx.counts == tally
 
 
@@ -381,11 +376,6 @@ def test_replay_13_to_15_frames_old_aliases_a_coming_counter():
     assert rx.check(*genuine[1], 16 * TICK_S) is Verdict.LOST
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="E2EReceiver design (e2e.py _verdict): a rejected counter becomes the reference, "
-    "so two back-to-back replays of consecutive old frames get the second one accepted",
-)
 def test_back_to_back_replays_are_not_accepted():
     rx = receiver()
     genuine = [vel_cmd(CYCLIC_CMD, k) for k in range(6)]

@@ -1,0 +1,129 @@
+"""The hydraulic joints against analytic oracles, and the hard stops under random use."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from emulator.config import EmulatorConfig, Hydraulics, Resolver
+from emulator.plant import Plant
+from protocol.urdf import load_robot
+
+DT = 0.001
+ROBOT = load_robot()
+LIMITS = [(j.lower, j.upper) for j in ROBOT.arm_joints]
+V_MAX = np.array([j.velocity for j in ROBOT.arm_joints])
+
+
+def plant(**overrides) -> Plant:
+    return Plant(ROBOT, EmulatorConfig(**overrides), np.random.default_rng(0))
+
+
+def run(p: Plant, command, seconds: float, t0: float = 0.0) -> float:
+    p.command(np.asarray(command, dtype=float))
+    t = t0
+    for _ in range(round(seconds / DT)):
+        t += DT
+        p.step(t, DT)
+    return t
+
+
+def test_small_step_follows_the_first_order_lag():
+    """Below the acceleration limit the response is v(t) = v_cmd (1 - exp(-t / tau))."""
+    cfg = EmulatorConfig(hydraulics=Hydraulics(deadband=0.0, accel_limit_rad_s2=[100.0] * 6))
+    p = Plant(ROBOT, cfg, np.random.default_rng(0))
+    v_cmd = 0.05
+    tau = cfg.hydraulics.tau_s[0]
+    for t_check in (0.5 * tau, tau, 3 * tau):
+        p = Plant(ROBOT, cfg, np.random.default_rng(0))
+        run(p, [v_cmd, 0, 0, 0, 0, 0], t_check)
+        expected = v_cmd * (1 - math.exp(-t_check / tau))
+        assert math.isclose(p.v[0], expected, rel_tol=0.01)  # Euler at 1 ms: < 1 %
+
+
+def test_acceleration_is_saturated():
+    p = plant()
+    a_max = p.a_max[0]
+    run(p, [V_MAX[0], 0, 0, 0, 0, 0], 0.1)
+    assert p.v[0] <= a_max * 0.1 + 1e-12
+    assert p.v[0] > 0.9 * a_max * 0.1  # and the limit, not the lag, is what binds
+
+
+def test_commands_inside_the_deadband_do_not_move():
+    p = plant()
+    q0 = p.q.copy()
+    run(p, 0.9 * p.deadband, 1.0)
+    assert np.array_equal(p.q, q0)
+
+
+def test_stop_ramp_brings_full_speed_to_rest_within_the_ramp():
+    p = plant()
+    # Saturated demands, directions chosen to stay off the hard stops for 2 s.
+    t = run(p, V_MAX * [1, 1, 1, -1, 1, 1], 2.0)
+    assert np.all(np.abs(p.v) > 0.5 * V_MAX)
+    ramp = 0.2
+    p.stop(t, ramp)
+    for _ in range(round(ramp / DT)):
+        previous = np.abs(p.v)
+        t += DT
+        p.step(t, DT)
+        assert np.all(np.abs(p.v) <= previous + 1e-15), "a stop ramp must never speed up"
+    assert not p.v.any()
+
+
+commands = st.lists(
+    st.tuples(
+        st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),  # fraction of max speed
+        st.floats(0.05, 1.5),
+    ),
+    min_size=1,
+    max_size=6,
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(commands)
+def test_hard_stops_are_never_exceeded(sequence):
+    p = plant()
+    t = 0.0
+    for fractions, seconds in sequence:
+        p.command(np.asarray(fractions) * V_MAX)  # includes beyond-limit demands
+        for _ in range(round(seconds / DT)):
+            t += DT
+            p.step(t, DT)
+            for i, (low, high) in enumerate(LIMITS):
+                if math.isfinite(low):
+                    assert low <= p.q[i] <= high, f"joint {i + 1} left its limits"
+            assert np.all(np.abs(p.v) <= V_MAX + 1e-12)
+        measured = p.measured_positions()
+        for i, (low, high) in enumerate(LIMITS):
+            if math.isfinite(low):
+                assert low <= measured[i] <= high
+        pressing = np.abs(np.asarray(fractions)) > 0.1
+        flagged = p.at_min | p.at_max
+        on_stop = (p.q <= p.lower + 1e-12) | (p.q >= p.upper - 1e-12)
+        assert np.all(flagged[on_stop & pressing]), "a joint on its stop must be flagged"
+
+
+def test_resolver_quantises_and_adds_the_configured_noise():
+    cfg = EmulatorConfig(resolver=Resolver(bits=16, noise_rad=2e-4))
+    p = Plant(ROBOT, cfg, np.random.default_rng(3))
+    lsb = 2 * math.pi / (1 << 16)
+    samples = np.array([p.measured_positions() for _ in range(4000)])
+    steps = samples / lsb
+    assert np.allclose(steps, np.round(steps), atol=1e-6)
+    # Quantisation adds lsb^2/12 to the variance.
+    expected = math.sqrt(2e-4**2 + lsb**2 / 12)
+    assert np.allclose(samples.std(axis=0), expected, rtol=0.1)
+
+
+def test_wrist_roll_is_continuous_and_reported_wrapped():
+    p = plant(resolver=Resolver(noise_rad=0.0))
+    run(p, [0, 0, 0, 0, 0, V_MAX[5]], 5.0)  # about 5 rad
+    assert p.q[5] > math.pi
+    reported = p.measured_positions()[5]
+    assert -math.pi <= reported < math.pi
+    assert math.isclose(math.remainder(reported - p.q[5], 2 * math.pi), 0.0, abs_tol=1e-4)
