@@ -27,13 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    for name in ("can_remote", "can_remote.server", "can_remote.protocol"):
+        logging.getLogger(name).setLevel(logging.WARNING)
     # Every client connection opens its own bus on this one channel; for `virtual`
     # that is what joins them into one bus.
     server = RemoteServer(
         args.host, args.port, interface=args.serve_interface, channel=args.serve_channel
     )
-    for name in ("can_remote", "can_remote.server", "can_remote.protocol"):
-        logging.getLogger(name).setLevel(logging.WARNING)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
 import subprocess
 import time
@@ -57,10 +56,8 @@ def run(args: argparse.Namespace) -> int:
         if not wait_for_controller(spec.interface, spec.channel, timeout=15):
             log.error("the emulator did not come up on %s", spec.describe())
             return 1
-        print(
-            f"uw3hil sim: rig up on {spec.describe()} (pid {os.getpid()}); Ctrl-C stops it",
-            flush=True,
-        )
+        pids = ", ".join(f"{c.args[3]} pid {c.pid}" for c in children)
+        print(f"uw3hil sim: rig up on {spec.describe()} ({pids}); Ctrl-C stops it", flush=True)
         print(f"  watch it:  uw3hil can monitor -i {spec.interface} -c {spec.channel}", flush=True)
         while not stopping:
             for child in children:
