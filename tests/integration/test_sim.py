@@ -22,7 +22,9 @@ UP = re.compile(r"rig up on .*\(bus pid (\d+), emulator pid (\d+)\)")
 def start_sim(channel: str) -> tuple[subprocess.Popen, int, int]:
     sim = subprocess.Popen(
         [sys.executable, "-m", "rig", "-q", "sim", "-i", "remote", "-c", channel],
-        stdout=subprocess.PIPE, text=True, start_new_session=True,
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
     for line in sim.stdout:
         if match := UP.search(line):

@@ -77,3 +77,13 @@ def test_bad_initial_position_names_the_joint_and_limit(tmp_path):
 def test_debug_shows_the_traceback():
     result = uw3hil("--debug", "emulator", "--fault", "bogus")
     assert result.returncode != 0 and "Traceback" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "args", [("nonsense",), ("emulator", "--seed", "x"), ("can",), ("bench", "--duration")]
+)
+def test_usage_errors_are_one_line_with_a_pointer_to_help(args):
+    result = uw3hil(*args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--help" in lines[0], result.stderr
