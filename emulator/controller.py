@@ -83,7 +83,8 @@ class Controller:
     def update(self, now: float) -> None:
         if self.state == ControllerState.BOOT and now >= self.boot_until:
             self.state = ControllerState.DISABLED
-        if self.encoder_failed.any() and self.state != ControllerState.FAULT:
+        booting = self.state == ControllerState.BOOT
+        if self.encoder_failed.any() and self.state != ControllerState.FAULT and not booting:
             self.fault(FaultCode.ENCODER_FAILURE, now)
         expired_at = self._watchdog_expiry() if self.moving_allowed else None
         if expired_at is not None and now > expired_at:

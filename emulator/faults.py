@@ -74,8 +74,10 @@ class FaultSpec:
             raise ValueError(f"bad fault spec {text!r}: joint must be 1..6")
         if unit == "seconds" and not 0.0 <= self.value <= 3600:
             raise ValueError(f"bad fault spec {text!r}: seconds must be in [0, 3600]")
-        if self.start_s < 0 or self.duration_s <= 0:
+        if not (self.start_s >= 0 and self.duration_s > 0):  # also refuses NaN
             raise ValueError(f"bad fault spec {text!r}: START >= 0 and DURATION > 0 required")
+        if self.kind == "boot-delay" and (self.start_s or math.isfinite(self.duration_s)):
+            raise ValueError(f"bad fault spec {text!r}: boot-delay takes no START or DURATION")
 
     def active(self, elapsed: float) -> bool:
         return self.start_s <= elapsed < self.start_s + self.duration_s
