@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
+import sys
 import threading
 
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
@@ -48,8 +50,11 @@ def run(args: argparse.Namespace) -> int:
     stopped = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopped.set())
+    # The receive thread must hand the GIL to the control loop within its period.
+    sys.setswitchinterval(min(sys.getswitchinterval(), 1.0 / config.internal_rate_hz))
     try:
         node = EmulatorNode(bus, config)
+        gc.freeze()  # start-up objects never need collecting; keeps GC pauses short
         node.start()
         log.info(
             "UW3 emulator running on %s (%.0f Hz internal, %.0f Hz feedback)",

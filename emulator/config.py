@@ -78,6 +78,9 @@ class EmulatorConfig(Section):
     overrun_fault_s: float = Field(
         0.5, ge=0.05, le=10.0, description="a single loop stall this long latches FAULT, s"
     )
+    realtime_priority: int = Field(
+        10, ge=0, le=99, description="SCHED_FIFO priority of the control loop; 0 = normal"
+    )
     e2e_max_delta: int = Field(
         3, ge=1, le=14, description="largest alive-counter step accepted (gaps = lost frames)"
     )

@@ -78,7 +78,11 @@ class EmulatorNode:
         self.tool = Actuator(gripper.tool_initial_opening, 1.0, 1.0 / gripper.tool_stroke_s)
         self.controller = Controller(self.config, self.plant, self.jaw, self.tool)
         self.faults = Faults(rng, [FaultSpec.parse(s) for s in self.config.faults])
-        self.runner = FixedRateRunner(self.config.internal_rate_hz, clock=clock)
+        self.runner = FixedRateRunner(
+            self.config.internal_rate_hz,
+            clock=clock,
+            realtime_priority=self.config.realtime_priority,
+        )
 
         self.inbox: deque[tuple[can.Message, float]] = deque()
         self.echo = {"A": 0, "B": 0, "request": 0}

@@ -7,12 +7,16 @@ missed deadlines are skipped rather than run back to back.
 
 from __future__ import annotations
 
+import logging
+import os
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 Cycle = Callable[[float, float], None]
 """One loop iteration: ``cycle(now, period)`` with ``now`` on the monotonic clock."""
@@ -47,8 +51,10 @@ class FixedRateRunner:
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
         window_s: float = 1.0,
+        realtime_priority: int = 0,
     ) -> None:
         self.period = 1.0 / rate_hz
+        self.realtime_priority = realtime_priority
         self.clock = clock
         self.sleep = sleep
         self.stats = LatenessStats(max(1, round(window_s * rate_hz)))
@@ -61,7 +67,18 @@ class FixedRateRunner:
     def stopped(self) -> bool:
         return self._stop.is_set()
 
+    def _go_realtime(self) -> None:
+        """SCHED_FIFO for the calling thread, where the OS allows it (root, or
+        CAP_SYS_NICE, or an rtprio limit); else carry on at normal priority."""
+        if self.realtime_priority <= 0 or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+        except (PermissionError, OSError) as exc:
+            log.warning("no real-time priority for the control loop (%s); timing may jitter", exc)
+
     def run(self, cycle: Cycle) -> None:
+        self._go_realtime()
         deadline = self.clock()
         while not self._stop.is_set():
             remaining = deadline - self.clock()
