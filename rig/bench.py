@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     parser.add_argument("--duration", type=float, default=10.0, help="round-trip run, s")
     parser.add_argument("--corrupt", type=int, default=3000, help="corrupted frames to inject")
+    parser.add_argument(
+        "--emulator-only", action="store_true", help="only the emulator's and the bus's figures"
+    )
 
 
 def _progress(text: str) -> None:
@@ -214,6 +217,10 @@ def run_bench(duration: float, corrupt: int) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     figures = run_bench(args.duration, args.corrupt)
+    if not args.emulator_only:
+        from .bench_backend import backend_figures  # the backend pulls in OpenCV
+
+        figures |= backend_figures()
     if args.json:
         print(json.dumps(figures))
     else:

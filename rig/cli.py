@@ -15,6 +15,8 @@ COMMANDS = {
     "sim": ("rig.sim", "start the whole rig (bus server where needed, emulator) until Ctrl-C"),
     "bus": ("rig.bus_server", "run the loopback CAN bus server (python-can-remote)"),
     "emulator": ("emulator.app", "run the emulated UW3 controller on a CAN bus"),
+    "backend": ("backend.cli", "run the backend's control loop on a CAN bus"),
+    "assist": ("backend.assist_cli", "estimate from six taps, plan, check and go, once"),
     "can": ("rig.can_tools", "frame table, log decoding, live monitor, recording"),
     "bench": ("rig.bench", "measure the rig's timing figures on real processes"),
 }
@@ -27,7 +29,9 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The full parser; with ``only``, just that subcommand's options are loaded, so a
+    program starts without importing every other one (the backend pulls in OpenCV)."""
     parser = Parser(
         prog="uw3hil",
         description="CAN-bus HIL emulator and operator backend for the UW3 manipulator.",
@@ -38,12 +42,15 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         command = sub.add_parser(name, help=help_text, description=help_text)
         command.set_defaults(module=module)
-        importlib.import_module(module).add_arguments(command)
+        if only in (None, name):
+            importlib.import_module(module).add_arguments(command)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING if args.quiet else logging.INFO,

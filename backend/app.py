@@ -1,0 +1,212 @@
+"""The backend as one object: the control loop in its own thread, and the operations an
+operator (or a script, or the API of a later layer) asks for. Every operation is checked
+against the present state under the loop's lock and either takes effect or raises a
+`BackendError` that says why, changing nothing."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import can
+import numpy as np
+
+from protocol.cameras import Cameras
+from protocol.config import load_section
+from protocol.messages import ValveCommand
+from protocol.timing import FixedRateRunner
+
+from .assist import Plan, Target, make_plan, make_target
+from .config import BackendConfig
+from .control.controllers import AssistController, Demand, HoldController, TeleopController
+from .control.hardware import ArmState, CanHardware
+from .control.limits import JointLimits
+from .control.manager import ControlManager
+from .control.supervisor import Activity, Mode, Supervisor
+from .errors import NotReady, WrongMode
+from .ik import WdlsSolver
+from .kinematics import ArmKinematics
+from .vision import Camera, PoseEstimate, Taps, estimate_pose
+
+ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
+
+
+def load_cameras(config: BackendConfig, path: str | None = None) -> Cameras:
+    """The calibration the backend believes: its own override, else the rig's cameras."""
+    return config.cameras or load_section("cameras", Cameras, path)
+
+
+class Backend:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: BackendConfig | None = None,
+        cameras: Cameras | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config = config or BackendConfig()
+        self.clock = clock
+        self.kinematics = ArmKinematics.from_urdf()
+        self.solver = WdlsSolver(self.kinematics)
+        margin = math.radians(config.soft_limit_margin_deg)
+        self.limit_margin_rad = margin
+        kin = self.kinematics
+        self.limits = JointLimits(
+            soft_lower=kin.lower + margin,
+            soft_upper=kin.upper - margin,
+            velocity=kin.velocity_limits,
+            acceleration=np.array(config.accel_limit_rad_s2),
+            deadband=config.deadband_compensation * kin.velocity_limits,
+            soft_limit_gain=config.soft_limit_gain,
+        )
+        gain = np.array(config.position_gain)
+        self.supervisor = Supervisor(HoldController(gain), TeleopController(config.deadman_s))
+        self.supervisor.max_tracking_error_m = config.assist.max_tracking_error_mm / 1000
+        self.hardware = CanHardware(bus, config, clock)
+        self.manager = ControlManager(self.hardware, self.supervisor, self.limits)
+        self.runner = FixedRateRunner(
+            config.loop_rate_hz, clock=clock, realtime_priority=config.realtime_priority
+        )
+        self.cameras = cameras
+        self._cameras = None if cameras is None else (Camera(cameras.left), Camera(cameras.right))
+        self._thread: threading.Thread | None = None
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.runner.run, args=(self.manager.cycle,))
+        self._thread.start()
+
+    def close(self) -> None:
+        self.runner.stop()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def state(self) -> ArmState | None:
+        return self.manager.state
+
+    @property
+    def fault(self) -> str | None:
+        return self.supervisor.fault
+
+    @property
+    def activity(self) -> Activity:
+        return self.supervisor.activity
+
+    def tcp_pose(self) -> np.ndarray | None:
+        state = self.state
+        return None if state is None else self.kinematics.fk(state.q)
+
+    def wait(self, predicate: Callable[[Backend], bool], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate(self):
+                return True
+            time.sleep(0.005)
+        return predicate(self)
+
+    # -- operations -----------------------------------------------------------------------------
+    def enable(self, timeout: float = 3.0) -> bool:
+        """Reset the controller if it is latched, enable it; True once ENABLED."""
+        with self.manager.lock:
+            self.supervisor.enable()
+        return self.wait(lambda b: b.supervisor._enable_since is None, timeout) and (
+            self.fault is None
+        )
+
+    def stop(self) -> None:
+        with self.manager.lock:
+            self.supervisor.stop()
+
+    def estop(self) -> None:
+        with self.manager.lock:
+            self.supervisor.estop()
+            self.manager._send_requests()  # at once, not at the next cycle
+
+    def set_mode(self, mode: Mode) -> None:
+        with self.manager.lock:
+            self.supervisor.set_mode(mode)
+
+    def set_tool_possession(self, holding_tool: bool) -> None:
+        with self.manager.lock:
+            self.supervisor.set_tool_possession(holding_tool)
+
+    def teleop(
+        self,
+        velocities: tuple[float, ...],
+        jaw: ValveCommand = ValveCommand.STOP,
+        tool: ValveCommand = ValveCommand.STOP,
+    ) -> None:
+        v = np.asarray(velocities, dtype=float)
+        if v.shape != (6,) or not np.all(np.isfinite(v)):
+            raise ValueError("tele-operation needs 6 finite joint velocities in rad/s")
+        over = np.abs(v) > self.kinematics.velocity_limits
+        if over.any():
+            i = int(np.flatnonzero(over)[0])
+            raise ValueError(
+                f"joint {i + 1} ({self.kinematics.names[i]}): {v[i]:.3f} rad/s exceeds its "
+                f"limit {self.kinematics.velocity_limits[i]:.3f} rad/s"
+            )
+        with self.manager.lock:
+            self.supervisor.command_teleop(Demand(v, jaw, tool))
+
+    def estimate(self, taps: Taps) -> PoseEstimate:
+        if self._cameras is None:
+            raise NotReady("no camera calibration configured")
+        return estimate_pose(*self._cameras, taps)
+
+    def target(self, estimate: PoseEstimate, holding_tool: bool | None = None) -> Target:
+        holding = self.supervisor.holding_tool if holding_tool is None else holding_tool
+        return make_target(estimate, holding, self.config.assist)
+
+    def plan(self, target: Target) -> Plan:
+        """A checked plan from where the arm is now; stored as the pending plan."""
+        state = self.state
+        if state is None or not state.valid:
+            raise NotReady("no joint feedback from the controller")
+        if self.supervisor.mode != Mode.ASSIST:
+            raise WrongMode(
+                f"planning needs mode 'assist'; the mode is {self.supervisor.mode.value!r}"
+            )
+        plan = make_plan(
+            target,
+            state.q,
+            self.kinematics,
+            self.solver,
+            self.limits.soft_lower,
+            self.limits.soft_upper,
+            self.config.planner,
+            limit_margin_rad=self.limit_margin_rad,
+        )
+        with self.manager.lock:
+            self.supervisor.store_plan(plan)
+        return plan
+
+    def go(self) -> Plan:
+        """Start the pending plan; refused unless the arm is still where it was planned."""
+        with self.manager.lock:
+            plan = self.supervisor.pending_plan
+            if plan is None:
+                raise NotReady("no pending plan: plan a target first")
+            state = self.state
+            drift = np.linalg.norm(
+                self.kinematics.fk(state.q)[:3, 3] - plan.path.sample(0.0).pose[:3, 3]
+            )
+            if drift > ARM_AT_START_M:
+                raise NotReady(
+                    f"the arm moved {drift * 1000:.0f} mm since the plan was made: plan again"
+                )
+            controller = AssistController(
+                path=plan.path,
+                solver=self.solver,
+                kinematics=self.kinematics,
+                gain=np.array(self.config.position_gain),
+                q_ref=state.q.copy(),
+                settle_s=self.config.assist.settle_s,
+                started=self.clock(),
+            )
+            self.supervisor.start_assist(controller)
+            return plan

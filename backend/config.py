@@ -1,0 +1,97 @@
+"""The backend's section of the rig configuration (``[backend]`` in rig.toml)."""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from protocol.cameras import Cameras
+from protocol.config import Section
+from protocol.messages import N_JOINTS
+
+Six = list[float]
+
+
+class PlannerConfig(Section):
+    average_speed_m_s: float = Field(
+        0.08, gt=0.0, le=0.5, description="v-bar of the paper: average TCP speed of a path, m/s"
+    )
+    average_rate_deg_s: float = Field(
+        6.0, gt=0.0, le=60.0, description="average TCP turn rate of a path, deg/s"
+    )
+    min_duration_s: float = Field(1.0, ge=0.1, le=30.0, description="shortest path, s")
+    check_step_s: float = Field(
+        0.02, ge=0.002, le=0.1, description="time step of the pre-motion check, s"
+    )
+    max_check_error_mm: float = Field(
+        5.0, gt=0.0, le=100.0, description="largest IK tracking error the check allows, mm"
+    )
+    min_sigma: float = Field(
+        0.02, ge=0.0, le=0.5, description="closest approach to a singularity allowed (sigma_min)"
+    )
+
+
+class AssistConfig(Section):
+    approach_offset_mm: float = Field(
+        150.0, ge=0.0, le=1000.0, description="T_O of eq. 5: stand-off before the object, mm"
+    )
+    tool_length_mm: float = Field(
+        300.0, ge=0.0, le=2000.0, description="T_tool of eq. 5: the gripping tool's length, mm"
+    )
+    max_tracking_error_mm: float = Field(
+        60.0, gt=0.0, le=500.0, description="a larger TCP tracking error aborts the motion, mm"
+    )
+    settle_s: float = Field(
+        1.5, ge=0.0, le=10.0, description="time held on the goal before the motion is done, s"
+    )
+    goal_tolerance_mm: float = Field(2.0, gt=0.0, le=50.0, description="done within this, mm")
+    goal_tolerance_deg: float = Field(0.5, gt=0.0, le=10.0, description="and this, deg")
+
+
+class BackendConfig(Section):
+    loop_rate_hz: float = Field(100.0, ge=10.0, le=500.0, description="control loop rate, Hz")
+    feedback_rate_hz: float = Field(
+        100.0, ge=10.0, le=200.0, description="the controller's feedback rate, Hz"
+    )
+    stale_feedback_periods: float = Field(
+        2.5, ge=1.5, le=20.0, description="no joint feedback for this many periods is a fault"
+    )
+    deadman_s: float = Field(
+        0.3, ge=0.05, le=2.0, description="a tele-operation command is valid this long, s"
+    )
+    position_gain: Six = Field(
+        default=[2.0, 2.0, 2.0, 3.0, 3.0, 3.0],
+        min_length=N_JOINTS,
+        max_length=N_JOINTS,
+        description="Kp of the external position loop v = qdot_ref + Kp (q_ref - q), 1/s",
+    )
+    deadband_compensation: float = Field(
+        0.02, ge=0.0, le=0.2, description="valve deadband to compensate, fraction of max speed"
+    )
+    soft_limit_margin_deg: float = Field(
+        2.0, ge=0.0, le=20.0, description="soft joint limits lie this far inside the URDF's, deg"
+    )
+    soft_limit_gain: float = Field(
+        1.0, gt=0.0, le=20.0, description="speed toward a soft limit <= gain x distance, 1/s"
+    )
+    accel_limit_rad_s2: Six = Field(
+        default=[0.5, 0.5, 0.5, 1.0, 1.0, 2.5],
+        min_length=N_JOINTS,
+        max_length=N_JOINTS,
+        description="largest change of the commanded joint velocity, rad/s^2",
+    )
+    realtime_priority: int = Field(
+        0, ge=0, le=99, description="SCHED_FIFO priority of the loop; 0 = normal"
+    )
+    planner: PlannerConfig = PlannerConfig()
+    assist: AssistConfig = AssistConfig()
+    cameras: Cameras | None = Field(
+        None, description="the calibration the backend believes; none = the rig's [cameras]"
+    )
+
+    @model_validator(mode="after")
+    def _positive_lists(self) -> BackendConfig:
+        for name in ("position_gain", "accel_limit_rad_s2"):
+            values = getattr(self, name)
+            if any(not 0.0 < v <= 100.0 for v in values):
+                raise ValueError(f"{name} entries must lie in (0, 100], got {values}")
+        return self

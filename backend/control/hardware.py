@@ -1,0 +1,109 @@
+"""The UW3 controller seen from the backend: read joint feedback, write velocity commands.
+
+`read` drains the bus through the E2E-checking client; only frames that passed the CRC
+and alive-counter checks count as feedback, so a sender repeating a stale frame looks
+exactly like a silent one. Joint feedback older than ``stale_feedback_periods`` feedback
+periods (by receive time) is a fault. The continuous wrist roll, wrapped to [-pi, pi)
+on the wire, is unwrapped here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from protocol.client import UW3Client
+from protocol.messages import (
+    ControllerStatus,
+    ControlMode,
+    EStopSource,
+    GripperState,
+    JointPositions,
+    JointVelocities,
+    MotionCommand,
+    Request,
+)
+
+from ..config import BackendConfig
+
+FEEDBACK_FRAMES = ("UW3_JointPos_A", "UW3_JointPos_B", "UW3_JointVel_A", "UW3_JointVel_B")
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """What the backend knows about the arm at one cycle (SI units, joint 1 .. 6)."""
+
+    q: np.ndarray
+    qdot: np.ndarray
+    status: ControllerStatus | None
+    gripper: GripperState | None
+    feedback_age_s: float
+    fault: str | None = None
+    """Why the feedback cannot be trusted this cycle, or None."""
+
+    @property
+    def valid(self) -> bool:
+        """Fresh feedback: fit to close a loop on."""
+        return self.fault is None and math.isfinite(self.feedback_age_s)
+
+
+class CanHardware:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: BackendConfig,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.client = UW3Client(bus, clock=clock)
+        self.clock = clock
+        self.stale_after_s = config.stale_feedback_periods / config.feedback_rate_hz
+        self._roll_turns = 0
+        self._last_roll: float | None = None
+        self.started = clock()
+        self.last_command: MotionCommand | None = None
+
+    def read(self, now: float) -> ArmState:
+        self.client.poll(0.0)
+        positions = self.client.get(JointPositions)
+        velocities = self.client.get(JointVelocities)
+        received = [self.client.received_at.get(name) for name in FEEDBACK_FRAMES]
+        oldest = min((t for t in received if t is not None), default=None)
+        age = math.inf if oldest is None or None in received else now - oldest
+        fault = None
+        if age > self.stale_after_s and not math.isinf(age):
+            # Feedback that was there and stopped; none yet at start-up is not a fault.
+            fault = (
+                f"no joint feedback from the controller for {age * 1000:.0f} ms "
+                f"(limit {self.stale_after_s * 1000:.0f} ms)"
+            )
+        q = np.zeros(6) if positions is None else self._unwrapped(positions.positions)
+        qdot = np.zeros(6) if velocities is None else np.array(velocities.velocities)
+        return ArmState(q, qdot, self.client.status, self.client.get(GripperState), age, fault)
+
+    def _unwrapped(self, positions: tuple[float, ...]) -> np.ndarray:
+        roll = positions[5]
+        if self._last_roll is not None:
+            jump = roll - self._last_roll
+            if jump > math.pi:
+                self._roll_turns -= 1
+            elif jump < -math.pi:
+                self._roll_turns += 1
+        self._last_roll = roll
+        q = np.array(positions)
+        q[5] = roll + 2 * math.pi * self._roll_turns
+        return q
+
+    def write(self, command: MotionCommand) -> None:
+        self.last_command = command
+        self.client.command(command)
+
+    def request(self, request: Request, mode: ControlMode = ControlMode.VELOCITY) -> None:
+        self.client.request(request, mode)
+
+    def estop(self) -> None:
+        self.client.estop(EStopSource.BACKEND)

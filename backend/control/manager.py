@@ -1,0 +1,62 @@
+"""The loop body, literally read -> update -> limits -> write, run by a fixed-rate runner.
+
+Nothing raises out of a cycle: an error latches a fault with its reason, and the cycle
+still writes a zero demand so the controller's watchdog stays fed and the arm still.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import numpy as np
+
+from protocol.messages import MotionCommand
+
+from .controllers import Demand
+from .hardware import ArmState, CanHardware
+from .limits import JointLimits
+from .supervisor import Supervisor
+
+log = logging.getLogger(__name__)
+
+
+class ControlManager:
+    def __init__(self, hardware: CanHardware, supervisor: Supervisor, limits: JointLimits) -> None:
+        self.hardware = hardware
+        self.supervisor = supervisor
+        self.limits = limits
+        self.lock = threading.RLock()
+        """Held by every cycle and by every command from another thread."""
+        self.state: ArmState | None = None
+        self.command = np.zeros(6)
+        self.cycles = 0
+
+    def cycle(self, now: float, period: float) -> None:
+        with self.lock:
+            try:
+                self.state = state = self.hardware.read(now)
+                demand = self.supervisor.update(state, now, period)
+                self._send_requests()
+                if not state.valid:
+                    demand = Demand.zero()
+                demand = self.limits.enforce(demand, state.q, self.command, period)
+                velocities = self.limits.compensate_deadband(demand.velocities)
+            except Exception as exc:  # the loop must outlive any defect
+                log.exception("control cycle failed")
+                self.supervisor._latch(f"internal error in the control cycle: {exc}")
+                demand, velocities = Demand.zero(), np.zeros(6)
+            self.command = demand.velocities
+            self.cycles += 1
+            try:
+                self.hardware.write(MotionCommand(tuple(velocities), demand.jaw, demand.tool))
+            except Exception as exc:
+                log.error("cannot send the command: %s", exc)
+
+    def _send_requests(self) -> None:
+        outbox, self.supervisor.outbox = self.supervisor.outbox, []
+        for request in outbox:
+            if request == "estop":
+                self.hardware.estop()
+            else:
+                self.hardware.request(*request)

@@ -1,0 +1,242 @@
+"""The supervisor: modes, tool possession, stop, e-stop, enable and faults; it picks the
+controller that runs each cycle (paper Fig. 10: mode selection and tool possession).
+
+Rules an operator can rely on:
+- every switch (mode, tool possession, stop, fault) ends the running motion and clears
+  every pending command and plan; nothing resumes by itself;
+- stop and e-stop are accepted in every state;
+- a fault latches with its reason until `enable` (which also resets the controller);
+- commands in the wrong mode or state are refused with a reason and change nothing.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.messages import ControllerState, ControlMode, Request
+
+from ..errors import NotReady, WrongMode
+from .controllers import AssistController, Demand, HoldController, TeleopController
+from .hardware import ArmState
+
+LATCHED = (ControllerState.WATCHDOG, ControllerState.ESTOP, ControllerState.FAULT)
+ENABLE_RETRY_S = 0.25
+ENABLE_TIMEOUT_S = 3.0
+
+
+class Mode(enum.Enum):
+    TELEOP = "teleop"
+    ASSIST = "assist"
+
+
+class Activity(enum.Enum):
+    HOLD = "hold"
+    TELEOP = "teleop"
+    ASSIST = "assist"
+
+
+@dataclass(frozen=True)
+class Event:
+    time: float
+    kind: str
+    text: str
+
+
+@dataclass
+class Supervisor:
+    hold: HoldController
+    teleop: TeleopController
+    mode: Mode = Mode.TELEOP
+    holding_tool: bool = False
+    activity: Activity = Activity.HOLD
+    fault: str | None = None
+    assist: AssistController | None = None
+    pending_plan: object | None = None
+    last_state: ArmState | None = None
+    events: deque[Event] = field(default_factory=lambda: deque(maxlen=200))
+    outbox: list[str | tuple[Request, ControlMode]] = field(default_factory=list)
+    """Requests for the controller, sent by the manager: (request, mode) or "estop"."""
+    max_tracking_error_m: float = 0.06
+    now: float = 0.0
+    _enable_since: float | None = None
+    _last_request_at: float = -math.inf
+    _last_mode_request_at: float = -math.inf
+    _holding_goal: bool = False
+
+    # -- what the operator asks for ---------------------------------------------------------
+    def set_mode(self, mode: Mode) -> None:
+        self._switch(f"mode {mode.value}")
+        self.mode = mode
+
+    def set_tool_possession(self, holding_tool: bool) -> None:
+        self._switch("holding the tool" if holding_tool else "not holding the tool")
+        self.holding_tool = holding_tool
+
+    def stop(self, reason: str = "stop") -> None:
+        """Always accepted: end any motion, hold where the arm comes to rest."""
+        self._switch(reason)
+
+    def estop(self) -> None:
+        self.outbox.append("estop")
+        self._switch("e-stop")
+
+    def enable(self) -> None:
+        """Clear a latched fault and bring the controller to ENABLED (reset if needed)."""
+        self.fault = None
+        self._enable_since = self.now
+        self._last_request_at = -math.inf
+        self._event("enable", "enable requested")
+
+    def command_teleop(self, demand: Demand) -> None:
+        self._require_mode(Mode.TELEOP, "tele-operation")
+        self._require_ready()
+        if self.activity != Activity.TELEOP:
+            self.hold.reset()
+            self.activity = Activity.TELEOP
+            self._holding_goal = False
+            self._last_mode_request_at = -math.inf
+        self.teleop.command(demand, self.now)
+
+    def store_plan(self, plan: object) -> None:
+        self._require_mode(Mode.ASSIST, "planning")
+        self.pending_plan = plan
+        self._event("plan", "plan ready")
+
+    def start_assist(self, controller: AssistController) -> None:
+        self._require_mode(Mode.ASSIST, "an assisted motion")
+        self._require_ready()
+        if self.activity != Activity.HOLD:
+            raise WrongMode(f"the arm is busy ({self.activity.value}): stop first")
+        self.pending_plan = None
+        self.assist = controller
+        self.activity = Activity.ASSIST
+        self._holding_goal = False
+        self._last_mode_request_at = -math.inf
+        self._event("go", "assisted motion started")
+
+    # -- the cycle ----------------------------------------------------------------------------
+    def update(self, state: ArmState, now: float, period: float) -> Demand:
+        self.now = now
+        self.last_state = state
+        self._check_faults(state)
+        self._drive_enable(state, now)
+        self._drive_controller_mode(state, now)
+        if self.fault is not None or not state.valid:
+            return Demand.zero()
+        if self.activity == Activity.TELEOP:
+            demand = self.teleop.update(state, now, period)
+            if not self.teleop.active:  # released, or the deadman expired: a stop
+                self._switch("tele-operation released")
+            return demand
+        if self.activity == Activity.ASSIST and self.assist is not None:
+            return self._update_assist(state, now, period)
+        return self.hold.update(state, now, period)
+
+    def _update_assist(self, state: ArmState, now: float, period: float) -> Demand:
+        assist = self.assist
+        demand = assist.update(state, now, period)
+        if assist.tracking_error_m > self.max_tracking_error_m:
+            self._latch(
+                f"tracking error {assist.tracking_error_m * 1000:.0f} mm exceeds "
+                f"{self.max_tracking_error_m * 1000:.0f} mm during the assisted motion"
+            )
+            return Demand.zero()
+        if assist.done(now):
+            self.activity = Activity.HOLD
+            self.hold.reset(assist.q_ref)
+            self._holding_goal = True
+            self._event("done", "assisted motion finished; holding the goal")
+            self.assist = None
+        return demand
+
+    def _check_faults(self, state: ArmState) -> None:
+        if state.fault is not None:
+            self._latch(state.fault)
+            return
+        status = state.status
+        if status is not None and status.state in LATCHED and self.fault is None:
+            moving = self.activity != Activity.HOLD
+            if moving or self._enable_since is None:
+                self._latch(f"the controller is in {status.state.name}")
+
+    def _drive_enable(self, state: ArmState, now: float) -> None:
+        if self._enable_since is None or state.status is None:
+            return
+        controller = state.status.state
+        if controller == ControllerState.ENABLED:
+            self._enable_since = None
+            self.hold.reset()
+            self._event("enabled", "controller enabled")
+            return
+        if now - self._enable_since > ENABLE_TIMEOUT_S:
+            self._enable_since = None
+            self._latch(f"enable failed: the controller stayed in {controller.name}")
+            return
+        if now - self._last_request_at >= ENABLE_RETRY_S:
+            request = Request.ENABLE if controller == ControllerState.DISABLED else Request.RESET
+            if controller != ControllerState.BOOT:
+                self.outbox.append((request, ControlMode.VELOCITY))
+                self._last_request_at = now
+
+    def _drive_controller_mode(self, state: ArmState, now: float) -> None:
+        """Stops use the controller's own HOLD (valves closed on its safe-stop ramp, exact
+        zero); motion needs VELOCITY. Requests repeat until the status shows the mode."""
+        status = state.status
+        if status is None or status.state != ControllerState.ENABLED:
+            return
+        wanted = ControlMode.HOLD if self.activity == Activity.HOLD else ControlMode.VELOCITY
+        if self.activity == Activity.HOLD and self._holding_goal:
+            wanted = ControlMode.VELOCITY  # the P loop keeps the goal precisely
+        if status.mode != wanted and now - self._last_mode_request_at >= ENABLE_RETRY_S:
+            self.outbox.append((Request.SET_MODE, wanted))
+            self._last_mode_request_at = now
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _switch(self, reason: str) -> None:
+        """End the running motion and forget every pending command and plan."""
+        if self.activity != Activity.HOLD or self.pending_plan is not None:
+            self._event("switch", f"{reason}: motion ended, pending commands cleared")
+        else:
+            self._event("switch", reason)
+        self.activity = Activity.HOLD
+        self.assist = None
+        self.pending_plan = None
+        self.teleop.clear()
+        self.hold.reset()
+        self._holding_goal = False
+        self._last_mode_request_at = -math.inf  # ask for HOLD at once
+
+    def _latch(self, reason: str | None) -> None:
+        if self.fault is None:
+            self.fault = reason or "fault"
+            self._event("fault", self.fault)
+            self._switch("fault")
+
+    def _require_mode(self, mode: Mode, what: str) -> None:
+        if self.mode != mode:
+            raise WrongMode(f"{what} needs mode {mode.value!r}; the mode is {self.mode.value!r}")
+
+    def _require_ready(self) -> None:
+        if self.fault is not None:
+            raise NotReady(f"faulted: {self.fault}; enable to clear it")
+        state = self.last_state
+        status = state.status if state else None
+        if status is None or not state.valid:
+            raise NotReady("no feedback from the controller yet")
+        if status.state != ControllerState.ENABLED:
+            raise NotReady(f"the controller is {status.state.name}: enable it first")
+
+    def _event(self, kind: str, text: str) -> None:
+        self.events.append(Event(self.now, kind, text))
+
+    @property
+    def moving(self) -> bool:
+        return self.activity != Activity.HOLD
+
+    def joint_targets(self) -> np.ndarray | None:
+        return None if self.hold.target is None else self.hold.target.copy()

@@ -1,0 +1,19 @@
+"""Camera model and touch-based 6-DOF pose estimation (paper Sec. 3.2, eqs. 1-6)."""
+
+from .camera import Camera
+from .errors import DegenerateTaps
+from .goal import goal_pose, offset_length
+from .taps import EstimationConfig, ImageTaps, PoseEstimate, Taps
+from .touch import estimate_pose
+
+__all__ = [
+    "Camera",
+    "DegenerateTaps",
+    "EstimationConfig",
+    "ImageTaps",
+    "PoseEstimate",
+    "Taps",
+    "estimate_pose",
+    "goal_pose",
+    "offset_length",
+]

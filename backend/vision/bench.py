@@ -1,0 +1,53 @@
+"""Timing of `estimate_pose` on the default cameras (a benchmark, never a test assertion)."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from protocol.cameras import DEFAULT_CAMERAS
+
+from .camera import Camera
+from .touch import ImageTaps, Taps, estimate_pose
+
+# A valid, fixed target in the work area the default cameras look at.
+BENCH_POSITION_M = (1.25, 0.08, -0.55)
+BENCH_ROTATION_XYZ_DEG = (10.0, 20.0, 30.0)
+BENCH_AXIS_LENGTH_M = 0.1
+
+
+def bench_taps(left: Camera, right: Camera) -> Taps:
+    """Noise-free taps of the bench target: T, T + 0.1 m n_X, T + 0.1 m n_Y in each image."""
+    rotation = Rotation.from_euler("xyz", BENCH_ROTATION_XYZ_DEG, degrees=True).as_matrix()
+    origin = np.array(BENCH_POSITION_M)
+    points = np.array(
+        [
+            origin,
+            origin + BENCH_AXIS_LENGTH_M * rotation[:, 0],
+            origin + BENCH_AXIS_LENGTH_M * rotation[:, 1],
+        ]
+    )
+
+    def image(camera: Camera) -> ImageTaps:
+        return ImageTaps(*(tuple(p) for p in camera.project(points).tolist()))
+
+    return Taps(image(left), image(right))
+
+
+def bench_estimate(n: int = 2000) -> float:
+    """The median time of one `estimate_pose` call over ``n`` calls, microseconds."""
+    left = Camera.from_calibration(DEFAULT_CAMERAS.left)
+    right = Camera.from_calibration(DEFAULT_CAMERAS.right)
+    taps = bench_taps(left, right)
+    for _ in range(min(n, 100)):  # warm-up
+        estimate_pose(left, right, taps)
+    times_ns = []
+    clock = time.perf_counter_ns
+    for _ in range(n):
+        start = clock()
+        estimate_pose(left, right, taps)
+        times_ns.append(clock() - start)
+    return statistics.median(times_ns) / 1e3

@@ -1,0 +1,109 @@
+"""The backend's figures for `uw3hil bench`: IK and estimation speed in this process, and
+the control loop's timing and an assisted motion against the emulator in its own process
+over the remote bus."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from backend.app import Backend
+from backend.config import BackendConfig
+from backend.control.supervisor import Activity, Mode
+from backend.ik.bench import bench_solve, bench_step
+from backend.kinematics import axis_angle_error
+from backend.vision import ImageTaps, Taps
+from backend.vision.bench import bench_estimate
+from protocol.bus import open_bus
+from protocol.cameras import Cameras
+from protocol.config import load_section
+from protocol.timing import FixedRateRunner
+
+from .processes import remote_rig
+from .scenes import DEFAULT_OBJECT, ideal_taps
+
+
+def _progress(text: str) -> None:
+    print(f"bench: {text}", file=sys.stderr, flush=True)
+
+
+def numeric_figures() -> dict:
+    _progress("IK step, IK solve (200 random reachable poses), estimation")
+    solve_us, success = bench_solve()
+    return {
+        "ik_step_us_p50": round(bench_step(), 1),
+        "ik_solve_us_p50": round(solve_us, 1),
+        "ik_solve_success_rate": success,
+        "estimate_us_p50": round(bench_estimate(), 1),
+    }
+
+
+def _backend(rig, config: BackendConfig, cameras: Cameras | None = None) -> Backend:
+    backend = Backend(open_bus(rig.interface, rig.channel), config, cameras)
+    return backend
+
+
+def control_jitter_ms_p99(rate_hz: float, seconds: float) -> float:
+    """p99 of the backend loop's wake-up lateness, holding the enabled arm."""
+    with remote_rig() as rig:
+        config = BackendConfig(loop_rate_hz=rate_hz)
+        backend = _backend(rig, config)
+        backend.runner = FixedRateRunner(rate_hz, window_s=seconds + 10)
+        backend.start()
+        try:
+            if not backend.enable(timeout=5.0):
+                raise RuntimeError(f"cannot enable: {backend.fault}")
+            first = backend.runner.stats.cycles
+            time.sleep(seconds)
+            samples = backend.runner.stats.samples()[first:]
+        finally:
+            backend.close()
+            backend.hardware.client.bus.shutdown()
+    return float(np.percentile(samples, 99)) * 1000
+
+
+def assist_figures() -> dict:
+    """One assisted motion from ideal taps to the eq. 6 goal of the default object."""
+    cameras = load_section("cameras", Cameras)
+    raw = ideal_taps(cameras, DEFAULT_OBJECT)
+    taps = Taps(*(ImageTaps(*(raw[s][k] for k in "txy")) for s in ("left", "right")))
+    with remote_rig() as rig:
+        backend = _backend(rig, BackendConfig(), cameras)
+        backend.start()
+        try:
+            if not backend.enable(timeout=5.0):
+                raise RuntimeError(f"cannot enable: {backend.fault}")
+            backend.set_mode(Mode.ASSIST)
+            target = backend.target(backend.estimate(taps), holding_tool=False)
+            plan = backend.plan(target)
+            _progress(f"assisted motion, {plan.duration_s:.1f} s planned")
+            backend.go()
+            assist = backend.supervisor.assist
+            backend.wait(lambda b: b.activity == Activity.HOLD or b.fault, plan.duration_s + 30)
+            if backend.fault:
+                raise RuntimeError(f"the assisted motion faulted: {backend.fault}")
+            tcp, goal = backend.tcp_pose(), target.goal
+        finally:
+            backend.close()
+            backend.hardware.client.bus.shutdown()
+    rotation = np.linalg.norm(axis_angle_error(goal[:3, :3], tcp[:3, :3]))
+    return {
+        "assist_final_pos_err_mm": round(float(np.linalg.norm(tcp[:3, 3] - goal[:3, 3])) * 1e3, 3),
+        "assist_final_rot_err_deg": round(math.degrees(float(rotation)), 4),
+        "assist_max_track_err_mm": round(assist.max_tracking_error_m * 1e3, 2),
+        "assist_duration_s": round(plan.duration_s, 2),
+    }
+
+
+def backend_figures(jitter_seconds: float = 5.0) -> dict:
+    figures = numeric_figures()
+    for rate in (100, 500):
+        _progress(f"control loop at {rate} Hz with the emulator running")
+        figures[f"control_period_jitter_ms_p99_{rate}hz"] = round(
+            control_jitter_ms_p99(rate, jitter_seconds), 3
+        )
+    figures |= assist_figures()
+    return figures

@@ -1,0 +1,130 @@
+"""The backend's loop against the emulated controller: teleop, hold, stop, faults, modes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from backend.config import BackendConfig
+from backend.control.supervisor import Activity, Mode
+from backend.errors import NotReady, WrongMode
+from emulator.config import EmulatorConfig
+from protocol.messages import ControllerState
+
+STILL_RAD = 1e-4  # the arm's truth moves less than this while "still"
+J1 = (0.1, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def teleop_for(loop, velocities, seconds, every=0.05):
+    for _ in range(round(seconds / every)):
+        loop.backend.teleop(velocities)
+        loop.run(every)
+
+
+def test_teleop_moves_the_joint_and_the_deadman_stops_it(loop):
+    loop.enable()
+    q0 = loop.q_true
+    teleop_for(loop, J1, 1.0)
+    assert loop.q_true[0] - q0[0] > 0.05
+    assert np.allclose(loop.q_true[1:], q0[1:], atol=1e-3)
+    # No more commands: after the deadman window the backend holds, the arm comes to rest.
+    loop.run(loop.backend.config.deadman_s + 1.0)
+    assert loop.backend.activity == Activity.HOLD
+    rest = loop.q_true
+    loop.run(2.0)
+    assert np.allclose(loop.q_true, rest, atol=STILL_RAD), "the arm crept after the deadman"
+    assert loop.controller_state == ControllerState.ENABLED  # the watchdog stayed fed
+
+
+def test_teleop_in_assist_mode_is_refused_and_changes_nothing(loop):
+    loop.enable()
+    loop.backend.set_mode(Mode.ASSIST)
+    q0 = loop.q_true
+    with pytest.raises(WrongMode, match="tele-operation needs mode 'teleop'"):
+        loop.backend.teleop(J1)
+    loop.run(0.5)
+    assert np.allclose(loop.q_true, q0, atol=STILL_RAD)
+    assert loop.backend.supervisor.mode == Mode.ASSIST
+
+
+@pytest.mark.parametrize(
+    "velocities", [(math.nan, 0, 0, 0, 0, 0), (1.0, 0, 0, 0, 0, 0), (0.1,) * 5]
+)
+def test_bad_teleop_values_are_refused(loop, velocities):
+    loop.enable()
+    with pytest.raises(ValueError):
+        loop.backend.teleop(velocities)
+    assert loop.backend.activity == Activity.HOLD
+
+
+def test_teleop_before_enable_is_refused(loop):
+    loop.run(0.3)
+    with pytest.raises(NotReady, match="DISABLED"):
+        loop.backend.teleop(J1)
+
+
+def test_stop_ends_teleop_at_once_and_nothing_resumes(loop):
+    loop.enable()
+    teleop_for(loop, J1, 0.6)
+    loop.backend.stop()
+    loop.run(1.0)
+    rest = loop.q_true
+    loop.run(1.0)
+    assert np.allclose(loop.q_true, rest, atol=STILL_RAD)
+    assert loop.backend.activity == Activity.HOLD
+
+
+def test_stale_feedback_faults_within_three_feedback_periods(loop):
+    loop.enable()
+    loop.emulator_running = False  # the controller falls silent (its own watchdog acts)
+    silent_at = loop.clock.now
+    assert loop.run(1.0, lambda lp: lp.backend.fault is not None)
+    periods = (loop.clock.now - silent_at) * loop.backend.config.feedback_rate_hz
+    assert periods <= 3.0 + 1e-6
+    assert "no joint feedback" in loop.backend.fault
+    with pytest.raises(NotReady, match="faulted"):
+        loop.backend.teleop(J1)
+
+
+def test_a_controller_estop_latches_a_fault_until_enable(loop):
+    loop.enable()
+    teleop_for(loop, J1, 0.3)
+    loop.backend.estop()
+    assert loop.run(0.2, lambda lp: lp.controller_state == ControllerState.ESTOP)
+    loop.run(0.3)
+    assert loop.backend.fault is not None and "ESTOP" in loop.backend.fault
+    rest = loop.q_true
+    loop.run(1.0)
+    assert np.allclose(loop.q_true, rest, atol=STILL_RAD)
+    loop.backend.supervisor.enable()
+    assert loop.run(2.0, lambda lp: lp.controller_state == ControllerState.ENABLED)
+    loop.run(0.5)
+    assert loop.backend.fault is None
+    assert np.allclose(loop.q_true, rest, atol=STILL_RAD), "something resumed after enable"
+
+
+def test_soft_limits_hold_against_teleop(make_loop):
+    config = BackendConfig(soft_limit_margin_deg=5.0)
+    loop = make_loop(
+        backend=config,
+        emulator=EmulatorConfig(initial_positions_deg=[50.0, 20.0, -60.0, 40.0, 0.0, 0.0]),
+    )
+    loop.enable()
+    teleop_for(loop, (0.25, 0, 0, 0, 0, 0), 3.0)
+    soft_upper = loop.backend.limits.soft_upper[0]
+    assert loop.q_true[0] <= soft_upper + 2e-3  # the lag may carry it a hair past
+    assert loop.q_true[0] > soft_upper - 0.02  # and it did get there
+    assert not loop.node.plant.at_max[0]
+
+
+def test_mode_switch_clears_teleop_and_holds(loop):
+    loop.enable()
+    teleop_for(loop, J1, 0.4)
+    loop.backend.set_mode(Mode.ASSIST)
+    assert loop.backend.activity == Activity.HOLD
+    loop.run(1.0)
+    rest = loop.q_true
+    loop.run(1.0)
+    assert np.allclose(loop.q_true, rest, atol=STILL_RAD)

@@ -1,0 +1,26 @@
+"""The estimation benchmark runs on valid taps (timing figures are never asserted)."""
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from backend.vision import estimate_pose
+from backend.vision.bench import (
+    BENCH_POSITION_M,
+    BENCH_ROTATION_XYZ_DEG,
+    bench_estimate,
+    bench_taps,
+)
+
+POSITION_TOL_M = 1e-6
+ROTATION_TOL = 1e-6
+
+
+def test_bench_taps_recover_the_bench_target(left, right):
+    estimate = estimate_pose(left, right, bench_taps(left, right))
+    np.testing.assert_allclose(estimate.position, BENCH_POSITION_M, atol=POSITION_TOL_M)
+    truth = Rotation.from_euler("xyz", BENCH_ROTATION_XYZ_DEG, degrees=True).as_matrix()
+    np.testing.assert_allclose(estimate.rotation, truth, atol=ROTATION_TOL)
+
+
+def test_bench_estimate_returns_a_time():
+    assert bench_estimate(n=5) > 0.0

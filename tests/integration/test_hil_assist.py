@@ -1,0 +1,105 @@
+"""HIL: the backend (this process) drives `uw3hil emulator` (another process) over the
+remote bus, from six taps to the eq. 6 goal; stop and a dead emulator as an operator sees
+them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from backend.app import Backend
+from backend.config import BackendConfig
+from backend.control.supervisor import Activity, Mode
+from backend.errors import NotReady
+from backend.kinematics import axis_angle_error
+from backend.vision import ImageTaps, Taps
+from protocol.bus import open_bus
+from protocol.cameras import Cameras
+from protocol.config import load_section
+from protocol.messages import ControllerStatus, JointVelocities
+from rig.scenes import DEFAULT_OBJECT, ideal_taps
+
+pytestmark = pytest.mark.processes
+
+GOAL_POSITION_TOLERANCE_M = 0.002
+GOAL_ROTATION_TOLERANCE_DEG = 0.5
+STILL_RAD = 5e-4  # resolver noise plus a little: "did not move" as the backend sees it
+
+
+@pytest.fixture
+def cameras() -> Cameras:
+    return load_section("cameras", Cameras)
+
+
+@pytest.fixture
+def backend(rig, cameras):
+    backend = Backend(open_bus(rig.interface, rig.channel), BackendConfig(), cameras)
+    backend.start()
+    try:
+        assert backend.wait(lambda b: b.state is not None and b.state.status is not None, 5.0)
+        assert backend.enable(), backend.fault
+        yield backend
+    finally:
+        backend.close()
+        backend.hardware.client.bus.shutdown()
+
+
+def taps_for(cameras: Cameras, pose: np.ndarray) -> Taps:
+    raw = ideal_taps(cameras, pose)
+    return Taps(*(ImageTaps(*(raw[side][k] for k in "txy")) for side in ("left", "right")))
+
+
+def expected_goal(pose: np.ndarray, offset_m: float) -> np.ndarray:
+    """Eq. 6 from the true object pose, written out here: back off along the approach."""
+    goal = pose.copy()
+    goal[:3, 3] = pose[:3, 3] - offset_m * pose[:3, 0]
+    return goal
+
+
+def plan_to_object(backend: Backend, cameras: Cameras):
+    estimate = backend.estimate(taps_for(cameras, DEFAULT_OBJECT))
+    backend.set_mode(Mode.ASSIST)
+    return backend.plan(backend.target(estimate, holding_tool=False))
+
+
+def test_taps_to_goal_ends_on_the_eq6_goal_without_limit_flags(backend, cameras):
+    plan = plan_to_object(backend, cameras)
+    backend.go()
+    assert backend.wait(lambda b: b.activity == Activity.HOLD, plan.duration_s + 20)
+    assert backend.fault is None
+    tcp = backend.tcp_pose()
+    goal = expected_goal(DEFAULT_OBJECT, backend.config.assist.approach_offset_mm / 1000)
+    position_error = np.linalg.norm(tcp[:3, 3] - goal[:3, 3])
+    rotation_error = math.degrees(np.linalg.norm(axis_angle_error(goal[:3, :3], tcp[:3, :3])))
+    assert position_error < GOAL_POSITION_TOLERANCE_M
+    assert rotation_error < GOAL_ROTATION_TOLERANCE_DEG
+    status = backend.hardware.client.get(ControllerStatus)
+    assert not any(status.at_min) and not any(status.at_max)
+
+
+def test_stop_mid_motion_halts_and_nothing_resumes(backend, cameras):
+    plan = plan_to_object(backend, cameras)
+    backend.go()
+    assert backend.wait(
+        lambda b: b.supervisor.assist is not None and b.supervisor.assist.progress(b.clock()) > 0.3,
+        plan.duration_s,
+    )
+    backend.stop()
+    assert backend.activity == Activity.HOLD
+    client = backend.hardware.client
+    assert backend.wait(
+        lambda b: not np.any(np.abs(client.get(JointVelocities).velocities) > 1e-3), 3.0
+    )
+    rest = backend.state.q.copy()
+    backend.wait(lambda b: False, 2.0)
+    assert np.allclose(backend.state.q, rest, atol=STILL_RAD), "the arm moved after the stop"
+    with pytest.raises(NotReady, match="no pending plan"):
+        backend.go()
+
+
+def test_killing_the_emulator_faults_the_backend(rig, backend):
+    rig.kill_emulator()
+    assert backend.wait(lambda b: b.fault is not None, 2.0)
+    assert "no joint feedback" in backend.fault
