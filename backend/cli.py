@@ -24,7 +24,6 @@ from .app import Backend, load_cameras
 from .config import BackendConfig
 from .control.supervisor import Activity, Mode
 from .errors import BackendError
-from .kinematics import axis_angle_error
 from .vision import ImageTaps, Taps
 
 log = logging.getLogger("uw3hil.backend")
@@ -115,21 +114,31 @@ def assist_once(backend: Backend, taps: Taps, holding_tool: bool, timeout: float
     except (BackendError, ValueError) as exc:
         return {"result": "refused", "reason": str(exc)}
     finished = backend.wait(lambda b: b.activity == Activity.HOLD or b.fault is not None, timeout)
-    tcp = backend.tcp_pose()
-    goal = target.goal
+    result = backend.supervisor.last_result
+    config = backend.config.assist
+    reached = (
+        finished
+        and backend.fault is None
+        and result is not None
+        and result.position_error_m * 1000 <= config.goal_tolerance_mm
+        and math.degrees(result.rotation_error_rad) <= config.goal_tolerance_deg
+    )
     report = {
-        "result": "goal reached" if finished and backend.fault is None else "aborted",
+        "result": "goal reached" if reached else "aborted",
         "fault": backend.fault,
+        "events": [f"{e.kind}: {e.text}" for e in backend.supervisor.events],
         "duration_s": round(plan.duration_s, 3),
         "estimate": {
             "position_m": np.round(estimate.position, 5).tolist(),
-            "ray_gap_mm": round(estimate.ray_gap_m * 1000, 2),
+            "ray_gap_mm": round(estimate.ray_gap_m * 1000, 3),
             "kept": estimate.kept,
         },
-        "goal_position_m": np.round(goal[:3, 3], 5).tolist(),
-        "final_position_error_mm": round(float(np.linalg.norm(tcp[:3, 3] - goal[:3, 3])) * 1000, 3),
-        "final_rotation_error_deg": round(
-            math.degrees(float(np.linalg.norm(axis_angle_error(goal[:3, :3], tcp[:3, :3])))), 4
-        ),
+        "goal_position_m": np.round(target.goal[:3, 3], 5).tolist(),
     }
+    if result is not None:
+        report |= {
+            "final_position_error_mm": round(result.position_error_m * 1000, 3),
+            "final_rotation_error_deg": round(math.degrees(result.rotation_error_rad), 4),
+            "max_tracking_error_mm": round(result.max_tracking_error_m * 1000, 2),
+        }
     return report

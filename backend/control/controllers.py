@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from backend.ik import WdlsSolver
-from backend.kinematics import ArmKinematics
+from backend.kinematics import ArmKinematics, axis_angle_error
 from backend.planning import CartesianQuintic
 from protocol.messages import ValveCommand
 
@@ -78,6 +78,15 @@ class TeleopController:
         return self._demand
 
 
+@dataclass(frozen=True)
+class AssistResult:
+    """How an assisted motion ended, from the measured joint angles."""
+
+    position_error_m: float
+    rotation_error_rad: float
+    max_tracking_error_m: float
+
+
 @dataclass
 class AssistController:
     """Follows one planned path; `done` once it has held the goal for ``settle_s``."""
@@ -98,6 +107,15 @@ class AssistController:
 
     def done(self, now: float) -> bool:
         return now - self.started >= self.path.duration + self.settle_s
+
+    def result(self, state: ArmState) -> AssistResult:
+        tcp, goal = self.kinematics.fk(state.q), self.path.goal
+        rotation = axis_angle_error(goal[:3, :3], tcp[:3, :3])
+        return AssistResult(
+            float(np.linalg.norm(tcp[:3, 3] - goal[:3, 3])),
+            float(np.linalg.norm(rotation)),
+            self.max_tracking_error_m,
+        )
 
     def update(self, state: ArmState, now: float, period: float) -> Demand:
         sample = self.path.sample(now - self.started)

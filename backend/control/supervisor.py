@@ -21,7 +21,13 @@ import numpy as np
 from protocol.messages import ControllerState, ControlMode, Request
 
 from ..errors import NotReady, WrongMode
-from .controllers import AssistController, Demand, HoldController, TeleopController
+from .controllers import (
+    AssistController,
+    AssistResult,
+    Demand,
+    HoldController,
+    TeleopController,
+)
 from .hardware import ArmState
 
 LATCHED = (ControllerState.WATCHDOG, ControllerState.ESTOP, ControllerState.FAULT)
@@ -62,6 +68,9 @@ class Supervisor:
     outbox: list[str | tuple[Request, ControlMode]] = field(default_factory=list)
     """Requests for the controller, sent by the manager: (request, mode) or "estop"."""
     max_tracking_error_m: float = 0.06
+    goal_tolerance_m: float = 0.002
+    goal_tolerance_rad: float = math.radians(0.5)
+    last_result: AssistResult | None = None
     now: float = 0.0
     _enable_since: float | None = None
     _last_request_at: float = -math.inf
@@ -150,7 +159,18 @@ class Supervisor:
             self.activity = Activity.HOLD
             self.hold.reset(assist.q_ref)
             self._holding_goal = True
-            self._event("done", "assisted motion finished; holding the goal")
+            self.last_result = result = assist.result(state)
+            within = (
+                result.position_error_m <= self.goal_tolerance_m
+                and result.rotation_error_rad <= self.goal_tolerance_rad
+            )
+            self._event(
+                "done" if within else "missed",
+                f"assisted motion finished {result.position_error_m * 1000:.1f} mm and "
+                f"{math.degrees(result.rotation_error_rad):.2f} deg from the goal"
+                + ("" if within else " (outside the goal tolerance)")
+                + "; holding",
+            )
             self.assist = None
         return demand
 

@@ -4,7 +4,10 @@ them."""
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -18,7 +21,7 @@ from backend.vision import ImageTaps, Taps
 from protocol.bus import open_bus
 from protocol.cameras import Cameras
 from protocol.config import load_section
-from protocol.messages import ControllerStatus, JointVelocities
+from protocol.messages import ControllerStatus, JointPositions, JointVelocities
 from rig.scenes import DEFAULT_OBJECT, ideal_taps
 
 pytestmark = pytest.mark.processes
@@ -103,3 +106,68 @@ def test_killing_the_emulator_faults_the_backend(rig, backend):
     rig.kill_emulator()
     assert backend.wait(lambda b: b.fault is not None, 2.0)
     assert "no joint feedback" in backend.fault
+
+
+def test_uw3hil_assist_cli_reaches_the_goal(rig, cameras, tmp_path):
+    raw = ideal_taps(cameras, DEFAULT_OBJECT)
+    taps_file = tmp_path / "taps.json"
+    taps_file.write_text(
+        json.dumps({side: {k: list(v) for k, v in raw[side].items()} for side in ("left", "right")})
+    )
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rig",
+            "-q",
+            "assist",
+            str(taps_file),
+            "-i",
+            rig.interface,
+            "-c",
+            rig.channel,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads(result.stdout)
+    assert report["result"] == "goal reached"
+    assert report["final_position_error_mm"] < GOAL_POSITION_TOLERANCE_M * 1000
+
+
+def test_uw3hil_assist_refuses_degenerate_taps_and_the_arm_stays(rig, cameras, tmp_path):
+    raw = ideal_taps(cameras, DEFAULT_OBJECT)
+    raw["left"]["x"] = raw["left"]["t"]  # X on T: no approach direction in this view
+    taps_file = tmp_path / "taps.json"
+    taps_file.write_text(json.dumps(raw))
+    watcher = rig.open_client()
+    try:
+        assert watcher.wait_for(lambda c: c.get(JointPositions) is not None, 2.0)
+        before = watcher.get(JointPositions).positions
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rig",
+                "-q",
+                "assist",
+                str(taps_file),
+                "-i",
+                rig.interface,
+                "-c",
+                rig.channel,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert result.returncode == 1
+        report = json.loads(result.stdout)
+        assert report["result"] == "refused" and "X" in report["reason"]
+        watcher.wait_for(lambda c: False, 0.2)
+        after = watcher.get(JointPositions).positions
+        assert np.allclose(after, before, atol=STILL_RAD)
+    finally:
+        watcher.bus.shutdown()
