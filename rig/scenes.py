@@ -9,7 +9,7 @@ import numpy as np
 
 from protocol.cameras import CameraCalibration, Cameras
 
-TAP_AXIS_LENGTH_M = 0.10  # X and Y taps this far along the object's axes
+TAP_AXIS_LENGTH_M = 0.20  # X and Y taps this far along the object's axes
 
 
 def object_pose(position_m, approach, normal) -> np.ndarray:

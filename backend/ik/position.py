@@ -4,7 +4,7 @@ Each iteration takes the 6-D pose error (capped, so a far goal is approached in 
 linearisation can be trusted for), maps it through the weighted damped pseudo-inverse of
 paper eqs. 7-10, caps the joint change, and clamps into [lower + margin, upper - margin].
 Near a singularity the damping keeps steps finite; away from one the step is Newton's.
-A failed attempt is retried from deterministic alternative seeds (`_seeds`).
+A failed attempt is retried from deterministic alternative seeds (`_starts`).
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from . import weights as wt
 from .task import norms, pose_error
 
 if TYPE_CHECKING:
+    from backend.kinematics import ArmKinematics
+
     from .wdls import WdlsSolver
 
 # Give up on an attempt whose error has not shrunk by this factor within _STALL_ITERATIONS:
@@ -38,7 +40,8 @@ class IkResult:
 
     `q` (rad) is the solution, or the best attempt on failure; `iterations` counts Newton
     iterations over all attempts; residuals are |position error| (m) and |rotation
-    vector| (rad) at `q`; `reason` is "converged" or says what went wrong.
+    vector| (rad) at `q` (NaN when the input was refused before any attempt); `reason`
+    is "converged" or says what went wrong.
     """
 
     success: bool
@@ -159,7 +162,9 @@ def _newton(
         sr = min(1.0, cfg.max_step_rotation_rad / rot) if rot > 0.0 else 1.0
         rhs = [err[0] * sp, err[1] * sp, err[2] * sp, err[3] * sr, err[4] * sr, err[5] * sr]
         fade = min(1.0, (pos * inv_length + rot) / cfg.solve_damping_error)
-        dq = solver.weighted_dls(columns, rhs, weighting(q, previous), None, fade)[0].tolist()
+        weights = weighting(q, previous)
+        floor = cfg.solve_damping_floor
+        dq = solver.weighted_dls(columns, rhs, weights, None, fade, floor)[0].tolist()
         largest = max(map(abs, dq))
         if largest > cfg.max_step_joint_rad:
             shrink = cfg.max_step_joint_rad / largest
@@ -222,7 +227,7 @@ def _score(attempt: _Attempt, tolerances: tuple[float, float]) -> float:
     return attempt.position_m / tolerances[0] + attempt.rotation_rad / tolerances[1]
 
 
-def _name(kin: object, k: int) -> str:
+def _name(kin: ArmKinematics, k: int) -> str:
     return f"joint {k + 1} ({kin.names[k]})"
 
 
@@ -231,6 +236,8 @@ def _failure(n: int, q_seed: object, reason: str) -> IkResult:
     try:
         q = np.array(q_seed, dtype=float).reshape(n)
     except (TypeError, ValueError):
+        q = np.zeros(n)
+    if not np.isfinite(q).all():
         q = np.zeros(n)
     return IkResult(False, q, 0, math.nan, math.nan, reason)
 

@@ -9,6 +9,10 @@ velocity `xdot = twist_desired + K e` is mapped to joint velocities with
 with `W = W_PL W_VL` (weights.py), then scaled, direction preserved, under the joint
 velocity limits. `WdlsSolver.solve` reuses the same pieces for a position-level solve
 (ik/position.py). Units: m, rad, s; twists are [v (m/s); omega (rad/s)] in the base frame.
+
+Note for this arm: six joints on a six-dimensional task with lambda = 0 give
+J_W+ = W^(1/2) J^(-1), so theta_dot = J^(-1) xdot whatever W is; the weights shape the
+solution only while damped, near singularities.
 """
 
 from __future__ import annotations
@@ -56,6 +60,11 @@ class WdlsConfig:
     """solve(): below this error (|e_p| / length_scale_m + |e_r|) lambda fades in
     proportion, so the last iterations next to a singular goal are Newton's and converge
     fast instead of creeping (damped steps only remove sigma^2 / (sigma^2 + lambda^2))."""
+    solve_damping_floor: float = 1e-3
+    """solve(): the least lambda. Undamped, a square J ignores W (J_W+ = W^(1/2) J^(-1)),
+    so a joint clamped at its bound and pushing on would keep pushing; with this floor its
+    capped W_PL freezes it and the other joints take over. Negligible elsewhere (1e-6 vs
+    sigma^2)."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -69,7 +78,7 @@ class WdlsConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"WdlsConfig.{name} must be finite and > 0, got {value}")
-        for name in ("lambda_max", "position_gain", "orientation_gain"):
+        for name in ("lambda_max", "position_gain", "orientation_gain", "solve_damping_floor"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"WdlsConfig.{name} must be finite and >= 0, got {value}")
@@ -133,6 +142,7 @@ class WdlsSolver:
         weights: Sequence[float],
         qdot0: Sequence[float] | None = None,
         damping_scale: float = 1.0,
+        damping_floor: float = 0.0,
     ) -> tuple[np.ndarray, float, float]:
         """Joint velocity for a task velocity: eqs. 7-10 with damping from sigma_min.
 
@@ -140,7 +150,8 @@ class WdlsSolver:
         `ArmKinematics.walk_floats`; `xdot`: task velocity (m/s, rad/s); `weights`: the
         diagonal of W; `qdot0`: an optional joint-space velocity (rad/s) whose weighted
         image W^(1/2) qdot0 is projected into the null space of J_W; `damping_scale`
-        multiplies lambda (the position solve fades it out next to the goal). J and xdot
+        multiplies lambda (the position solve fades it out next to the goal) and
+        `damping_floor` bounds it from below (so that W acts at all). J and xdot
         are unit-scaled first, so lambda and epsilon share one unit. Returns
         (theta_dot rad/s, lambda, sigma_min).
         """
@@ -154,7 +165,7 @@ class WdlsSolver:
             rhs[2] *= self._inv_length
         cfg = self.config
         sigma = wt.smallest_singular_value_of_gram(np.dot(JT.T, JT, out=self._gram))
-        lam = wt.damping(sigma, cfg.epsilon, cfg.lambda_max) * damping_scale
+        lam = max(wt.damping(sigma, cfg.epsilon, cfg.lambda_max) * damping_scale, damping_floor)
         inv_sqrt_w = np.array([1.0 / math.sqrt(w) for w in weights])
         # J_W^T = W^(-1/2) J^T: row scaling of J^T.
         JWT = np.multiply(JT.T, inv_sqrt_w, out=self._JWT.T).T
@@ -183,7 +194,8 @@ class WdlsSolver:
         `q` (rad) and `qdot_previous` (rad/s, the last command; None = at rest) set the
         weights; `qdot0` an optional null-space velocity (no effect for 6 joints on a 6-D
         task unless damped). Never raises on numbers: a non-finite input gives qdot = 0,
-        scale 0.0 and a NaN error, the caller's cue to stop and latch a fault.
+        scale 0.0, and NaN for damping, sigma_min and the error: the caller's cue to stop
+        and latch a fault. Not reentrant (work buffers): one solver per thread.
         """
         cfg = self.config
         qf = _floats(q)

@@ -70,8 +70,9 @@ class JointWeighting:
                 side = 2.0 * qi - both  # the sign of dH/dq: the denominator is a square
                 if side * vi > 0.0:
                     gap = (hi - qi) * (qi - lo)
-                    # At (or past) a limit the gradient is unbounded: freeze via the cap.
-                    w = 1.0 + span2 * abs(side) / (4.0 * gap * gap) if gap != 0.0 else MAX_WEIGHT
+                    # At or past a limit (gap <= 0) H means nothing and the push must stop:
+                    # the cap freezes the joint. Inside, the formula of the docstring.
+                    w = 1.0 + span2 * abs(side) / (4.0 * gap * gap) if gap > 0.0 else MAX_WEIGHT
             if inv_vmax:
                 rho = abs(vi) * inv_vmax
                 if rho > RHO_MAX:
@@ -106,17 +107,17 @@ def joint_weights(
 def joint_limit_gradient(q: float, lower: float, upper: float) -> float:
     """dH/dq (1/rad) of Chan & Dubey's H = (u - l)^2 / (4 (u - q)(q - l)) for one joint.
 
-    Zero at mid-range, growing without bound toward either limit, +-inf at a limit, zero
-    for a joint without finite limits. For analysis and tests; the cycle uses joint_weights.
+    Zero at mid-range, growing without bound toward either limit; +-inf at or past a
+    limit (pointing outward), zero for a joint without finite limits. For analysis and
+    tests; the cycle uses JointWeighting.
     """
     if not (math.isfinite(lower) and math.isfinite(upper)):
         return 0.0
     span = upper - lower
-    numerator = span * span * (2.0 * q - upper - lower)
-    denominator = 4.0 * ((upper - q) * (q - lower)) ** 2
-    if denominator <= 0.0:
-        return math.copysign(math.inf, numerator) if numerator != 0.0 else 0.0
-    return numerator / denominator
+    gap = (upper - q) * (q - lower)
+    if gap <= 0.0:
+        return math.inf if q >= upper else -math.inf
+    return span * span * (2.0 * q - upper - lower) / (4.0 * gap * gap)
 
 
 def joint_limit_weight(q: float, qdot_previous: float, lower: float, upper: float) -> float:

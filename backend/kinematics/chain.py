@@ -6,7 +6,7 @@ poses as 4x4 homogeneous transforms of the child frame in the base frame.
 
 `fk_and_jacobian` runs in every control cycle (the WDLS step, paper eqs. 7-10), so the
 chain is walked in plain Python floats: for 3x3 rotations, per-call numpy overhead
-(about 1 us per tiny operation) costs more than the arithmetic itself. Joint origins are
+(1-2 us per tiny operation) costs more than the arithmetic itself. Joint origins are
 precomputed once, rotations about a coordinate axis (all of the UW3's) take a fast path
 that only mixes two columns, and general axes or origin rotations stay supported.
 """
@@ -20,7 +20,7 @@ import numpy as np
 
 from protocol.urdf import Joint, Origin, Robot, load_robot
 
-from .rotations import log_so3, rpy_matrix
+from .rotations import axis_rotation, log_so3, mul_rot, rpy_matrix
 
 BASE_LINK = "base_link"
 TCP_LINK = "tcp"
@@ -85,40 +85,6 @@ def _spec(T_origin: np.ndarray, axis: Sequence[float]) -> _JointSpec:
     )
 
 
-def _mul_rot(r: tuple[float, ...], m: Sequence[float]) -> tuple[float, ...]:
-    """Row-major 3x3 product r @ m (9-tuples)."""
-    a, b, c, d, e, f, g, h, i = r
-    return (
-        a * m[0] + b * m[3] + c * m[6],
-        a * m[1] + b * m[4] + c * m[7],
-        a * m[2] + b * m[5] + c * m[8],
-        d * m[0] + e * m[3] + f * m[6],
-        d * m[1] + e * m[4] + f * m[7],
-        d * m[2] + e * m[5] + f * m[8],
-        g * m[0] + h * m[3] + i * m[6],
-        g * m[1] + h * m[4] + i * m[7],
-        g * m[2] + h * m[5] + i * m[8],
-    )
-
-
-def _axis_rotation(u: tuple[float, ...], angle: float) -> tuple[float, ...]:
-    """Row-major Rodrigues rotation by `angle` (rad) about the unit axis u."""
-    x, y, z = u
-    c, s = math.cos(angle), math.sin(angle)
-    k = 1.0 - c
-    return (
-        c + x * x * k,
-        x * y * k - z * s,
-        x * z * k + y * s,
-        y * x * k + z * s,
-        c + y * y * k,
-        y * z * k - x * s,
-        z * x * k - y * s,
-        z * y * k + x * s,
-        c + z * z * k,
-    )
-
-
 def _frame(r: Sequence[float], p: Sequence[float]) -> np.ndarray:
     a, b, c, d, e, f, g, h, i = r
     return np.array(
@@ -147,6 +113,9 @@ class ArmKinematics:
         self.lower = np.array([j.lower for j in joints], dtype=float)
         self.upper = np.array([j.upper for j in joints], dtype=float)
         self.velocity_limits = np.array([j.velocity for j in joints], dtype=float)
+        # Read-only: solvers copy them once, so a later in-place edit would go unnoticed.
+        for array in (self.continuous, self.lower, self.upper, self.velocity_limits):
+            array.flags.writeable = False
         self._specs = [_spec(T, j.axis) for T, j in zip(origins, joints, strict=True)]
         self._tip = (*_translation(tip[:3, 3]), _rotation_or_none(tip[:3, :3]))
         # Reach: every offset after joint 1's origin at full length (triangle inequality).
@@ -214,7 +183,7 @@ class ArmKinematics:
                 py += d * tx + e * ty + f * tz
                 pz += g * tx + h * ty + i * tz
             if rot is not None:
-                a, b, c, d, e, f, g, h, i = _mul_rot((a, b, c, d, e, f, g, h, i), rot)
+                a, b, c, d, e, f, g, h, i = mul_rot((a, b, c, d, e, f, g, h, i), rot)
             cq = math.cos(qk)
             sq = math.sin(qk)
             # The world axis is the axis' column of R; a rotation about a frame axis only
@@ -246,7 +215,7 @@ class ArmKinematics:
                         pz,
                     )
                 )
-                R = _mul_rot((a, b, c, d, e, f, g, h, i), _axis_rotation(u, qk))
+                R = mul_rot((a, b, c, d, e, f, g, h, i), axis_rotation(u, qk))
                 a, b, c, d, e, f, g, h, i = R
             if frames is not None:
                 frames.append(((a, b, c, d, e, f, g, h, i), (px, py, pz)))
@@ -257,7 +226,7 @@ class ArmKinematics:
             pz += g * tx + h * ty + i * tz
         R = (a, b, c, d, e, f, g, h, i)
         if rot is not None:
-            R = _mul_rot(R, rot)
+            R = mul_rot(R, rot)
         if not jacobian:
             return R, (px, py, pz), None
         columns: list[float] = []

@@ -1,4 +1,5 @@
-"""Small rotation helpers: URDF roll-pitch-yaw and the SO(3) logarithm (radians)."""
+"""Small rotation helpers: URDF roll-pitch-yaw, 3x3 products and Rodrigues on row-major
+9-tuples of floats (the chain walk's representation), and the SO(3) logarithm. Radians."""
 
 from __future__ import annotations
 
@@ -25,6 +26,40 @@ def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
             [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
             [-sp, cp * sr, cp * cr],
         ]
+    )
+
+
+def mul_rot(r: tuple[float, ...], m: Sequence[float]) -> tuple[float, ...]:
+    """Row-major 3x3 product r @ m (9-tuples)."""
+    a, b, c, d, e, f, g, h, i = r
+    return (
+        a * m[0] + b * m[3] + c * m[6],
+        a * m[1] + b * m[4] + c * m[7],
+        a * m[2] + b * m[5] + c * m[8],
+        d * m[0] + e * m[3] + f * m[6],
+        d * m[1] + e * m[4] + f * m[7],
+        d * m[2] + e * m[5] + f * m[8],
+        g * m[0] + h * m[3] + i * m[6],
+        g * m[1] + h * m[4] + i * m[7],
+        g * m[2] + h * m[5] + i * m[8],
+    )
+
+
+def axis_rotation(u: tuple[float, ...], angle: float) -> tuple[float, ...]:
+    """Row-major Rodrigues rotation by `angle` (rad) about the unit axis u."""
+    x, y, z = u
+    c, s = math.cos(angle), math.sin(angle)
+    k = 1.0 - c
+    return (
+        c + x * x * k,
+        x * y * k - z * s,
+        x * z * k + y * s,
+        y * x * k + z * s,
+        c + y * y * k,
+        y * z * k - x * s,
+        z * x * k - y * s,
+        z * y * k + x * s,
+        c + z * z * k,
     )
 
 

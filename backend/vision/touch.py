@@ -134,7 +134,17 @@ def _pixels(
     side: str, camera: Camera, image_taps: ImageTaps, config: EstimationConfig
 ) -> list[tuple[float, float]]:
     """The three taps of one image as floats, checked: finite, in the image, apart."""
-    pixels = [_pixel(side, camera, name, tap) for name, tap in zip("TXY", image_taps, strict=True)]
+    try:
+        t, x, y = image_taps
+    except (TypeError, ValueError):
+        raise DegenerateTaps(
+            f"the {side} taps must be three (u, v) pixels T, X, Y, got {image_taps!r}"
+        ) from None
+    pixels = [
+        _pixel(side, camera, "T", t),
+        _pixel(side, camera, "X", x),
+        _pixel(side, camera, "Y", y),
+    ]
     (tu, tv), others = pixels[0], pixels[1:]
     for name, (u, v) in zip("XY", others, strict=True):
         separation = math.hypot(u - tu, v - tv)

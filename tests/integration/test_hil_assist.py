@@ -36,9 +36,15 @@ def cameras() -> Cameras:
     return load_section("cameras", Cameras)
 
 
+# The motion tests tolerate a starved process for longer than the default (2.5 feedback
+# periods), so a loaded CI machine cannot fault them; the kill test keeps the default.
+TOLERANT = BackendConfig(stale_feedback_periods=10.0)
+
+
 @pytest.fixture
-def backend(rig, cameras):
-    backend = Backend(open_bus(rig.interface, rig.channel), BackendConfig(), cameras)
+def backend(request, rig, cameras):
+    config = getattr(request, "param", TOLERANT)
+    backend = Backend(open_bus(rig.interface, rig.channel), config, cameras)
     backend.start()
     try:
         assert backend.wait(lambda b: b.state is not None and b.state.status is not None, 5.0)
@@ -102,6 +108,7 @@ def test_stop_mid_motion_halts_and_nothing_resumes(backend, cameras):
         backend.go()
 
 
+@pytest.mark.parametrize("backend", [BackendConfig()], indirect=True)
 def test_killing_the_emulator_faults_the_backend(rig, backend):
     rig.kill_emulator()
     assert backend.wait(lambda b: b.fault is not None, 2.0)

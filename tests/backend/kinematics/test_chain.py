@@ -115,9 +115,7 @@ def _synthetic_robot(rng) -> Robot:
     joints = []
     for k, kind in enumerate(kinds):
         origin = Origin(tuple(rng.uniform(-0.5, 0.5, 3)), tuple(rng.uniform(-math.pi, math.pi, 3)))
-        joints.append(
-            Joint(f"j{k}", kind, links[k], links[k + 1], origin, axes[k], -1.0, 1.0, 1.0)
-        )
+        joints.append(Joint(f"j{k}", kind, links[k], links[k + 1], origin, axes[k], -1.0, 1.0, 1.0))
     return Robot("synthetic", tuple(joints), ())
 
 

@@ -60,6 +60,11 @@ def test_bad_pixels(left, right, good, side, name, pixel, words):
         estimate_pose(left, right, replace(good, side, name, pixel))
 
 
+def test_a_wrong_number_of_taps(left, right, good):
+    with pytest.raises(DegenerateTaps, match="the right taps must be three"):
+        estimate_pose(left, right, Taps(good.left, good.right[:2]))
+
+
 @pytest.mark.parametrize(("side", "name"), [("left", "x"), ("right", "y")])
 def test_x_or_y_too_close_to_t(left, right, good, side, name):
     t = getattr(good, side).t
