@@ -170,6 +170,7 @@ def _newton(
             shrink = cfg.max_step_joint_rad / largest
             dq = [v * shrink for v in dq]
         held = []
+        moved = False
         for k in range(n):
             target = q[k] + dq[k]
             if target < lo[k]:
@@ -178,9 +179,12 @@ def _newton(
             elif target > hi[k]:
                 target = hi[k]
                 held.append((k, "upper"))
-            previous[k] = target - q[k]
+            moved = moved or target != q[k]
             q[k] = target
-        if not any(previous):  # every joint pinned: no later iteration can differ
+        # W_PL's direction: the intended step, so a joint pinned at a bound and still
+        # pushing keeps its capped weight (its actual motion would read as "at rest").
+        previous = dq
+        if not moved:  # every joint pinned: no later iteration can differ
             return _Attempt(q, it, pos, rot, False, held)
 
 
