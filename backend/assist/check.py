@@ -57,6 +57,10 @@ def check_path(
         t = min(k * dt, path.duration)
         sample = path.sample(t)
         step = solver.step(q, sample.pose, sample.twist, qdot)
+        if not math.isfinite(step.sigma_min):
+            return refuse(
+                f"the IK cannot continue (non-finite state) {_where(t, path.duration)}", t
+            )
         min_sigma = min(min_sigma, step.sigma_min)
         if step.sigma_min < config.min_sigma:
             return refuse(

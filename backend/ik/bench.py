@@ -1,4 +1,4 @@
-"""Timing figures of the WDLS IK (benchmarks, never test assertions; docs/benchmarks.md).
+"""Timing figures of the WDLS IK: benchmarks, never test assertions (docs/benchmarks.md).
 
 `python -m backend.ik.bench` prints them. Inputs are drawn before timing starts, so only
 the measured call is inside the perf_counter window.
