@@ -6,6 +6,7 @@ against the present state under the loop's lock and either takes effect or raise
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -77,6 +78,8 @@ class Backend:
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
+        # Other threads of this process must hand the GIL to the loop within its period.
+        sys.setswitchinterval(min(sys.getswitchinterval(), self.runner.period))
         self._thread = threading.Thread(target=self.runner.run, args=(self.manager.cycle,))
         self._thread.start()
 

@@ -80,7 +80,7 @@ class BackendConfig(Section):
         description="largest change of the commanded joint velocity, rad/s^2",
     )
     realtime_priority: int = Field(
-        0, ge=0, le=99, description="SCHED_FIFO priority of the loop; 0 = normal"
+        10, ge=0, le=99, description="SCHED_FIFO priority of the loop where allowed; 0 = normal"
     )
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()

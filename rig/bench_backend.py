@@ -41,6 +41,11 @@ def numeric_figures() -> dict:
     }
 
 
+def rig_config(**overrides) -> BackendConfig:
+    """The backend section of the rig configuration, as the rig would run it."""
+    return load_section("backend", BackendConfig).model_copy(update=overrides)
+
+
 def _backend(rig, config: BackendConfig, cameras: Cameras | None = None) -> Backend:
     backend = Backend(open_bus(rig.interface, rig.channel), config, cameras)
     return backend
@@ -49,9 +54,11 @@ def _backend(rig, config: BackendConfig, cameras: Cameras | None = None) -> Back
 def control_jitter_ms_p99(rate_hz: float, seconds: float) -> float:
     """p99 of the backend loop's wake-up lateness, holding the enabled arm."""
     with remote_rig() as rig:
-        config = BackendConfig(loop_rate_hz=rate_hz)
+        config = rig_config(loop_rate_hz=rate_hz)
         backend = _backend(rig, config)
-        backend.runner = FixedRateRunner(rate_hz, window_s=seconds + 10)
+        backend.runner = FixedRateRunner(
+            rate_hz, window_s=seconds + 10, realtime_priority=config.realtime_priority
+        )
         backend.start()
         try:
             if not backend.enable(timeout=5.0):
@@ -71,7 +78,7 @@ def assist_figures() -> dict:
     raw = ideal_taps(cameras, DEFAULT_OBJECT)
     taps = Taps(*(ImageTaps(*(raw[s][k] for k in "txy")) for s in ("left", "right")))
     with remote_rig() as rig:
-        backend = _backend(rig, BackendConfig(), cameras)
+        backend = _backend(rig, rig_config(), cameras)
         backend.start()
         try:
             if not backend.enable(timeout=5.0):
