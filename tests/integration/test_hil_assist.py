@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -115,31 +116,25 @@ def test_killing_the_emulator_faults_the_backend(rig, backend):
     assert "no joint feedback" in backend.fault
 
 
-def test_uw3hil_assist_cli_reaches_the_goal(rig, cameras, tmp_path):
-    raw = ideal_taps(cameras, DEFAULT_OBJECT)
+def run_assist_cli(rig, taps: dict, tmp_path) -> tuple[int, dict]:
+    """`uw3hil assist` as its own process on the rig's bus; its exit code and report."""
     taps_file = tmp_path / "taps.json"
-    taps_file.write_text(
-        json.dumps({side: {k: list(v) for k, v in raw[side].items()} for side in ("left", "right")})
-    )
+    taps_file.write_text(json.dumps(taps))
+    command = [sys.executable, "-m", "rig", "-q", "assist", str(taps_file)]
+    tolerant = {"UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": str(TOLERANT.stale_feedback_periods)}
     result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rig",
-            "-q",
-            "assist",
-            str(taps_file),
-            "-i",
-            rig.interface,
-            "-c",
-            rig.channel,
-        ],
+        [*command, "-i", rig.interface, "-c", rig.channel],
         capture_output=True,
         text=True,
         timeout=120,
+        env={**os.environ, **tolerant},
     )
-    assert result.returncode == 0, result.stdout + result.stderr
-    report = json.loads(result.stdout)
+    return result.returncode, json.loads(result.stdout)
+
+
+def test_uw3hil_assist_cli_reaches_the_goal(rig, cameras, tmp_path):
+    code, report = run_assist_cli(rig, ideal_taps(cameras, DEFAULT_OBJECT), tmp_path)
+    assert code == 0, report
     assert report["result"] == "goal reached"
     assert report["final_position_error_mm"] < GOAL_POSITION_TOLERANCE_M * 1000
 
@@ -147,31 +142,12 @@ def test_uw3hil_assist_cli_reaches_the_goal(rig, cameras, tmp_path):
 def test_uw3hil_assist_refuses_degenerate_taps_and_the_arm_stays(rig, cameras, tmp_path):
     raw = ideal_taps(cameras, DEFAULT_OBJECT)
     raw["left"]["x"] = raw["left"]["t"]  # X on T: no approach direction in this view
-    taps_file = tmp_path / "taps.json"
-    taps_file.write_text(json.dumps(raw))
     watcher = rig.open_client()
     try:
         assert watcher.wait_for(lambda c: c.get(JointPositions) is not None, 2.0)
         before = watcher.get(JointPositions).positions
-        result = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "rig",
-                "-q",
-                "assist",
-                str(taps_file),
-                "-i",
-                rig.interface,
-                "-c",
-                rig.channel,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert result.returncode == 1
-        report = json.loads(result.stdout)
+        code, report = run_assist_cli(rig, raw, tmp_path)
+        assert code == 1
         assert report["result"] == "refused" and "X" in report["reason"]
         watcher.wait_for(lambda c: False, 0.2)
         after = watcher.get(JointPositions).positions

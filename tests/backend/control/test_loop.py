@@ -11,7 +11,7 @@ from backend.config import BackendConfig
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, WrongMode
 from emulator.config import EmulatorConfig
-from protocol.messages import ControllerState
+from protocol.messages import ControllerState, ValveCommand
 
 STILL_RAD = 1e-4  # the arm's truth moves less than this while "still"
 J1 = (0.1, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -128,3 +128,16 @@ def test_mode_switch_clears_teleop_and_holds(loop):
     rest = loop.q_true
     loop.run(1.0)
     assert np.allclose(loop.q_true, rest, atol=STILL_RAD)
+
+
+def test_teleop_drives_the_jaw_while_held_and_stops_it_on_release(loop):
+    loop.enable()
+    for _ in range(10):  # 0.5 s of "open" at the jaw's 50 mm/s
+        loop.backend.teleop((0.0,) * 6, jaw=ValveCommand.OPEN)
+        loop.run(0.05)
+    loop.run(loop.backend.config.deadman_s + 0.05)  # released: the deadman runs out
+    opened = loop.node.jaw.opening
+    assert opened > 0.015
+    loop.run(1.0)  # and the jaw holds where it is
+    assert loop.node.jaw.opening == pytest.approx(opened, abs=0.003)
+    assert loop.backend.activity == Activity.HOLD
