@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
+import numpy as np
+
 from . import URDF_PATH
 
 
@@ -43,6 +45,7 @@ class Joint:
     upper: float
     velocity: float
     mimic: str | None = None
+    mimic_multiplier: float = 1.0
 
     @property
     def continuous(self) -> bool:
@@ -104,6 +107,7 @@ def _joint(element: ET.Element) -> Joint:
         upper=upper,
         velocity=velocity,
         mimic=None if mimic is None else mimic.get("joint"),
+        mimic_multiplier=1.0 if mimic is None else float(mimic.get("multiplier", "1")),
     )
 
 
@@ -143,3 +147,64 @@ def load_robot(path: Path = URDF_PATH) -> Robot:
     root = ET.parse(path).getroot()
     joints = tuple(_joint(j) for j in root.findall("joint"))
     return Robot(root.get("name", ""), joints, tuple(_visuals(root)))
+
+
+def origin_matrix(origin: Origin) -> np.ndarray:
+    """4x4 transform of a URDF origin (xyz, then fixed-axis roll-pitch-yaw)."""
+    roll, pitch, yaw = origin.rpy
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
+    transform = np.eye(4)
+    transform[:3, :3] = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    transform[:3, 3] = origin.xyz
+    return transform
+
+
+def joint_motion(joint: Joint, value: float) -> np.ndarray:
+    """4x4 motion of a joint at ``value`` (rad or m) about / along its axis."""
+    transform = np.eye(4)
+    axis = np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
+    if joint.type in ("revolute", "continuous"):
+        x, y, z = axis
+        c, s = math.cos(value), math.sin(value)
+        k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+        transform[:3, :3] = np.eye(3) + s * k + (1 - c) * (k @ k)
+    elif joint.type == "prismatic":
+        transform[:3, 3] = axis * value
+    return transform
+
+
+def link_poses(robot: Robot, positions: dict[str, float]) -> dict[str, np.ndarray]:
+    """Every link's 4x4 pose in the root link's frame for the given joint positions
+    (missing joints at 0; mimic joints follow their master). For drawing and for the
+    world model, not for the control cycle."""
+    children = {j.child: j for j in robot.joints}
+    poses: dict[str, np.ndarray] = {}
+
+    def pose_of(link: str) -> np.ndarray:
+        if link not in poses:
+            joint = children.get(link)
+            if joint is None:
+                poses[link] = np.eye(4)
+            else:
+                value = positions.get(joint.mimic or joint.name, 0.0)
+                if joint.mimic is not None:
+                    value *= joint.mimic_multiplier
+                poses[link] = (
+                    pose_of(joint.parent) @ origin_matrix(joint.origin) @ joint_motion(joint, value)
+                )
+        return poses[link]
+
+    for joint in robot.joints:
+        pose_of(joint.child)
+    return poses

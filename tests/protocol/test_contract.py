@@ -297,3 +297,19 @@ def test_urdf_spot_values():
     assert float(elbow.get("lower")) == ROBOT.joint("elbow_pitch").lower == -2.356194
     roll = urdf_joint("wrist_roll").find("limit")
     assert float(roll.get("velocity")) == ROBOT.joint("wrist_roll").velocity == 1.047198
+
+
+def test_link_poses_tcp_matches_the_backend_chain_and_fingers_open_by_the_jaw():
+    import numpy as np
+
+    from backend.kinematics import ArmKinematics
+    from protocol.urdf import link_poses, load_robot
+
+    robot = load_robot()
+    q = np.radians([10, 40, -70, 30, 15, 50])
+    poses = link_poses(
+        robot, dict(zip([j.name for j in robot.arm_joints], q, strict=True)) | {"jaw": 0.03}
+    )
+    assert np.allclose(poses["tcp"], ArmKinematics.from_urdf().fk(q), atol=1e-12)
+    gap = poses["jaw_left_finger"][:3, 3] - poses["jaw_right_finger"][:3, 3]
+    assert np.linalg.norm(gap) == pytest.approx(0.06, abs=1e-12)  # opening = 2 x jaw
