@@ -18,6 +18,7 @@ COMMANDS = {
     "backend": ("backend.cli", "run the backend's control loop on a CAN bus"),
     "assist": ("backend.assist_cli", "estimate from six taps, plan, check and go, once"),
     "can": ("rig.can_tools", "frame table, log decoding, live monitor, recording"),
+    "study": ("rig.study", "reproduce the paper's studies on this rig (estimation: Table 1)"),
     "bench": ("rig.bench", "measure the rig's timing figures on real processes"),
 }
 
