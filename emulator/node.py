@@ -85,6 +85,8 @@ class EmulatorNode:
         )
 
         self.inbox: deque[tuple[can.Message, float]] = deque()
+        self.lock = threading.Lock()
+        """Held by every cycle, and by the harness while it reads or changes the world."""
         self.echo = {"A": 0, "B": 0, "request": 0}
         self._tx_counters: dict[str, int] = {}
         self._frozen = np.zeros(6)
@@ -97,6 +99,7 @@ class EmulatorNode:
         self._next_slow = self.start_time
         self._last_status: ControllerStatus | None = None
         self._was_at_rest = True
+        self.world = None  # the scene, when the emulator runs with one
         self._rx_thread: threading.Thread | None = None
         self._loop_thread: threading.Thread | None = None
 
@@ -128,15 +131,49 @@ class EmulatorNode:
     def elapsed(self, now: float) -> float:
         return now - self.start_time
 
+    # -- truth, for the test harness only -------------------------------------------------
+    def truth(self) -> dict:
+        with self.lock:
+            c = self.controller
+            return {
+                "time_s": self.elapsed(self.clock()),
+                "joints_rad": self.plant.q.tolist(),
+                "joint_speeds_rad_s": self.plant.v.tolist(),
+                "jaw_opening_m": self.jaw.opening,
+                "jaw_state": self.jaw.state.name,
+                "tool_opening": self.tool.opening,
+                "tool_state": self.tool.state.name,
+                "controller_state": c.state.name,
+                "mode": c.mode.name,
+                "fault_code": c.fault_code.name,
+                "world": None if self.world is None else self.world.truth(),
+            }
+
+    def world_events(self, since: int = 0) -> list:
+        with self.lock:
+            return [] if self.world is None else self.world.truth()["events"][since:]
+
+    def reset_scene(self) -> None:
+        with self.lock:
+            if self.world is not None:
+                self.world.reset()
+
+    def place(self, name: str, pose: np.ndarray) -> None:
+        with self.lock:
+            if self.world is None:
+                raise KeyError("this emulator runs without a world")
+            self.world.place(name, pose)
+
     # -- the cycle --------------------------------------------------------------------------
     def cycle(self, now: float, period: float) -> None:
-        try:
-            self.read(now)
-            self.update(now)
-            self.write(now)
-        except Exception:
-            log.exception("emulator cycle failed; latching FAULT")
-            self.controller.fault(FaultCode.INTERNAL, now)
+        with self.lock:
+            try:
+                self.read(now)
+                self.update(now)
+                self.write(now)
+            except Exception:
+                log.exception("emulator cycle failed; latching FAULT")
+                self.controller.fault(FaultCode.INTERNAL, now)
 
     def read(self, now: float) -> None:
         while self.inbox:

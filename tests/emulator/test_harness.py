@@ -1,0 +1,71 @@
+"""The test-harness endpoint: truth and fault control over loopback HTTP, JSON errors."""
+
+from __future__ import annotations
+
+import json
+import urllib.error
+import urllib.request
+
+import pytest
+
+from emulator.harness import HarnessServer
+
+
+@pytest.fixture
+def server(harness):
+    server = HarnessServer(harness.node)
+    server.start()
+    yield server
+    server.stop()
+
+
+def call(server, method: str, path: str, body=None):
+    data = (
+        None if body is None else (body if isinstance(body, bytes) else json.dumps(body).encode())
+    )
+    request = urllib.request.Request(server.url + path, data=data, method=method)
+    try:
+        with urllib.request.urlopen(request, timeout=5) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as error:
+        return error.code, json.loads(error.read())
+
+
+def test_truth_reports_the_plants_joint_angles(harness, server):
+    harness.run(0.3)
+    status, truth = call(server, "GET", "/truth")
+    assert status == 200
+    assert truth["joints_rad"] == pytest.approx(harness.q.tolist())
+    assert truth["controller_state"] == "DISABLED"
+
+
+def test_faults_can_be_injected_listed_and_cleared(harness, server):
+    assert call(server, "POST", "/faults", {"spec": "stuck=3"})[0] == 200
+    status, faults = call(server, "GET", "/faults")
+    assert status == 200 and faults == [
+        {"kind": "stuck", "value": 3.0, "start_s": 0.0, "duration_s": None}
+    ]
+    harness.enable()
+    harness.run(
+        0.5, command=__import__("protocol.messages").messages.MotionCommand((0, 0, 0.2, 0, 0, 0))
+    )
+    assert harness.v[2] == 0.0  # the injected fault acts on the running emulator
+    assert call(server, "DELETE", "/faults")[1] == {"cleared": "all"}
+    assert call(server, "GET", "/faults")[1] == []
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "status", "text"),
+    [
+        ("POST", "/faults", {"spec": "bogus"}, 400, "bad fault spec"),
+        ("POST", "/faults", {"nospec": 1}, 400, "expected"),
+        ("POST", "/faults", b"{not json", 400, "malformed JSON"),
+        ("POST", "/place", {"object": "tool"}, 400, "expected"),
+        ("POST", "/place", {"object": "tool", "pose": [[1, 0], [0, 1]]}, 400, "4x4"),
+        ("GET", "/nowhere", None, 404, "no route"),
+    ],
+)
+def test_bad_requests_get_a_json_error_and_change_nothing(server, method, path, body, status, text):
+    code, reply = call(server, method, path, body)
+    assert code == status and text in reply["error"]
+    assert call(server, "GET", "/faults")[1] == []
