@@ -9,12 +9,17 @@ import signal
 import sys
 import threading
 
+from protocol.cameras import Cameras
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
 
+from .cameras import ScenePublisher, renderer_config
 from .config import EmulatorConfig
 from .faults import KINDS, FaultSpec
+from .harness import HarnessServer
 from .node import EmulatorNode
+from .video.process import CameraProcess
+from .world.validate import validate_scene
 
 log = logging.getLogger("uw3hil.emulator")
 
@@ -30,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="inject a fault, KIND[=VALUE][@START][+DURATION]; KIND: " + ", ".join(KINDS),
     )
     parser.add_argument("--seed", type=int, help="seed the resolver noise (reproducible runs)")
+    parser.add_argument("--no-video", action="store_true", help="do not render the cameras")
+    parser.add_argument("--video-port", type=int, help="port of the camera streams (0 = free)")
+    parser.add_argument("--harness-port", type=int, help="port of the test harness (0 = free)")
 
 
 def load_config(args: argparse.Namespace) -> EmulatorConfig:
@@ -41,11 +49,39 @@ def load_config(args: argparse.Namespace) -> EmulatorConfig:
         updates["faults"] = [*config.faults, *args.fault]
     if args.seed is not None:
         updates["resolver"] = config.resolver.model_copy(update={"seed": args.seed})
+    video = {}
+    if args.no_video:
+        video["enabled"] = False
+    if args.video_port is not None:
+        video["port"] = args.video_port
+    if video:
+        updates["video"] = config.video.model_copy(update=video)
+    if args.harness_port is not None:
+        updates["harness"] = config.harness.model_copy(update={"port": args.harness_port})
     return config.model_copy(update=updates)
+
+
+def start_cameras(node: EmulatorNode, config: EmulatorConfig, cameras: Cameras):
+    """The camera process and the thread that feeds it the true state."""
+    video = config.video
+    process = CameraProcess().start(
+        "emulator.cameras:make_renderers",
+        renderer_config(config.scene, cameras, config.look),
+        fps=video.fps,
+        jpeg_quality=video.jpeg_quality,
+        host=video.host,
+        port=video.port,
+    )
+    publisher = ScenePublisher(node, process.publish, rate_hz=2 * video.fps)
+    publisher.start()
+    log.info("camera streams: %s  %s", process.url("left", "mjpg"), process.url("right", "mjpg"))
+    return process, publisher
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args)
+    cameras = load_section("cameras", Cameras, args.config)
+    validate_scene(config.scene, cameras)  # refuse a scene the cameras cannot show
     bus = bus_from_args(args)
     stopped = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -54,6 +90,13 @@ def run(args: argparse.Namespace) -> int:
     sys.setswitchinterval(min(sys.getswitchinterval(), 1.0 / config.internal_rate_hz))
     try:
         node = EmulatorNode(bus, config)
+        harness = camera_process = publisher = None
+        if config.harness.enabled:
+            harness = HarnessServer(node, config.harness.host, config.harness.port)
+            harness.start()
+            log.info("test harness (simulation truth, not for the backend): %s", harness.url)
+        if config.video.enabled:
+            camera_process, publisher = start_cameras(node, config, cameras)
         gc.freeze()  # start-up objects never need collecting; keeps GC pauses short
         node.start()
         log.info(
@@ -62,8 +105,14 @@ def run(args: argparse.Namespace) -> int:
             config.internal_rate_hz,
             config.feedback_rate_hz,
         )
-        stopped.wait()
+        while not stopped.wait(0.5):
+            if camera_process is not None and not camera_process.alive:
+                log.error("the camera process died; stopping the emulator")
+                break
         node.stop()
+        for part in (publisher, camera_process, harness):
+            if part is not None:
+                part.stop()
     finally:
         bus.shutdown()
     return 0

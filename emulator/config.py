@@ -7,6 +7,10 @@ from pydantic import Field, model_validator
 from protocol.config import Section
 from protocol.messages import N_JOINTS
 
+from .render.underwater import UnderwaterLook
+from .video.config import VideoConfig
+from .world.config import SceneConfig
+
 Six = list[float]
 
 
@@ -57,6 +61,14 @@ class Gripper(Section):
     )
 
 
+class HarnessConfig(Section):
+    """The test-harness endpoint (simulation truth for HIL scripts; never the backend)."""
+
+    enabled: bool = Field(True, description="serve the harness endpoint at all")
+    host: str = Field("127.0.0.1", description="address it binds; loopback, unauthenticated")
+    port: int = Field(8091, ge=0, le=65535, description="TCP port; 0 = any free")
+
+
 class EmulatorConfig(Section):
     internal_rate_hz: float = Field(
         1000.0, ge=500.0, le=5000.0, description="plant integration and control rate, Hz"
@@ -102,3 +114,7 @@ class EmulatorConfig(Section):
     hydraulics: Hydraulics = Hydraulics()
     resolver: Resolver = Resolver()
     gripper: Gripper = Gripper()
+    scene: SceneConfig = SceneConfig()
+    video: VideoConfig = VideoConfig()
+    look: UnderwaterLook = UnderwaterLook()
+    harness: HarnessConfig = HarnessConfig()

@@ -42,11 +42,14 @@ from .controller import Controller
 from .faults import Faults, FaultSpec
 from .gripper import Actuator
 from .plant import Plant
+from .world.meshes import SceneState
+from .world.world import World
 
 log = logging.getLogger(__name__)
 
 PROTOCOL_VERSION = 1
 MAX_STEP_S = 0.002  # a stalled loop catches up in steps no longer than this
+WORLD_PERIOD_S = 0.01  # grasps are judged at 100 Hz: the jaw moves 0.5 mm per step
 FEEDBACK_FRAMES = (JointPositions, JointVelocities, GripperState, ControllerStatus)
 
 
@@ -72,7 +75,8 @@ class EmulatorNode:
         self.receiver = E2EReceiver(consumed, self.config.e2e_max_delta, self.config.e2e_resync_s)
         self.range_errors = 0
         self.tx_errors = 0
-        self.plant = Plant(robot or load_robot(), self.config, rng)
+        self.robot = robot or load_robot()
+        self.plant = Plant(self.robot, self.config, rng)
         gripper = self.config.gripper
         self.jaw = Actuator(gripper.jaw_initial_opening_m, 0.1, gripper.jaw_speed_m_s)
         self.tool = Actuator(gripper.tool_initial_opening, 1.0, 1.0 / gripper.tool_stroke_s)
@@ -90,26 +94,27 @@ class EmulatorNode:
         self.echo = {"A": 0, "B": 0, "request": 0}
         self._tx_counters: dict[str, int] = {}
         self._frozen = np.zeros(6)
-        self.start_time = clock()
-        self.controller.boot_until = (
-            self.start_time + self.config.boot_time_s + self.faults.boot_delay()
-        )
-        self._last_cycle = self.start_time
-        self._next_feedback = self.start_time
-        self._next_slow = self.start_time
+        self._restart_clock(clock())
         self._last_status: ControllerStatus | None = None
         self._was_at_rest = True
-        self.world = None  # the scene, when the emulator runs with one
+        self.world = World(self.config.scene, self.robot)
         self._rx_thread: threading.Thread | None = None
         self._loop_thread: threading.Thread | None = None
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> None:
-        """Run the receive thread and the control loop in the background."""
+        """Run the receive thread and the control loop in the background; time (boot,
+        fault schedules, the first cycle) counts from here, not from construction."""
+        self._restart_clock(self.clock())
         self._rx_thread = threading.Thread(target=self.receive_forever, daemon=True)
         self._loop_thread = threading.Thread(target=self.runner.run, args=(self.cycle,))
         self._rx_thread.start()
         self._loop_thread.start()
+
+    def _restart_clock(self, now: float) -> None:
+        self.start_time = self._last_cycle = now
+        self._next_feedback = self._next_slow = self._next_world = now
+        self.controller.boot_until = now + self.config.boot_time_s + self.faults.boot_delay()
 
     def stop(self) -> None:
         self.runner.stop()
@@ -146,22 +151,19 @@ class EmulatorNode:
                 "controller_state": c.state.name,
                 "mode": c.mode.name,
                 "fault_code": c.fault_code.name,
-                "world": None if self.world is None else self.world.truth(),
+                "world": self.world.truth(),
             }
 
     def world_events(self, since: int = 0) -> list:
         with self.lock:
-            return [] if self.world is None else self.world.truth()["events"][since:]
+            return self.world.truth()["events"][since:]
 
     def reset_scene(self) -> None:
         with self.lock:
-            if self.world is not None:
-                self.world.reset()
+            self.world.reset()
 
     def place(self, name: str, pose: np.ndarray) -> None:
         with self.lock:
-            if self.world is None:
-                raise KeyError("this emulator runs without a world")
             self.world.place(name, pose)
 
     # -- the cycle --------------------------------------------------------------------------
@@ -229,12 +231,41 @@ class EmulatorNode:
         )
         self.controller.encoder_failed = failed
         self.controller.update(now)
+        if now >= self._next_world:
+            self._next_world = _next(self._next_world, now, WORLD_PERIOD_S)
+            self._step_world(elapsed)
         steps = max(1, math.ceil(gap / MAX_STEP_S))
         for k in range(steps):
             dt = gap / steps
             self.plant.step(now - gap + (k + 1) * dt, dt)
             self.jaw.step(dt)
             self.tool.step(dt)
+
+    def _step_world(self, elapsed: float) -> None:
+        """The world sees the true arm; what lies between the fingers blocks them."""
+        world = self.world
+        frames = world.link_frames(self.plant.q, self.jaw.opening / 2)
+        world.step(
+            elapsed,
+            frames,
+            self.jaw.opening,
+            self.jaw.command == ValveCommand.CLOSE,
+            self.tool.opening,
+            self.tool.command == ValveCommand.CLOSE,
+        )
+        self.jaw.block_at = world.jaw_block_at()
+        self.tool.block_at = world.tool_block_at()
+
+    def scene_state(self) -> SceneState:
+        """The true state the cameras draw, sampled under the loop's lock."""
+        with self.lock:
+            return SceneState(
+                time_s=self.elapsed(self.clock()),
+                joint_positions=tuple(self.plant.q.tolist()),
+                jaw_m=self.jaw.opening / 2,
+                tool_opening=self.tool.opening,
+                tool_pose=tuple(map(tuple, self.world.tool_pose.tolist())),
+            )
 
     def write(self, now: float) -> None:
         elapsed = self.elapsed(now)

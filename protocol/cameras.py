@@ -149,13 +149,13 @@ def _default(y_m: float) -> CameraCalibration:
         cx=319.5,
         cy=239.5,
         distortion=[-0.08, 0.01, 0.0, 0.0, 0.0],
-        position_m=[0.0, y_m, 0.45],
-        look_at_m=[1.3, 0.0, -0.6],
+        position_m=[-0.2, y_m, 0.75],
+        look_at_m=[1.4, 0.0, -0.9],
     )
 
 
-DEFAULT_LEFT = _default(0.35)
-DEFAULT_RIGHT = _default(-0.35)
+DEFAULT_LEFT = _default(0.5)
+DEFAULT_RIGHT = _default(-0.5)
 
 
 class Cameras(Section):

@@ -219,8 +219,10 @@ def run(args: argparse.Namespace) -> int:
     figures = run_bench(args.duration, args.corrupt)
     if not args.emulator_only:
         from .bench_backend import backend_figures  # the backend pulls in OpenCV
+        from .bench_video import video_figures
 
         figures |= backend_figures()
+        figures |= video_figures()
     if args.json:
         print(json.dumps(figures))
     else:

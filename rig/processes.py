@@ -80,6 +80,9 @@ class Rig:
     bus_server: subprocess.Popen | None
     emulator: subprocess.Popen | None
     children: list[subprocess.Popen] = field(default_factory=list)
+    video_url: str | None = None
+    """Base URL of the camera streams (``/cameras/left.mjpg`` ...), None without video."""
+    harness_url: str | None = None
 
     def open_client(self) -> UW3Client:
         return UW3Client(open_bus(self.interface, self.channel))
@@ -92,18 +95,31 @@ class Rig:
 
 @contextlib.contextmanager
 def remote_rig(
-    emulator_args: tuple[str, ...] = (), with_emulator: bool = True, quiet: bool = True
+    emulator_args: tuple[str, ...] = (),
+    with_emulator: bool = True,
+    quiet: bool = True,
+    video: bool = False,
 ) -> Iterator[Rig]:
-    """`uw3hil bus` and `uw3hil emulator` as separate processes over the remote bus."""
+    """`uw3hil bus` and `uw3hil emulator` as separate processes over the remote bus, on
+    ports of their own; the cameras only with ``video`` (they cost a third of a core)."""
     port = free_port()
     channel = f"ws://127.0.0.1:{port}/"
     children = [spawn("bus", "--port", str(port), quiet=quiet)]
     rig = Rig("remote", channel, children[0], None, children)
+    harness_port = free_port()
+    rig.harness_url = f"http://127.0.0.1:{harness_port}"
+    extra = ["--harness-port", str(harness_port)]
+    if video:
+        video_port = free_port()
+        rig.video_url = f"http://127.0.0.1:{video_port}"
+        extra += ["--video-port", str(video_port)]
+    else:
+        extra.append("--no-video")
     try:
         wait_for_bus("remote", channel, children, timeout=15)
         if with_emulator:
             rig.emulator = spawn(
-                "emulator", "-i", "remote", "-c", channel, *emulator_args, quiet=quiet
+                "emulator", "-i", "remote", "-c", channel, *extra, *emulator_args, quiet=quiet
             )
             children.append(rig.emulator)
             if not wait_for_controller("remote", channel, timeout=20):

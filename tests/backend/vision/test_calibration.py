@@ -24,7 +24,7 @@ def test_the_shipped_rig_toml_holds_the_default_cameras():
 def test_default_pair_geometry():
     left, right = DEFAULT_CAMERAS.left, DEFAULT_CAMERAS.right
     baseline = np.linalg.norm(left.t_base_camera() - right.t_base_camera())
-    assert baseline == pytest.approx(0.7)
+    assert baseline == pytest.approx(1.0)  # cameras at y = +-0.5 m
     assert (left.width, left.height, left.fx, left.cx) == (640, 480, 520.0, 319.5)
 
 

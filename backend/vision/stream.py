@@ -1,0 +1,364 @@
+"""A camera's MJPEG stream, read in the background; the newest frame is kept, untouched.
+
+The same client reads the emulator's cameras and, in a real deployment, the ROV's IP
+cameras: plain HTTP, ``multipart/x-mixed-replace`` split on the boundary its
+``Content-Type`` names. ``X-Sequence`` and ``X-Timestamp`` part headers are used when the
+camera sends them (the emulator does); otherwise frames are counted and stamped on
+receipt. The JPEG bytes are never decoded or re-encoded here: the backend relays them.
+
+Status, as an operator would read it:
+
+- ``connecting``: no frame yet (first attempt); ``reconnecting``: the connection failed
+  or ended and is being retried, the last frame (if any) still recent;
+- ``live``: frames arrive, the newest is at most ``stall_timeout_s`` old;
+- ``stalled``: there was a picture, and none came for ``stall_timeout_s``; the reader
+  closes the connection and reconnects with backoff until frames come again;
+- ``closed``: after `CameraStream.close`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import http.client
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from email.message import Message
+from urllib.parse import urlsplit
+
+log = logging.getLogger("uw3hil.backend.camera")
+
+Listener = Callable[["StreamFrame"], None]
+_READ_SIZE = 64 * 1024
+
+
+@dataclass(frozen=True)
+class StreamFrame:
+    """One frame as received: ``jpeg`` is byte for byte what the camera sent.
+
+    ``capture_time`` (the camera's ``X-Timestamp``) and ``received_time`` (`time.time()`
+    on receipt) are wall-clock seconds since the epoch; their difference is the latency
+    when camera and backend share a clock. ``sequence`` restarts if the camera restarts.
+    """
+
+    camera: str
+    jpeg: bytes
+    sequence: int
+    capture_time: float
+    received_time: float
+
+
+class StreamError(Exception):
+    """The camera answered with something that is not a usable MJPEG stream."""
+
+
+class _Stalled(Exception):
+    pass
+
+
+def boundary_of(content_type: str | None) -> str:
+    """The multipart boundary named by a ``Content-Type`` header (quotes removed)."""
+    message = Message()
+    message["Content-Type"] = content_type or ""
+    if message.get_content_maintype() != "multipart":
+        raise StreamError(f"not an MJPEG stream: Content-Type {content_type!r}")
+    boundary = message.get_param("boundary")
+    if not isinstance(boundary, str) or not boundary:
+        raise StreamError(f"multipart stream without a boundary: {content_type!r}")
+    return boundary
+
+
+class MultipartParser:
+    """Splits a multipart byte stream fed in arbitrary pieces into (headers, body) parts.
+
+    With ``Content-Length`` the body is read by count (a JPEG may contain any bytes);
+    without it the body ends at the next line break + delimiter. Header names are lower-cased.
+    Some cameras put the leading ``--`` into the boundary parameter itself; a delimiter
+    line is recognised either way.
+    """
+
+    def __init__(self, boundary: str, max_part_bytes: int = 16 * 1024 * 1024) -> None:
+        token = boundary.encode("latin-1")
+        # RFC 2046 delimiter first; the camera quirk (boundary used verbatim) second.
+        self._delimiters = [b"--" + token] + ([token] if token.startswith(b"--") else [])
+        self._keep = len(self._delimiters[0]) + 1  # longest marker: LF + delimiter
+        self._max = max_part_bytes
+        self._buffer = bytearray()
+        self._state = "seek"
+        self._headers: dict[str, str] = {}
+        self._need = 0
+        self._scanned = 0  # body bytes already searched for the delimiter
+
+    def feed(self, data: bytes) -> list[tuple[dict[str, str], bytes]]:
+        self._buffer += data
+        parts = []
+        while True:
+            part = self._step()
+            if part is None:
+                break
+            if part is not _CONTINUE:
+                parts.append(part)
+        if len(self._buffer) > self._max:
+            raise StreamError(f"multipart part exceeds {self._max} bytes without ending")
+        return parts
+
+    def _step(self) -> tuple[dict[str, str], bytes] | object | None:
+        buf = self._buffer
+        if self._state == "seek":
+            at = _find_first(buf, self._delimiters, 0)
+            if at < 0:  # keep a tail that may be the start of a split delimiter
+                del buf[: max(0, len(buf) - self._keep)]
+                return None
+            eol = buf.find(b"\n", at)
+            if eol < 0:
+                return None
+            del buf[: eol + 1]
+            self._state = "headers"
+            return _CONTINUE
+        if self._state == "headers":
+            end, size = _blank_line(buf)
+            if end < 0:
+                return None
+            self._headers = _parse_headers(bytes(buf[:end]))
+            del buf[: end + size]
+            length = self._headers.get("content-length", "").strip()
+            self._need = int(length) if length.isdigit() else -1
+            self._state, self._scanned = "body", 0
+            return _CONTINUE
+        if self._need >= 0:
+            if len(buf) < self._need:
+                return None
+            body = bytes(buf[: self._need])
+            del buf[: self._need]
+        else:  # the body ends at the line break before a delimiter, CRLF or bare LF
+            markers = [b"\n" + d for d in self._delimiters]
+            at = _find_first(buf, markers, max(0, self._scanned - self._keep))
+            if at < 0:
+                self._scanned = len(buf)
+                return None
+            body = bytes(buf[: at - 1 if at and buf[at - 1] == 13 else at])
+            del buf[:at]
+        self._state = "seek"
+        return self._headers, body
+
+
+_CONTINUE = object()
+
+
+def _find_first(buf: bytearray, needles: list[bytes], start: int) -> int:
+    found = [at for needle in needles if (at := buf.find(needle, start)) >= 0]
+    return min(found, default=-1)
+
+
+def _blank_line(buf: bytearray) -> tuple[int, int]:
+    """Where the header block ends and the length of its terminator; (-1, 0) if not yet."""
+    if buf.startswith(b"\r\n"):
+        return 0, 2
+    if buf.startswith(b"\n"):
+        return 0, 1
+    found = [(at, len(t)) for t in (b"\r\n\r\n", b"\n\n") if (at := buf.find(t)) >= 0]
+    return min(found) if found else (-1, 0)
+
+
+def _number(headers: dict[str, str], key: str, kind: type, default: float) -> float:
+    """A numeric header, or ``default`` when it is absent or garbled (plain IP cameras)."""
+    try:
+        return kind(headers[key])
+    except (KeyError, ValueError):
+        return default
+
+
+def _parse_headers(block: bytes) -> dict[str, str]:
+    headers = {}
+    for line in block.decode("latin-1").splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            headers[key.strip().lower()] = value.strip()
+    return headers
+
+
+class CameraStream:
+    """Reads one camera's MJPEG stream on a daemon thread, started at construction.
+
+    ``listeners`` are called with each new `StreamFrame` on the reader thread: keep them
+    short (hand the frame to a queue or an event loop). A listener that raises is logged
+    and does not stop the reader. ``clock`` (monotonic seconds) times stalls.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        name: str,
+        stall_timeout_s: float = 1.0,
+        reconnect_s: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        max_backoff_s: float = 5.0,
+        listeners: Iterable[Listener] = (),
+    ) -> None:
+        parts = urlsplit(url)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"camera {name}: {url!r} is not an http:// or https:// URL")
+        if stall_timeout_s <= 0 or reconnect_s <= 0 or max_backoff_s < reconnect_s:
+            raise ValueError("stall_timeout_s, reconnect_s > 0 and max_backoff_s >= reconnect_s")
+        self.url, self.name, self.clock = url, name, clock
+        self.stall_timeout_s, self.reconnect_s = stall_timeout_s, reconnect_s
+        self.max_backoff_s = max_backoff_s
+        self.listeners: list[Listener] = list(listeners)
+        self.frames_received = 0
+        self.reconnects = 0  # connection attempts after the first
+        self.listener_errors = 0
+        self.last_error: str | None = None
+        self._condition = threading.Condition()
+        self._latest: StreamFrame | None = None
+        self._latest_at: float | None = None  # clock() of the newest frame
+        self._phase = "connecting"
+        self._socket: socket.socket | None = None
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"camera:{name}", daemon=True)
+        self._thread.start()
+
+    # what readers use
+    def latest(self) -> StreamFrame | None:
+        return self._latest
+
+    def wait_newer(self, after_seq: int, timeout: float | None) -> StreamFrame | None:
+        """The newest frame once its sequence differs from ``after_seq``; None on timeout.
+
+        "Differs", not "exceeds": only the newest frame is kept, so a different sequence
+        is a newer frame, and this stays right when a restarted camera counts from 1.
+        """
+        with self._condition:
+            self._condition.wait_for(
+                lambda: self._closed.is_set() or self._other(after_seq), timeout
+            )
+            return self._latest if self._other(after_seq) else None
+
+    def _other(self, sequence: int) -> bool:
+        return self._latest is not None and self._latest.sequence != sequence
+
+    @property
+    def status(self) -> str:
+        with self._condition:
+            phase, last = self._phase, self._latest_at
+        if phase == "closed":
+            return "closed"
+        fresh = last is not None and self.clock() - last <= self.stall_timeout_s
+        if phase == "streaming" and fresh:
+            return "live"
+        if last is not None and not fresh:
+            return "stalled"
+        return "connecting" if phase in ("connecting", "streaming") else "reconnecting"
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop reading and release the connection; `wait_newer` callers wake up."""
+        self._closed.set()
+        self._abort_connection()
+        with self._condition:
+            self._phase = "closed"
+            self._condition.notify_all()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    def __enter__(self) -> CameraStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # the reader thread
+    def _run(self) -> None:
+        delay = self.reconnect_s
+        while not self._closed.is_set():
+            frames_before = self.frames_received
+            try:
+                self._read_stream()
+                error = "the camera ended the stream"
+            except _Stalled:
+                error = f"no frame for {self.stall_timeout_s:g} s"
+            except (OSError, http.client.HTTPException, StreamError, ValueError) as exc:
+                error = f"{type(exc).__name__}: {exc}"
+            finally:
+                self._abort_connection()
+            if self._closed.is_set():
+                break
+            if self.frames_received > frames_before:
+                delay = self.reconnect_s  # it worked for a while: retry promptly
+                log.warning("camera %s: %s; reconnecting", self.name, error)
+            elif self.last_error != error:
+                log.info("camera %s: %s; retrying", self.name, error)
+            self.last_error = error
+            self._set_phase("reconnecting")
+            self._closed.wait(delay)
+            delay = min(2 * delay, self.max_backoff_s)
+            self.reconnects += 1
+
+    def _read_stream(self) -> None:
+        parts = urlsplit(self.url)
+        https = parts.scheme == "https"
+        kind = http.client.HTTPSConnection if https else http.client.HTTPConnection
+        # The socket timeout is the stall timeout: a read that waits longer is a stall.
+        connection = kind(parts.hostname, parts.port, timeout=self.stall_timeout_s)
+        connection.connect()
+        with self._condition:
+            # Kept apart: http.client drops connection.sock once the response owns it.
+            self._socket = connection.sock
+            if self._closed.is_set():
+                return
+        path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
+        connection.request("GET", path, headers={"Accept": "multipart/x-mixed-replace"})
+        response = connection.getresponse()
+        if response.status != 200:
+            text = response.read(200).decode("latin-1", "replace").strip()
+            raise StreamError(f"HTTP {response.status} {response.reason}: {text}")
+        parser = MultipartParser(boundary_of(response.getheader("Content-Type")))
+        self._set_phase("streaming")
+        connected_at = self.clock()
+        while not self._closed.is_set():
+            try:
+                data = response.read1(_READ_SIZE)
+            except TimeoutError:
+                raise _Stalled() from None
+            if not data:
+                return
+            for headers, body in parser.feed(data):
+                self._deliver(headers, body)
+            # Bytes that trickle in without completing a frame are a stall too.
+            since = max(connected_at, self._latest_at or connected_at)
+            if self.clock() - since > self.stall_timeout_s:
+                raise _Stalled()
+
+    def _deliver(self, headers: dict[str, str], jpeg: bytes) -> None:
+        received = time.time()
+        sequence = _number(headers, "x-sequence", int, self.frames_received + 1)
+        capture = _number(headers, "x-timestamp", float, received)
+        frame = StreamFrame(self.name, jpeg, sequence, capture, received)
+        if self.frames_received and self.status != "live":
+            log.info("camera %s: live again", self.name)
+        with self._condition:
+            self._latest, self._latest_at = frame, self.clock()
+            self.frames_received += 1
+            self._condition.notify_all()
+        for listener in list(self.listeners):
+            try:
+                listener(frame)
+            except Exception:
+                self.listener_errors += 1
+                if self.listener_errors == 1 or self.listener_errors % 1000 == 0:
+                    log.exception("camera %s: listener %r failed", self.name, listener)
+
+    def _set_phase(self, phase: str) -> None:
+        with self._condition:
+            if self._phase != "closed":  # close() has the last word
+                self._phase = phase
+
+    def _abort_connection(self) -> None:
+        with self._condition:
+            sock, self._socket = self._socket, None
+        if sock is not None:  # shutdown also wakes a read blocked in another thread
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
+            sock.close()

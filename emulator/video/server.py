@@ -1,0 +1,273 @@
+"""Cameras over HTTP the way IP cameras serve them: MJPEG streams and JPEG snapshots.
+
+    GET /cameras            JSON list: [{"name", "stream", "snapshot"}, ...]
+    GET /cameras/N.mjpg     multipart/x-mixed-replace; boundary=uw3frame
+    GET /cameras/N.jpg      the newest frame as one image/jpeg
+
+Every frame (stream part or snapshot) carries ``X-Timestamp`` (capture time, seconds
+since the epoch, 6 decimals) and ``X-Sequence`` (the camera's frame counter). Each client
+has its own thread that waits for the newest frame and writes it; a client that reads
+slowly only ever blocks its own thread and skips frames, one that vanishes ends its
+thread quietly, and the producer never waits for anyone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import re
+import socket
+import sys
+import threading
+from collections.abc import Mapping
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+from .frames import Frame, LatestFrame
+
+log = logging.getLogger("uw3hil.emulator.video")
+
+BOUNDARY = "uw3frame"
+STREAM_CONTENT_TYPE = f"multipart/x-mixed-replace; boundary={BOUNDARY}"
+_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_PATH = re.compile(r"^/cameras/([A-Za-z0-9_-]{1,64})\.(mjpg|jpg)$")
+# How often an idle stream thread looks up to see whether the server is stopping.
+_IDLE_CHECK_S = 0.2
+# How long a snapshot request waits for a camera's first frame before giving up.
+_SNAPSHOT_WAIT_S = 1.0
+
+
+def frame_headers(frame: Frame) -> dict[str, str]:
+    """The per-frame headers of a stream part and of a snapshot."""
+    return {
+        "Content-Type": "image/jpeg",
+        "Content-Length": str(len(frame.jpeg)),
+        "X-Timestamp": f"{frame.capture_time:.6f}",
+        "X-Sequence": str(frame.sequence),
+    }
+
+
+def encode_part(frame: Frame) -> bytes:
+    """One multipart part: delimiter line, headers, blank line, the JPEG, CRLF."""
+    head = "".join(f"{k}: {v}\r\n" for k, v in frame_headers(frame).items())
+    return f"--{BOUNDARY}\r\n{head}\r\n".encode("ascii") + frame.jpeg + b"\r\n"
+
+
+class MjpegServer:
+    """Serves each camera of ``cameras`` (name -> `LatestFrame`) over HTTP on host:port.
+
+    ``port=0`` picks a free port; read `port` after `start`. Binds loopback by default:
+    the streams are unauthenticated. At most ``max_clients_per_camera`` streams per
+    camera (503 beyond), because each one costs a thread and a copy of the bandwidth.
+    ``send_buffer_bytes`` bounds the kernel's send buffer per stream (Linux doubles it):
+    the frames queued there are the only stale ones a slow client can get, so it is kept
+    to a couple of VGA frames; plenty for loopback and LAN rates.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        cameras: Mapping[str, LatestFrame],
+        max_clients_per_camera: int = 8,
+        send_buffer_bytes: int | None = 32 * 1024,
+        write_timeout_s: float = 10.0,
+    ) -> None:
+        for name in cameras:
+            if not _NAME.match(name):
+                raise ValueError(f"camera name {name!r}: use 1-64 of A-Z a-z 0-9 _ -")
+        if max_clients_per_camera < 1:
+            raise ValueError(f"max_clients_per_camera must be >= 1, got {max_clients_per_camera}")
+        self.host = host
+        self.requested_port = port
+        self.cameras = dict(cameras)
+        self.max_clients_per_camera = max_clients_per_camera
+        self.send_buffer_bytes = send_buffer_bytes
+        self.write_timeout_s = write_timeout_s
+        self.stopping = threading.Event()
+        self._lock = threading.Lock()
+        self._clients: dict[str, int] = dict.fromkeys(self.cameras, 0)
+        self._connections: set[socket.socket] = set()
+        self._httpd: _HTTPServer | None = None
+        self._thread: threading.Thread | None = None
+
+    # life cycle
+    def start(self) -> MjpegServer:
+        if self._httpd is not None:
+            raise RuntimeError("MjpegServer already started")
+        self.stopping.clear()
+        self._httpd = _HTTPServer((self.host, self.requested_port), _Handler, self)
+        self._thread = threading.Thread(
+            target=self._httpd.serve_forever,
+            kwargs={"poll_interval": 0.1},
+            name=f"mjpeg-server:{self.port}",
+            daemon=True,
+        )
+        self._thread.start()
+        log.info("camera streams on http://%s:%d/cameras", self.host, self.port)
+        return self
+
+    def stop(self) -> None:
+        """Stop accepting, end every stream now, and release the port."""
+        httpd, self._httpd = self._httpd, None
+        if httpd is None:
+            return
+        self.stopping.set()
+        httpd.shutdown()
+        with self._lock:
+            connections = list(self._connections)
+        for conn in connections:  # wakes a thread blocked writing to a stuck client
+            with contextlib.suppress(OSError):
+                conn.shutdown(socket.SHUT_RDWR)
+        httpd.server_close()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def __enter__(self) -> MjpegServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def port(self) -> int:
+        if self._httpd is None:
+            raise RuntimeError("MjpegServer not started")
+        return self._httpd.server_address[1]
+
+    def url(self, camera: str, kind: str = "mjpg") -> str:
+        """The URL of a camera's stream (``kind="mjpg"``) or snapshot (``"jpg"``)."""
+        return f"http://{self.host}:{self.port}/cameras/{camera}.{kind}"
+
+    def clients(self, camera: str) -> int:
+        """Streams currently open on ``camera``."""
+        with self._lock:
+            return self._clients[camera]
+
+    # bookkeeping used by the handlers
+    def _join(self, camera: str, conn: socket.socket) -> bool:
+        with self._lock:
+            if self._clients[camera] >= self.max_clients_per_camera:
+                return False
+            self._clients[camera] += 1
+            self._connections.add(conn)
+            return True
+
+    def _leave(self, camera: str, conn: socket.socket) -> None:
+        with self._lock:
+            self._clients[camera] -= 1
+            self._connections.discard(conn)
+
+
+class _HTTPServer(ThreadingHTTPServer):
+    daemon_threads = True  # a stuck client must never keep the process alive
+    allow_reuse_address = True  # restart on the same port while old sockets linger
+
+    def __init__(self, address: tuple[str, int], handler: type, owner: MjpegServer) -> None:
+        self.owner = owner
+        super().__init__(address, handler)
+
+    def handle_error(self, request: object, client_address: tuple[str, int]) -> None:
+        # A client dropping mid-request is routine for a camera; anything else is a bug.
+        if isinstance(sys.exc_info()[1], OSError):
+            log.debug("camera client %s dropped", client_address, exc_info=True)
+        else:
+            log.exception("camera request from %s failed", client_address)
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _HTTPServer
+    server_version = "uw3hil-camera/1"
+
+    def setup(self) -> None:
+        # A client that stops reading for this long is treated as gone.
+        self.timeout = self.server.owner.write_timeout_s
+        super().setup()
+
+    def log_message(self, format: str, *args: object) -> None:
+        log.debug("%s %s", self.address_string(), format % args)
+
+    def do_GET(self) -> None:
+        owner = self.server.owner
+        path = self.path.split("?", 1)[0]
+        if path in ("/cameras", "/cameras/"):
+            self._send_listing(owner)
+            return
+        match = _PATH.match(path)
+        if match is None or match.group(1) not in owner.cameras:
+            names = ", ".join(sorted(owner.cameras)) or "none"
+            hint = f"try /cameras, /cameras/N.mjpg or /cameras/N.jpg with N one of: {names}"
+            self._send_text(404, f"no such resource: {path}; {hint}")
+            return
+        name, kind = match.groups()
+        try:
+            if kind == "jpg":
+                self._send_snapshot(name, owner.cameras[name])
+            else:
+                self._send_stream(name, owner)
+        except OSError as exc:  # the client went away, or stop() cut it off: not an error
+            log.debug("camera client %s ended: %s", self.address_string(), exc)
+
+    def _send_listing(self, owner: MjpegServer) -> None:
+        base = f"http://{owner.host}:{owner.port}/cameras"
+        listing = [
+            {"name": n, "stream": f"{base}/{n}.mjpg", "snapshot": f"{base}/{n}.jpg"}
+            for n in owner.cameras
+        ]
+        self._send_body(200, "application/json", json.dumps(listing).encode())
+
+    def _send_snapshot(self, name: str, source: LatestFrame) -> None:
+        frame = source.latest() or source.wait_newer(0, _SNAPSHOT_WAIT_S)
+        if frame is None:
+            self._send_text(503, f"camera {name} has no frame yet; retry shortly")
+            return
+        self.send_response(200)
+        for key, value in frame_headers(frame).items():
+            self.send_header(key, value)
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(frame.jpeg)
+
+    def _send_stream(self, name: str, owner: MjpegServer) -> None:
+        conn = self.connection
+        if not owner._join(name, conn):
+            limit = owner.max_clients_per_camera
+            self._send_text(503, f"camera {name} already has {limit} streams (the limit)")
+            return
+        try:
+            if owner.send_buffer_bytes:
+                conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, owner.send_buffer_bytes)
+            self.send_response(200)
+            self.send_header("Content-Type", STREAM_CONTENT_TYPE)
+            self.send_header("Cache-Control", "no-store")
+            self.send_header("Connection", "close")
+            self.end_headers()
+            self.wfile.flush()
+            self._pump(owner.cameras[name], owner.stopping)
+        finally:
+            owner._leave(name, conn)
+
+    def _pump(self, source: LatestFrame, stopping: threading.Event) -> None:
+        """Write the newest frame whenever there is one newer than the last one written."""
+        sent = 0
+        while not stopping.is_set():
+            frame = source.wait_newer(sent, _IDLE_CHECK_S)
+            if frame is None:
+                if source.closed:
+                    return
+                continue
+            self.wfile.write(encode_part(frame))
+            self.wfile.flush()
+            sent = frame.sequence
+
+    def _send_text(self, status: int, text: str) -> None:
+        self._send_body(status, "text/plain; charset=utf-8", (text + "\n").encode())
+
+    def _send_body(self, status: int, content_type: str, body: bytes) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(body)

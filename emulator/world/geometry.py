@@ -1,0 +1,296 @@
+"""Geometry of the emulated world: poses, drawable primitives, the tool's parts, the cable.
+
+Frames (metres, radians):
+
+- base: the arm base, x forward out of the ROV front, y left, z up;
+- bucket: origin at the centre of the inner floor (the floor's top face), z out of the
+  opening; the inner cavity is ``|x| <= inner_x/2, |y| <= inner_y/2, 0 <= z <= depth``;
+- tool: origin at the handle's centre, z along the body from the tool's jaws up to the
+  handle, the handle bar along ``tool.handle.axis``. The tool's jaws sit at the lower end;
+  their grip centre is at ``(0, 0, -length)`` and their two fingers move along the handle's
+  axis. ``length`` is T_tool of paper eq. 5.
+
+Everything here is plain geometry; the rules of grasping live in `grasp.py`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from protocol.urdf import Origin, Robot, link_poses, origin_matrix
+
+if TYPE_CHECKING:
+    from .config import BucketConfig, CableConfig, SceneConfig, ToolConfig
+
+Shape = Literal["box", "cylinder", "plane"]
+
+YOKE_THICKNESS_M = 0.02  # the cross piece the tool's fingers slide on
+VERTEX_EPS_M = 1e-6  # a cable point this close to a polyline vertex is on it
+SEABED_SIZE_M = 16.0
+SEABED_CENTRE_X_M = 4.0
+
+TOOL_BODY_RGB = (0.28, 0.29, 0.31)
+TOOL_HANDLE_RGB = (1.0, 0.5, 0.05)
+TOOL_FINGER_RGB = (0.75, 0.12, 0.10)
+CABLE_RGB = (0.07, 0.07, 0.09)
+SEABED_RGB = (0.76, 0.70, 0.52)
+
+
+@dataclass(frozen=True, eq=False)
+class Primitive:
+    """One drawable solid. ``size``: box (x, y, z) m; cylinder (radius, length along its
+    local z) m; plane (x, y extent) m, normal = local z. ``pose``: 4x4 in the base frame
+    (read-only copy), centred on the solid. ``rgb``: 0..1."""
+
+    shape: Shape
+    size: tuple[float, ...]
+    pose: np.ndarray
+    rgb: tuple[float, float, float]
+    name: str
+
+    def __post_init__(self) -> None:
+        pose = np.array(self.pose, dtype=float)
+        if pose.shape != (4, 4):
+            raise ValueError(f"primitive {self.name!r}: pose must be 4x4, got {pose.shape}")
+        pose.flags.writeable = False
+        object.__setattr__(self, "pose", pose)
+        object.__setattr__(self, "size", tuple(float(s) for s in self.size))
+        object.__setattr__(self, "rgb", tuple(float(c) for c in self.rgb))
+
+    def corners(self) -> np.ndarray:
+        """Corners of the solid's local bounding box in the base frame, (n, 3) m."""
+        if self.shape == "box":
+            half = np.array(self.size) / 2
+        elif self.shape == "cylinder":
+            radius, length = self.size
+            half = np.array([radius, radius, length / 2])
+        else:
+            half = np.array([self.size[0] / 2, self.size[1] / 2, 0.0])
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        return transform_points(self.pose, signs * half)
+
+
+def pose_matrix(position_m: list[float], rpy_deg: list[float]) -> np.ndarray:
+    """4x4 pose from a position (m) and fixed-axis roll, pitch, yaw (deg), URDF order."""
+    rpy = tuple(math.radians(a) for a in rpy_deg)
+    return origin_matrix(Origin(tuple(float(v) for v in position_m), rpy))
+
+
+def translation(xyz: np.ndarray | list[float]) -> np.ndarray:
+    transform = np.eye(4)
+    transform[:3, 3] = xyz
+    return transform
+
+
+def frame(origin: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """4x4 with the given origin, x axis and z axis (z made orthogonal to x), y = z x x."""
+    x = np.asarray(x, float) / np.linalg.norm(x)
+    z = np.asarray(z, float) - (np.dot(z, x)) * x
+    z /= np.linalg.norm(z)
+    transform = np.eye(4)
+    transform[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    transform[:3, 3] = origin
+    return transform
+
+
+def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    points = np.atleast_2d(np.asarray(points, float))
+    return points @ pose[:3, :3].T + pose[:3, 3]
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, float) / np.linalg.norm(v)
+
+
+def aabb(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min corner, max corner) of points (n, 3), m."""
+    points = np.atleast_2d(points)
+    return points.min(axis=0), points.max(axis=0)
+
+
+def arm_link_frames(
+    robot: Robot, joint_positions: Sequence[float], jaw_m: float
+) -> dict[str, np.ndarray]:
+    """Every link's 4x4 pose for the six arm joint angles (rad, base to wrist) and each
+    finger's travel ``jaw_m`` (m; the jaw opening is twice it)."""
+    names = [j.name for j in robot.arm_joints]
+    positions = dict(zip(names, (float(q) for q in joint_positions), strict=True))
+    return link_poses(robot, {**positions, "jaw": float(jaw_m)})
+
+
+# -- the tool -------------------------------------------------------------------------------
+def tool_length_m(tool: ToolConfig) -> float:
+    return tool.length_mm / 1000.0
+
+
+def tool_gap_m(tool: ToolConfig, opening: float) -> float:
+    """Gap between the tool's fingers at ``opening`` (0 closed .. 1 open), m."""
+    jaws = tool.jaws
+    fraction = min(1.0, max(0.0, opening))
+    return (jaws.closed_gap_mm + fraction * (jaws.open_gap_mm - jaws.closed_gap_mm)) / 1000.0
+
+
+def handle_direction(tool: ToolConfig) -> np.ndarray:
+    """The handle's unit axis in the tool frame (``tool.handle.axis`` in the x-y plane)."""
+    x, y, _ = tool.handle.axis
+    return unit([x, y, 0.0])
+
+
+def tool_jaw_axes(tool: ToolConfig) -> np.ndarray:
+    """3x3, columns in the tool frame: t (finger travel = handle axis), w = z x t, z."""
+    t = handle_direction(tool)
+    z = np.array([0.0, 0.0, 1.0])
+    return np.column_stack([t, np.cross(z, t), z])
+
+
+def initial_tool_pose(scene: SceneConfig) -> np.ndarray:
+    """The tool's initial pose: ``tool.initial_pose``, or standing on the bucket's floor
+    centre along the bucket's axis (fingertips on the floor), its axes the bucket's."""
+    tool = scene.tool
+    if tool.initial_pose is not None:
+        return pose_matrix(tool.initial_pose.position_m, tool.initial_pose.rpy_deg)
+    height = tool_length_m(tool) + tool.jaws.tip_beyond_m
+    return bucket_pose(scene.bucket) @ translation([0.0, 0.0, height])
+
+
+def handle_axis(tool: ToolConfig, tool_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centre m, unit axis) of the handle bar in the base frame."""
+    return tool_pose[:3, 3].copy(), tool_pose[:3, :3] @ handle_direction(tool)
+
+
+def tool_grip(tool: ToolConfig, tool_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(grip centre m, unit finger-travel axis) of the tool's jaws in the base frame."""
+    centre = transform_points(tool_pose, [0.0, 0.0, -tool_length_m(tool)])[0]
+    return centre, tool_pose[:3, :3] @ handle_direction(tool)
+
+
+def tool_parts(tool: ToolConfig, tool_pose: np.ndarray, opening: float) -> list[Primitive]:
+    """Body, handle bar, yoke and the two fingers (at ``opening``, 0..1), base frame."""
+    jaws = tool.jaws
+    axes = np.eye(4)
+    axes[:3, :3] = tool_jaw_axes(tool)
+    t, w, z = axes[:3, 0], axes[:3, 1], axes[:3, 2]
+    finger_bottom = -(tool_length_m(tool) + jaws.tip_beyond_m)
+    finger_top = finger_bottom + jaws.finger_length_m
+    yoke_top = finger_top + YOKE_THICKNESS_M
+    body = frame(z * yoke_top / 2, w, z)
+    handle = frame(np.zeros(3), w, t)
+    yoke = axes @ translation([0.0, 0.0, finger_top + YOKE_THICKNESS_M / 2])
+    span = jaws.open_gap_mm / 1000.0 + 2 * jaws.finger_thickness_m
+    parts = [
+        Primitive("cylinder", (tool.body_radius_m, -yoke_top), body, TOOL_BODY_RGB, "tool_body"),
+        Primitive(
+            "cylinder",
+            (tool.handle.radius_m, tool.handle.length_m),
+            handle,
+            TOOL_HANDLE_RGB,
+            "tool_handle",
+        ),
+        Primitive(
+            "box", (span, jaws.finger_width_m, YOKE_THICKNESS_M), yoke, TOOL_BODY_RGB, "tool_yoke"
+        ),
+    ]
+    offset = tool_gap_m(tool, opening) / 2 + jaws.finger_thickness_m / 2
+    size = (jaws.finger_thickness_m, jaws.finger_width_m, jaws.finger_length_m)
+    for side, sign in (("a", 1.0), ("b", -1.0)):
+        centre = axes @ translation([sign * offset, 0.0, (finger_bottom + finger_top) / 2])
+        parts.append(Primitive("box", size, centre, TOOL_FINGER_RGB, f"tool_finger_{side}"))
+    return [Primitive(p.shape, p.size, tool_pose @ p.pose, p.rgb, p.name) for p in parts]
+
+
+# -- the bucket, the ROV, the seabed --------------------------------------------------------
+def bucket_pose(bucket: BucketConfig) -> np.ndarray:
+    return pose_matrix(bucket.position_m, bucket.rpy_deg)
+
+
+def bucket_parts(bucket: BucketConfig) -> list[Primitive]:
+    """The floor and four walls (open at the top), base frame."""
+    ix, iy, depth = bucket.inner_size_m
+    wall = bucket.wall_thickness_m
+    local = [
+        ("bucket_floor", (ix + 2 * wall, iy + 2 * wall, wall), (0.0, 0.0, -wall / 2)),
+        ("bucket_wall_+x", (wall, iy + 2 * wall, depth), ((ix + wall) / 2, 0.0, depth / 2)),
+        ("bucket_wall_-x", (wall, iy + 2 * wall, depth), (-(ix + wall) / 2, 0.0, depth / 2)),
+        ("bucket_wall_+y", (ix, wall, depth), (0.0, (iy + wall) / 2, depth / 2)),
+        ("bucket_wall_-y", (ix, wall, depth), (0.0, -(iy + wall) / 2, depth / 2)),
+    ]
+    pose = bucket_pose(bucket)
+    rgb = tuple(bucket.rgb)
+    return [Primitive("box", size, pose @ translation(c), rgb, n) for n, size, c in local]
+
+
+def rov_parts(scene: SceneConfig) -> list[Primitive]:
+    return [
+        Primitive(
+            "box", tuple(b.size_m), pose_matrix(b.pose.position_m, b.pose.rpy_deg), b.rgb, b.name
+        )
+        for b in scene.rov
+    ]
+
+
+def seabed_part(scene: SceneConfig) -> Primitive:
+    pose = translation([SEABED_CENTRE_X_M, 0.0, scene.seabed_z_m])
+    return Primitive("plane", (SEABED_SIZE_M, SEABED_SIZE_M), pose, SEABED_RGB, "seabed")
+
+
+# -- the cable ------------------------------------------------------------------------------
+def cable_parts(cable: CableConfig) -> list[Primitive]:
+    """One cylinder per polyline segment."""
+    points = np.asarray(cable.points_m, float)
+    parts = []
+    for k, (p0, p1) in enumerate(itertools.pairwise(points)):
+        axis = p1 - p0
+        side = np.array([0.0, 0.0, 1.0]) if abs(unit(axis)[2]) < 0.9 else np.array([1.0, 0, 0])
+        pose = frame((p0 + p1) / 2, side - np.dot(side, unit(axis)) * unit(axis), axis)
+        size = (cable.radius_m, float(np.linalg.norm(axis)))
+        parts.append(Primitive("cylinder", size, pose, CABLE_RGB, f"cable_{k}"))
+    return parts
+
+
+def cable_at(cable: CableConfig, at: int | float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(point m, unit tangent, arc length s m) at polyline index ``at`` (an int) or at arc
+    length ``at`` m from the first point (a float, clipped to the cable)."""
+    points = np.asarray(cable.points_m, float)
+    lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    starts = np.concatenate([[0.0], np.cumsum(lengths)])
+    if isinstance(at, bool) or not isinstance(at, int | float):
+        raise TypeError(f"cable position must be a point index (int) or s in m (float): {at!r}")
+    if isinstance(at, int):
+        if not -len(points) <= at < len(points):
+            raise IndexError(f"cable point index {at} outside 0 .. {len(points) - 1}")
+        i = at % len(points)
+        before, after = points[max(i - 1, 0)], points[min(i + 1, len(points) - 1)]
+        return points[i].copy(), unit(after - before), float(starts[i])
+    s = min(max(float(at), 0.0), float(starts[-1]))
+    k = min(int(np.searchsorted(starts, s, side="right")) - 1, len(lengths) - 1)
+    tangent = unit(points[k + 1] - points[k])
+    return points[k] + (s - starts[k]) * tangent, tangent, s
+
+
+def cable_closest(cable: CableConfig, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(closest point on the cable's axis m, unit tangent there, arc length s m) to p. At an
+    inner vertex the tangent is that of `cable_at` (through the neighbouring points)."""
+    points = np.asarray(cable.points_m, float)
+    best: tuple[float, np.ndarray, float, int, float] | None = None
+    s0 = 0.0
+    for k, (p0, p1) in enumerate(itertools.pairwise(points)):
+        axis = p1 - p0
+        length = float(np.linalg.norm(axis))
+        u = min(max(float(np.dot(p - p0, axis)) / (length * length), 0.0), 1.0)
+        distance = float(np.linalg.norm(p - (p0 + u * axis)))
+        if best is None or distance < best[0]:
+            best = (distance, p0 + u * axis, s0 + u * length, k, u)
+        s0 += length
+    assert best is not None
+    _, point, s, k, u = best
+    length = float(np.linalg.norm(points[k + 1] - points[k]))
+    for vertex, along in ((k, u * length), (k + 1, (1.0 - u) * length)):
+        if along <= VERTEX_EPS_M:  # on a vertex: the tangent through its neighbours
+            return point, cable_at(cable, vertex)[1], s
+    return point, unit(points[k + 1] - points[k]), s
