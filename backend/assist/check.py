@@ -28,6 +28,8 @@ class CheckResult:
     min_sigma: float
     max_error_m: float
     failed_at_s: float | None = None
+    speed_ratio: float | None = None
+    """When refused for a joint's speed: how many times too fast the path is there."""
 
 
 def _where(t: float, duration: float) -> str:
@@ -50,8 +52,10 @@ def check_path(
     rows, times = [q.copy()], [0.0]
     min_sigma, max_error = math.inf, 0.0
 
-    def refuse(reason: str, t: float) -> CheckResult:
-        return CheckResult(False, reason, np.array(rows), np.array(times), min_sigma, max_error, t)
+    def refuse(reason: str, t: float, speed_ratio: float | None = None) -> CheckResult:
+        return CheckResult(
+            False, reason, np.array(rows), np.array(times), min_sigma, max_error, t, speed_ratio
+        )
 
     for k in range(1, steps):
         t = min(k * dt, path.duration)
@@ -76,6 +80,7 @@ def check_path(
                 f"{math.degrees(kinematics.velocity_limits[i]):.1f} deg/s, "
                 f"{_where(t, path.duration)}: lower the path speed",
                 t,
+                speed_ratio=1.0 / step.scale,
             )
         qdot = step.qdot
         q = q + qdot * dt

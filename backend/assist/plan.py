@@ -16,6 +16,9 @@ from ..config import AssistConfig, PlannerConfig
 from ..errors import Unreachable
 from .check import CheckResult, check_path
 
+RETIME_ATTEMPTS = 6
+RETIME_MARGIN = 1.3
+
 
 @dataclass(frozen=True)
 class Target:
@@ -71,14 +74,21 @@ def make_plan(
             f"{math.degrees(solution.q[i]):.1f} deg, outside its soft limits "
             f"[{math.degrees(soft_lower[i]):.1f}, {math.degrees(soft_upper[i]):.1f}] deg"
         )
-    path = CartesianQuintic.plan(
-        kinematics.fk(q_start),
-        target.goal,
-        config.average_speed_m_s,
-        math.radians(config.average_rate_deg_s),
-        config.min_duration_s,
-    )
-    check = check_path(path, q_start, solver, kinematics, soft_lower, soft_upper, config)
+    # v-bar is a limit, not a target: a path that would need more than a joint's speed
+    # somewhere is stretched until it does not (a short fine move near the elbow, say).
+    min_duration = config.min_duration_s
+    for _ in range(RETIME_ATTEMPTS):
+        path = CartesianQuintic.plan(
+            kinematics.fk(q_start),
+            target.goal,
+            config.average_speed_m_s,
+            math.radians(config.average_rate_deg_s),
+            min_duration,
+        )
+        check = check_path(path, q_start, solver, kinematics, soft_lower, soft_upper, config)
+        if check.ok or check.speed_ratio is None:
+            break
+        min_duration = path.duration * check.speed_ratio * RETIME_MARGIN
     if not check.ok:
         raise Unreachable(f"path refused: {check.reason}")
     return Plan(target, path, np.array(q_start, dtype=float), solution, check)
