@@ -30,6 +30,7 @@ from .errors import NotReady, WrongMode
 from .ik import WdlsSolver
 from .kinematics import ArmKinematics
 from .vision import Camera, PoseEstimate, Taps, estimate_pose
+from .vision.stream import CameraStream
 
 ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
 
@@ -75,6 +76,7 @@ class Backend:
         self.cameras = cameras
         self._cameras = None if cameras is None else (Camera(cameras.left), Camera(cameras.right))
         self._thread: threading.Thread | None = None
+        self.streams: dict[str, CameraStream] = {}
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -82,11 +84,19 @@ class Backend:
         sys.setswitchinterval(min(sys.getswitchinterval(), self.runner.period))
         self._thread = threading.Thread(target=self.runner.run, args=(self.manager.cycle,))
         self._thread.start()
+        streams = self.config.streams
+        if streams.enabled:
+            self.streams = {
+                name: CameraStream(getattr(streams, name), name, streams.stall_timeout_s)
+                for name in ("left", "right")
+            }
 
     def close(self) -> None:
         self.runner.stop()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        for stream in self.streams.values():
+            stream.close()
 
     # -- state --------------------------------------------------------------------------------
     @property

@@ -47,6 +47,21 @@ class AssistConfig(Section):
     goal_tolerance_deg: float = Field(0.5, gt=0.0, le=10.0, description="and this, deg")
 
 
+class StreamsConfig(Section):
+    """The camera streams the backend reads (the emulator's, or the ROV's IP cameras)."""
+
+    enabled: bool = Field(False, description="read the camera streams at all")
+    left: str = Field(
+        "http://127.0.0.1:8090/cameras/left.mjpg", description="camera 1's MJPEG stream URL"
+    )
+    right: str = Field(
+        "http://127.0.0.1:8090/cameras/right.mjpg", description="camera 2's MJPEG stream URL"
+    )
+    stall_timeout_s: float = Field(
+        1.0, ge=0.2, le=10.0, description="no new frame this long: the stream is stalled, s"
+    )
+
+
 class BackendConfig(Section):
     loop_rate_hz: float = Field(100.0, ge=10.0, le=500.0, description="control loop rate, Hz")
     feedback_rate_hz: float = Field(
@@ -82,6 +97,7 @@ class BackendConfig(Section):
     realtime_priority: int = Field(
         10, ge=0, le=99, description="SCHED_FIFO priority of the loop where allowed; 0 = normal"
     )
+    streams: StreamsConfig = StreamsConfig()
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()
     cameras: Cameras | None = Field(

@@ -84,3 +84,33 @@ def test_a_stream_that_stops_is_reported_stalled():
             assert stream.status in ("stalled", "reconnecting")
         finally:
             stream.close()
+
+
+def test_the_backend_reads_both_streams_without_re_encoding(video_rig):
+    from backend.app import Backend
+    from backend.config import BackendConfig, StreamsConfig
+    from protocol.bus import open_bus
+
+    base = f"{video_rig.video_url}/cameras"
+    config = BackendConfig(
+        streams=StreamsConfig(enabled=True, left=f"{base}/left.mjpg", right=f"{base}/right.mjpg")
+    )
+    backend = Backend(open_bus(video_rig.interface, video_rig.channel), config)
+    backend.start()
+    try:
+        for name in ("left", "right"):
+            stream, compared = backend.streams[name], 0
+            frame = frame_after(stream, 0, 10.0)
+            for _ in range(40):  # until a snapshot and a streamed frame are the same frame
+                with urllib.request.urlopen(f"{base}/{name}.jpg", timeout=5) as reply:
+                    sequence, snapshot = int(reply.headers["X-Sequence"]), reply.read()
+                frame = stream.latest()
+                if sequence == frame.sequence:
+                    assert snapshot == frame.jpeg  # relayed byte for byte
+                    compared += 1
+                    break
+            assert compared == 1, "never caught the same frame on both paths"
+            assert stream.status == "live"
+    finally:
+        backend.close()
+        backend.hardware.client.bus.shutdown()

@@ -87,3 +87,15 @@ def test_usage_errors_are_one_line_with_a_pointer_to_help(args):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "--help" in lines[0], result.stderr
+
+
+def test_a_scene_the_cameras_cannot_see_is_refused_at_start_up(tmp_path):
+    config = tmp_path / "rig.toml"
+    config.write_text(
+        (PACKAGE_DIR / "rig.toml").read_text()
+        + "\n[emulator.scene.cable]\npoints_m = [[1.3, 3.0, -1.58], [1.5, 3.2, -1.58]]\n"
+    )
+    result = uw3hil("emulator", "--config", str(config), "-i", "virtual", "--no-video")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cable" in lines[0] and "camera" in lines[0], result.stderr
