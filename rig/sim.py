@@ -13,8 +13,10 @@ import signal
 import subprocess
 import time
 
+from emulator.config import EmulatorConfig
 from protocol.bus import resolve
 from protocol.cli_args import add_bus_arguments, add_config_argument
+from protocol.config import load_section
 
 from .processes import spawn, stop_all, wait_for_bus, wait_for_controller
 
@@ -59,6 +61,18 @@ def run(args: argparse.Namespace) -> int:
         pids = ", ".join(f"{c.args[3]} pid {c.pid}" for c in children)
         print(f"uw3hil sim: rig up on {spec.describe()} ({pids}); Ctrl-C stops it", flush=True)
         print(f"  watch it:  uw3hil can monitor -i {spec.interface} -c {spec.channel}", flush=True)
+        emulator = load_section("emulator", EmulatorConfig, args.config)
+        if emulator.video.enabled:
+            print(
+                f"  cameras:   http://{emulator.video.host}:{emulator.video.port}/cameras",
+                flush=True,
+            )
+        if emulator.harness.enabled:
+            print(
+                f"  harness:   http://{emulator.harness.host}:{emulator.harness.port}/truth"
+                " (simulation truth, for tests)",
+                flush=True,
+            )
         while not stopping:
             for child in children:
                 if child.poll() is not None:

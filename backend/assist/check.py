@@ -29,7 +29,11 @@ class CheckResult:
     max_error_m: float
     failed_at_s: float | None = None
     speed_ratio: float | None = None
-    """When refused for a joint's speed: how many times too fast the path is there."""
+    """When slowing the path down might cure the refusal (a joint's speed, or the IK
+    falling behind): by how many times, at least."""
+
+
+TRACKING_RETIME = 1.5  # the IK falls behind a fast path: try one this much slower
 
 
 def _where(t: float, duration: float) -> str:
@@ -103,6 +107,7 @@ def check_path(
                 f"{config.max_check_error_mm:.0f} mm) {_where(t, path.duration)}: "
                 "the path leaves the workspace",
                 t,
+                speed_ratio=TRACKING_RETIME,
             )
         rows.append(q.copy())
         times.append(t)

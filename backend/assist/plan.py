@@ -17,7 +17,7 @@ from ..errors import Unreachable
 from .check import CheckResult, check_path
 
 RETIME_ATTEMPTS = 6
-RETIME_MARGIN = 1.3
+RETIME_MARGIN = 1.5  # slack for the closed-loop IK, which lags near full joint speed
 
 
 @dataclass(frozen=True)

@@ -5,14 +5,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
 
+from backend.assist import check_path
 from backend.config import BackendConfig, PlannerConfig
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, Unreachable, WrongMode
 from backend.kinematics import axis_angle_error
+from backend.planning import CartesianQuintic
 from backend.vision import ImageTaps, Taps
 from emulator.config import EmulatorConfig
 from rig.scenes import DEFAULT_OBJECT, ideal_taps
@@ -133,14 +136,30 @@ def test_unreachable_goal_is_refused_and_changes_nothing(loop):
     assert np.allclose(loop.q_true, q0, atol=STILL_RAD)
 
 
-def test_a_path_too_fast_for_a_joint_is_refused_naming_the_joint(make_loop):
-    fast = BackendConfig(
-        planner=PlannerConfig(average_speed_m_s=0.5, average_rate_deg_s=60, min_duration_s=0.1)
-    )
-    loop = make_loop(backend=fast)
+def test_a_path_too_fast_for_a_joint_is_refused_by_the_check_and_stretched_by_the_planner(
+    make_loop,
+):
+    fast = PlannerConfig(average_speed_m_s=0.5, average_rate_deg_s=60, min_duration_s=0.1)
+    loop = make_loop(backend=BackendConfig(planner=fast))
     loop.enable()
-    with pytest.raises(Unreachable, match=r"joint \d \(\w+\) would need .* deg/s"):
-        planned(loop)
+    backend = loop.backend
+    backend.set_mode(Mode.ASSIST)
+    target = backend.target(backend.estimate(taps(backend.cameras)), False)
+    q = loop.backend.state.q
+    naive = CartesianQuintic.plan(backend.kinematics.fk(q), target.goal, 0.5, math.radians(60), 0.1)
+    check = check_path(
+        naive,
+        q,
+        backend.solver,
+        backend.kinematics,
+        backend.limits.soft_lower,
+        backend.limits.soft_upper,
+        fast,
+    )
+    assert not check.ok and check.speed_ratio > 1
+    assert re.search(r"joint \d \(\w+\) would need .* deg/s", check.reason)
+    plan = backend.plan(target)  # v-bar is a limit: the planner slows the path down
+    assert plan.check.ok and plan.duration_s > naive.duration
 
 
 def test_a_stuck_joint_aborts_the_motion_on_tracking_error(make_loop):
