@@ -42,8 +42,11 @@ def numeric_figures() -> dict:
 
 
 def rig_config(**overrides) -> BackendConfig:
-    """The backend section of the rig configuration, as the rig would run it."""
-    return load_section("backend", BackendConfig).model_copy(update=overrides)
+    """The backend section of the rig configuration, as the rig would run it, without
+    the camera streams (these rigs run no cameras; the video figures come apart)."""
+    config = load_section("backend", BackendConfig)
+    streams = config.streams.model_copy(update={"enabled": False})
+    return config.model_copy(update={"streams": streams, **overrides})
 
 
 def _backend(rig, config: BackendConfig, cameras: Cameras | None = None) -> Backend:
