@@ -15,7 +15,6 @@ from backend.config import BackendConfig
 from backend.control.supervisor import Activity, Mode
 from backend.ik.bench import bench_solve, bench_step
 from backend.kinematics import axis_angle_error
-from backend.vision import ImageTaps, Taps
 from backend.vision.bench import bench_estimate
 from protocol.bus import open_bus
 from protocol.cameras import Cameras
@@ -23,7 +22,7 @@ from protocol.config import load_section
 from protocol.timing import FixedRateRunner
 
 from .processes import remote_rig
-from .scenes import DEFAULT_OBJECT, ideal_taps
+from .scenes import DEFAULT_OBJECT, as_taps, ideal_taps
 
 
 def _progress(text: str) -> None:
@@ -79,7 +78,7 @@ def assist_figures() -> dict:
     """One assisted motion from ideal taps to the eq. 6 goal of the default object."""
     cameras = load_section("cameras", Cameras)
     raw = ideal_taps(cameras, DEFAULT_OBJECT)
-    taps = Taps(*(ImageTaps(*(raw[s][k] for k in "txy")) for s in ("left", "right")))
+    taps = as_taps(raw)
     with remote_rig() as rig:
         backend = _backend(rig, rig_config(), cameras)
         backend.start()

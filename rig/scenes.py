@@ -7,6 +7,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from backend.vision import ImageTaps, Taps
 from protocol.cameras import CameraCalibration, Cameras
 
 TAP_AXIS_LENGTH_M = 0.20  # X and Y taps this far along the object's axes
@@ -58,3 +59,8 @@ def ideal_taps(cameras: Cameras, pose: np.ndarray, noise_px: float = 0.0, rng=No
             pixels = pixels + rng.normal(0.0, noise_px, pixels.shape)
         taps[side] = {k: tuple(map(float, p)) for k, p in zip("txy", pixels, strict=True)}
     return taps
+
+
+def as_taps(raw: dict) -> Taps:
+    """The ``{"left": {"t": (u, v), ...}, ...}`` form of `ideal_taps` as estimator input."""
+    return Taps(*(ImageTaps(*(raw[side][k] for k in "txy")) for side in ("left", "right")))

@@ -17,11 +17,11 @@ import sys
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from backend.vision import Camera, DegenerateTaps, EstimationConfig, ImageTaps, Taps, estimate_pose
+from backend.vision import Camera, DegenerateTaps, EstimationConfig, estimate_pose
 from protocol.cameras import CameraCalibration, Cameras
 from protocol.config import load_section
 
-from .scenes import ideal_taps, object_pose
+from .scenes import as_taps, ideal_taps, object_pose
 
 AXES = ("x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg")
 # Three object points of known pose in the work area, like the paper's three targets.
@@ -102,7 +102,7 @@ def run_study(args: argparse.Namespace) -> dict:
         for method, config in METHODS.items():
             rows, refused = [], 0
             for raw in samples:  # the same taps for both methods
-                taps = Taps(*(ImageTaps(*(raw[s][k] for k in "txy")) for s in ("left", "right")))
+                taps = as_taps(raw)
                 try:
                     estimate = estimate_pose(left, right, taps, config)
                 except DegenerateTaps:

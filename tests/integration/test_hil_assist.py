@@ -18,12 +18,12 @@ from backend.config import BackendConfig
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady
 from backend.kinematics import axis_angle_error
-from backend.vision import ImageTaps, Taps
+from backend.vision import Taps
 from protocol.bus import open_bus
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ControllerStatus, JointPositions, JointVelocities
-from rig.scenes import DEFAULT_OBJECT, ideal_taps
+from rig.scenes import DEFAULT_OBJECT, as_taps, ideal_taps
 
 pytestmark = pytest.mark.processes
 
@@ -58,7 +58,7 @@ def backend(request, rig, cameras):
 
 def taps_for(cameras: Cameras, pose: np.ndarray) -> Taps:
     raw = ideal_taps(cameras, pose)
-    return Taps(*(ImageTaps(*(raw[side][k] for k in "txy")) for side in ("left", "right")))
+    return as_taps(raw)
 
 
 def expected_goal(pose: np.ndarray, offset_m: float) -> np.ndarray:

@@ -16,9 +16,9 @@ from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, Unreachable, WrongMode
 from backend.kinematics import axis_angle_error
 from backend.planning import CartesianQuintic
-from backend.vision import ImageTaps, Taps
+from backend.vision import Taps
 from emulator.config import EmulatorConfig
-from rig.scenes import DEFAULT_OBJECT, ideal_taps
+from rig.scenes import DEFAULT_OBJECT, as_taps, ideal_taps
 
 GOAL_POSITION_TOLERANCE_M = 0.002
 GOAL_ROTATION_TOLERANCE_DEG = 0.5
@@ -27,7 +27,7 @@ STILL_RAD = 1e-4
 
 def taps(cameras) -> Taps:
     raw = ideal_taps(cameras, DEFAULT_OBJECT)
-    return Taps(*(ImageTaps(*(raw[s][k] for k in "txy")) for s in ("left", "right")))
+    return as_taps(raw)
 
 
 def planned(loop, holding_tool=False):
