@@ -52,6 +52,9 @@ class Backend:
         self.clock = clock
         self.kinematics = ArmKinematics.from_urdf()
         self.solver = WdlsSolver(self.kinematics)
+        """The loop's solver. Solvers reuse work buffers, so planning (on the caller's
+        thread) has one of its own."""
+        self.planning_solver = WdlsSolver(self.kinematics)
         margin = math.radians(config.soft_limit_margin_deg)
         self.limit_margin_rad = margin
         kin = self.kinematics
@@ -190,7 +193,7 @@ class Backend:
             target,
             state.q,
             self.kinematics,
-            self.solver,
+            self.planning_solver,
             self.limits.soft_lower,
             self.limits.soft_upper,
             self.config.planner,

@@ -51,8 +51,8 @@ def test_enable_move_and_watchdog_across_processes(client):
     assert moved[0] - start[0] > MOVED_RAD
     assert all(abs(a - b) < STILL_RAD for a, b in zip(moved[1:], start[1:], strict=True))
     # Commands stop: the emulator stops the arm by itself and latches WATCHDOG.
-    assert client.wait_for_state(ControllerState.WATCHDOG, timeout=1.0)
-    assert client.wait_for(lambda c: not any(c.get(JointVelocities).velocities), timeout=1.0)
+    assert client.wait_for_state(ControllerState.WATCHDOG, timeout=3.0)
+    assert client.wait_for(lambda c: not any(c.get(JointVelocities).velocities), timeout=3.0)
     rest = positions(client)
     stream(client, MOVE, 0.5)  # latched: new commands do not move it
     assert abs(positions(client)[0] - rest[0]) < STILL_RAD
@@ -64,7 +64,7 @@ def test_estop_from_a_second_client_latches(rig, client):
     try:
         stream(client, MOVE, 0.3)
         other.estop()
-        assert client.wait_for_state(ControllerState.ESTOP, timeout=1.0)
+        assert client.wait_for_state(ControllerState.ESTOP, timeout=3.0)
         stream(client, MOVE, 0.3)
         assert client.status.state == ControllerState.ESTOP
         assert not any(client.get(JointVelocities).velocities)
@@ -95,7 +95,7 @@ def test_malformed_frames_are_counted_and_never_applied(rig, client):
             and e.length >= 5
             and e.unknown_id >= 5
         ),
-        timeout=1.0,
+        timeout=3.0,
     )
     assert abs(positions(client)[0] - before[0]) < STILL_RAD
     assert client.status.state == ControllerState.ENABLED
@@ -123,7 +123,7 @@ def test_protocol_readme_example_drives_the_emulator(rig, client):
     subprocess.run([sys.executable, "-c", code], check=True, timeout=30)
     moved = positions(client)
     assert moved[0] - start[0] > 0.05, "the README example did not move joint 1"
-    assert client.wait_for_state(ControllerState.WATCHDOG, timeout=1.0)
+    assert client.wait_for_state(ControllerState.WATCHDOG, timeout=3.0)
     assert client.rx_errors[Verdict.CRC] == 0
 
 

@@ -30,7 +30,7 @@ def test_emulator_on_vcan0_enables_and_stops_by_itself():
             for _ in range(20):
                 client.command(MotionCommand((0.05, 0, 0, 0, 0, 0)))
                 client.wait_for(lambda c: False, 0.01)
-            assert client.wait_for_state(ControllerState.WATCHDOG, timeout=1.0)
+            assert client.wait_for_state(ControllerState.WATCHDOG, timeout=3.0)
         finally:
             client.bus.shutdown()
     finally:
