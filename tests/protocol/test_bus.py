@@ -131,6 +131,7 @@ def exchange(sender, receiver):
     assert bytes(got.data) == bytes(sent.data)
     assert not got.is_extended_id
     assert got.dlc == len(sent.data)
+    return got
 
 
 def test_two_virtual_buses_exchange_a_frame():
@@ -139,8 +140,7 @@ def test_two_virtual_buses_exchange_a_frame():
     try:
         b = open_bus("virtual", channel)
         try:
-            exchange(a, b)
-            exchange(b, a)
+            assert exchange(a, b).arbitration_id == exchange(b, a).arbitration_id
         finally:
             b.shutdown()
     finally:
@@ -167,7 +167,7 @@ def test_socketcan_vcan0_exchanges_a_frame():
     try:
         b = open_bus("socketcan", "vcan0")
         try:
-            exchange(a, b)
+            assert exchange(a, b) is not None
         finally:
             b.shutdown()
     finally:

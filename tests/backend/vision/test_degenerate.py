@@ -36,7 +36,9 @@ def replace(taps: Taps, side: str, name: str, pixel) -> Taps:
 
 
 def test_the_reference_taps_are_valid(left, right, good):
-    estimate_pose(left, right, good)
+    estimate = estimate_pose(left, right, good)
+    assert np.all(np.isfinite(estimate.position))
+    assert np.allclose(estimate.rotation.T @ estimate.rotation, np.eye(3), atol=1e-9)
 
 
 @pytest.mark.parametrize(

@@ -27,8 +27,9 @@ def rig_cameras() -> Cameras:
 
 
 def test_default_scene_is_valid_with_the_rig_cameras(scene, rig_cameras):
-    validate_scene(scene, rig_cameras)
-    validate_scene(scene, DEFAULT_CAMERAS)
+    # validate_scene raises ValueError with the reason when a scene is refused.
+    assert validate_scene(scene, rig_cameras) is None
+    assert validate_scene(scene, DEFAULT_CAMERAS) is None
 
 
 def test_default_key_points_project_inside_both_images_with_a_margin(scene, rig_cameras):
