@@ -67,10 +67,9 @@ class Backend:
             soft_limit_gain=config.soft_limit_gain,
         )
         gain = np.array(config.position_gain)
-        self.supervisor = Supervisor(HoldController(gain), TeleopController(config.deadman_s))
-        self.supervisor.max_tracking_error_m = config.assist.max_tracking_error_mm / 1000
-        self.supervisor.goal_tolerance_m = config.assist.goal_tolerance_mm / 1000
-        self.supervisor.goal_tolerance_rad = math.radians(config.assist.goal_tolerance_deg)
+        self.supervisor = Supervisor(
+            HoldController(gain), TeleopController(config.deadman_s), assist_config=config.assist
+        )
         self.hardware = CanHardware(bus, config, clock)
         self.manager = ControlManager(self.hardware, self.supervisor, self.limits)
         self.runner = FixedRateRunner(

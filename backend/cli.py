@@ -115,14 +115,7 @@ def assist_once(backend: Backend, taps: Taps, holding_tool: bool, timeout: float
         return {"result": "refused", "reason": str(exc)}
     finished = backend.wait(lambda b: b.activity == Activity.HOLD or b.fault is not None, timeout)
     result = backend.supervisor.last_result
-    config = backend.config.assist
-    reached = (
-        finished
-        and backend.fault is None
-        and result is not None
-        and result.position_error_m * 1000 <= config.goal_tolerance_mm
-        and math.degrees(result.rotation_error_rad) <= config.goal_tolerance_deg
-    )
+    reached = finished and backend.fault is None and result is not None and result.reached
     report = {
         "result": "goal reached" if reached else "aborted",
         "fault": backend.fault,

@@ -67,11 +67,7 @@ class EmulatorNode:
         self.clock = clock
         rng = rng or np.random.default_rng(self.config.resolver.seed)
         self.codec = Codec()
-        consumed = {
-            fid: spec
-            for fid, spec in self.codec.protected_messages().items()
-            if self.codec.db.get_message_by_frame_id(fid).senders == ["Backend"]
-        }
+        consumed = self.codec.protected_messages(sender="Backend")
         self.receiver = E2EReceiver(consumed, self.config.e2e_max_delta, self.config.e2e_resync_s)
         self.range_errors = 0
         self.tx_errors = 0

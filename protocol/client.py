@@ -78,11 +78,7 @@ class UW3Client:
         self.codec = codec or Codec()
         self.clock = clock
         self.tx = Transmitter(bus, self.codec)
-        consumed = {
-            fid: spec
-            for fid, spec in self.codec.protected_messages().items()
-            if self.codec.db.get_message_by_frame_id(fid).senders == ["UW3Controller"]
-        }
+        consumed = self.codec.protected_messages(sender="UW3Controller")
         self.receiver = E2EReceiver(consumed)
         self.latest: dict[str, Frame] = {}
         self.received_at: dict[str, float] = {}

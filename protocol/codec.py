@@ -60,13 +60,15 @@ class Codec:
         message = self._by_id.get(frame_id)
         return message.name if message else None
 
-    def protected_messages(self) -> dict[int, ProtectedMessage]:
-        """What an `E2EReceiver` needs to know about every frame of this DBC."""
+    def protected_messages(self, sender: str | None = None) -> dict[int, ProtectedMessage]:
+        """What an `E2EReceiver` needs to know about the frames of this DBC (only those
+        ``sender`` sends, when given: what a node consumes is what the other one sends)."""
         return {
             m.frame_id: ProtectedMessage(
                 m.frame_id, m.name, m.length, data_id_of(m), cycle_time_of(m) is not None
             )
             for m in self.db.messages
+            if sender is None or m.senders == [sender]
         }
 
     def encode(self, name: str, signals: Mapping[str, float], counter: int) -> can.Message:

@@ -88,17 +88,17 @@ def check_path(
             )
         qdot = step.qdot
         q = q + qdot * dt
-        for i in range(6):
-            for bound, name, beyond in (
-                (soft_lower[i], "lower", q[i] < soft_lower[i]),
-                (soft_upper[i], "upper", q[i] > soft_upper[i]),
-            ):
-                if beyond:
-                    return refuse(
-                        f"joint {i + 1} ({kinematics.names[i]}) would pass its {name} soft "
-                        f"limit {math.degrees(bound):.1f} deg {_where(t, path.duration)}",
-                        t,
-                    )
+        outside = (q < soft_lower) | (q > soft_upper)
+        if outside.any():
+            i = int(np.flatnonzero(outside)[0])
+            name, bound = (
+                ("lower", soft_lower[i]) if q[i] < soft_lower[i] else ("upper", soft_upper[i])
+            )
+            return refuse(
+                f"joint {i + 1} ({kinematics.names[i]}) would pass its {name} soft "
+                f"limit {math.degrees(bound):.1f} deg {_where(t, path.duration)}",
+                t,
+            )
         error = float(np.linalg.norm(kinematics.fk(q)[:3, 3] - sample.pose[:3, 3]))
         max_error = max(max_error, error)
         if error * 1000 > config.max_check_error_mm:

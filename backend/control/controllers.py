@@ -85,6 +85,8 @@ class AssistResult:
     position_error_m: float
     rotation_error_rad: float
     max_tracking_error_m: float
+    reached: bool = False
+    """Within the goal tolerance (judged by the supervisor)."""
 
 
 @dataclass

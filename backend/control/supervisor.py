@@ -11,6 +11,7 @@ Rules an operator can rely on:
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections import deque
@@ -20,6 +21,7 @@ import numpy as np
 
 from protocol.messages import ControllerState, ControlMode, Request
 
+from ..config import AssistConfig
 from ..errors import NotReady, WrongMode
 from .controllers import (
     AssistController,
@@ -67,9 +69,8 @@ class Supervisor:
     events: deque[Event] = field(default_factory=lambda: deque(maxlen=200))
     outbox: list[str | tuple[Request, ControlMode]] = field(default_factory=list)
     """Requests for the controller, sent by the manager: (request, mode) or "estop"."""
-    max_tracking_error_m: float = 0.06
-    goal_tolerance_m: float = 0.002
-    goal_tolerance_rad: float = math.radians(0.5)
+    assist_config: AssistConfig = field(default_factory=AssistConfig)
+    """Tracking-error abort and goal tolerances of the assisted motion."""
     last_result: AssistResult | None = None
     now: float = 0.0
     _enable_since: float | None = None
@@ -149,21 +150,23 @@ class Supervisor:
     def _update_assist(self, state: ArmState, now: float, period: float) -> Demand:
         assist = self.assist
         demand = assist.update(state, now, period)
-        if assist.tracking_error_m > self.max_tracking_error_m:
+        limit_mm = self.assist_config.max_tracking_error_mm
+        if assist.tracking_error_m * 1000 > limit_mm:
             self._latch(
                 f"tracking error {assist.tracking_error_m * 1000:.0f} mm exceeds "
-                f"{self.max_tracking_error_m * 1000:.0f} mm during the assisted motion"
+                f"{limit_mm:.0f} mm during the assisted motion"
             )
             return Demand.zero()
         if assist.done(now):
             self.activity = Activity.HOLD
             self.hold.reset(assist.q_ref)
             self._holding_goal = True
-            self.last_result = result = assist.result(state)
+            result = assist.result(state)
             within = (
-                result.position_error_m <= self.goal_tolerance_m
-                and result.rotation_error_rad <= self.goal_tolerance_rad
+                result.position_error_m * 1000 <= self.assist_config.goal_tolerance_mm
+                and math.degrees(result.rotation_error_rad) <= self.assist_config.goal_tolerance_deg
             )
+            self.last_result = result = dataclasses.replace(result, reached=within)
             self._event(
                 "done" if within else "missed",
                 f"assisted motion finished {result.position_error_m * 1000:.1f} mm and "
