@@ -134,9 +134,9 @@ class Backend:
             self.fault is None
         )
 
-    def stop(self) -> None:
+    def stop(self, reason: str = "stop") -> None:
         with self.manager.lock:
-            self.supervisor.stop()
+            self.supervisor.stop(reason)
 
     def estop(self) -> None:
         with self.manager.lock:

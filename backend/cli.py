@@ -1,7 +1,8 @@
 """`uw3hil backend` and `uw3hil assist`: the backend's loop on a bus, from the command line.
 
-`backend` runs the control loop and logs its events until Ctrl-C (the API arrives on top
-of it later). `assist TAPS.json` is the whole assistance chain once: enable, estimate the
+`backend` runs the control loop and serves the operator station (REST, WebSocket and the
+page, docs/api.md) until Ctrl-C; `--no-api` runs the loop alone and logs its events.
+`assist TAPS.json` is the whole assistance chain once: enable, estimate the
 object pose from six taps, plan to the eq. 6 goal, check, go, and report as JSON.
 """
 
@@ -32,6 +33,9 @@ log = logging.getLogger("uw3hil.backend")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     add_config_argument(parser)
+    parser.add_argument("--no-api", action="store_true", help="run the control loop alone")
+    parser.add_argument("--api-host", help="bind the API here (default [backend.api] host)")
+    parser.add_argument("--api-port", type=int, help="API port (default [backend.api] port)")
 
 
 def add_assist_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,14 +49,35 @@ def add_assist_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=120.0, help="give up after, s")
 
 
-def open_backend(args: argparse.Namespace) -> Backend:
-    config = load_section("backend", BackendConfig, args.config)
+def open_backend(args: argparse.Namespace, config: BackendConfig | None = None) -> Backend:
+    config = config or load_section("backend", BackendConfig, args.config)
     cameras = load_cameras(config, args.config)
     return Backend(bus_from_args(args), config, cameras)
 
 
 def run(args: argparse.Namespace) -> int:
-    backend = open_backend(args)
+    config = load_section("backend", BackendConfig, args.config)
+    if args.no_api or not config.api.enabled:
+        return run_loop(open_backend(args, config), args)
+    overrides = {"host": args.api_host, "port": args.api_port}
+    api = config.api.model_copy(update={k: v for k, v in overrides.items() if v is not None})
+    config = config.model_copy(update={"api": api})
+    from .api.server import build_station, serve  # FastAPI only where it is served
+
+    backend = open_backend(args, config)
+    station = build_station(backend, api)  # refuses a configuration without tokens
+    backend.start()
+    log.info("backend loop running at %.0f Hz on %s", config.loop_rate_hz, describe_bus(args))
+    try:
+        serve(station)
+    finally:
+        backend.close()
+        station.audit.close()
+        backend.hardware.client.bus.shutdown()
+    return 0
+
+
+def run_loop(backend: Backend, args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

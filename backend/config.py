@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from protocol.cameras import Cameras
@@ -62,6 +64,43 @@ class StreamsConfig(Section):
     )
 
 
+class ApiToken(Section):
+    """One bearer token: who holds it and what it may do (docs/api.md)."""
+
+    name: str = Field(min_length=1, max_length=64, description="who holds it, as audited")
+    role: Literal["viewer", "operator", "system"] = Field(description="what it may do")
+    token: str = Field(min_length=16, max_length=256, description="the secret itself")
+
+
+class ApiConfig(Section):
+    """The operator station's HTTP and WebSocket server (docs/api.md)."""
+
+    enabled: bool = Field(True, description="serve the API and the page at all")
+    host: str = Field(
+        "127.0.0.1", description="address to bind; loopback unless exposed on purpose"
+    )
+    port: int = Field(8080, ge=1, le=65535, description="HTTP port of the API and the page")
+    tokens: list[ApiToken] = Field(
+        default_factory=list, description="bearer tokens; none are shipped in the repository"
+    )
+    tokens_file: str | None = Field(
+        None, description="a TOML file with more [[tokens]] (a mounted secret, say)"
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="WebSocket Origin values accepted besides the server's own address",
+    )
+    state_rate_hz: float = Field(25.0, ge=1.0, le=100.0, description="state push rate, Hz")
+    ws_max_message_bytes: int = Field(
+        4096, ge=256, le=65536, description="larger WebSocket messages are refused, bytes"
+    )
+    handover_timeout_s: float = Field(
+        10.0, ge=1.0, le=300.0, description="an unanswered hand-over request is granted after, s"
+    )
+    audit_db: str = Field("uw3hil-audit.sqlite3", description="SQLite file of the audit log")
+    frontend_dir: str | None = Field(None, description="the page's files; none = frontend/")
+
+
 class BackendConfig(Section):
     loop_rate_hz: float = Field(100.0, ge=10.0, le=500.0, description="control loop rate, Hz")
     feedback_rate_hz: float = Field(
@@ -98,6 +137,7 @@ class BackendConfig(Section):
         10, ge=0, le=99, description="SCHED_FIFO priority of the loop where allowed; 0 = normal"
     )
     streams: StreamsConfig = StreamsConfig()
+    api: ApiConfig = ApiConfig()
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()
     cameras: Cameras | None = Field(

@@ -19,3 +19,15 @@ class Unreachable(BackendError):
 
 class BusFault(BackendError):
     """The CAN link to the controller is down or stale (HTTP 503)."""
+
+
+class NotInControl(BackendError):
+    """A motion command from a client that does not hold the control lock (HTTP 409)."""
+
+
+class Unauthorized(BackendError):
+    """No token, or one the backend does not know (HTTP 401)."""
+
+
+class Forbidden(BackendError):
+    """A valid token whose role may not do this (HTTP 403)."""

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -22,14 +24,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def spawn(*args: str, quiet: bool = False) -> subprocess.Popen:
-    """``python -m rig ARGS`` in its own session, so a Ctrl-C reaches only its parent."""
+def spawn(*args: str, quiet: bool = False, env: dict[str, str] | None = None) -> subprocess.Popen:
+    """``python -m rig ARGS`` in its own session, so a Ctrl-C reaches only its parent;
+    ``env`` adds to this process's environment."""
     out = subprocess.DEVNULL if quiet else None
     return subprocess.Popen(
         [sys.executable, "-m", "rig", *(["-q"] if quiet else []), *args],
         stdout=out,
         stderr=out,
         start_new_session=True,
+        env=None if env is None else os.environ | env,
     )
 
 
@@ -69,6 +73,20 @@ def wait_for_controller(interface: str, channel: str, timeout: float) -> bool:
         )
     finally:
         bus.shutdown()
+
+
+def wait_for_http(url: str, children: list[subprocess.Popen], timeout: float) -> None:
+    """Until ``url`` answers 200; RuntimeError if a child dies or time runs out first."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with contextlib.suppress(OSError), urllib.request.urlopen(url, timeout=1.0) as response:
+            if response.status == 200:
+                return
+        if any(c.poll() is not None for c in children):
+            raise RuntimeError(f"a child exited before {url} answered")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{url} did not answer within {timeout:g} s")
+        time.sleep(0.1)
 
 
 @dataclass

@@ -1,8 +1,12 @@
 """`uw3hil sim`: the whole rig as separate processes, stopped together on Ctrl-C.
 
-Starts the loopback bus server (unless SocketCAN or another configured bus is used),
-then the emulator, each as its own OS process, exactly as they run on a real rig. Exits
-non-zero as soon as a child dies.
+Starts the loopback bus server (unless SocketCAN or another configured bus is used), the
+emulator and the backend (control loop + operator station), each as its own OS process,
+exactly as they run on a real rig; waits until each is healthy and prints where to go.
+Exits non-zero as soon as a child dies.
+
+Without configured API tokens it makes fresh random ones for this run and prints the
+operator's page URL with the token in its fragment (never sent to a server).
 """
 
 from __future__ import annotations
@@ -13,14 +17,17 @@ import signal
 import subprocess
 import time
 
+from backend.api.security import generate_tokens
+from backend.config import BackendConfig
 from emulator.config import EmulatorConfig
 from protocol.bus import resolve
 from protocol.cli_args import add_bus_arguments, add_config_argument
 from protocol.config import load_section
 
-from .processes import spawn, stop_all, wait_for_bus, wait_for_controller
+from .processes import spawn, stop_all, wait_for_bus, wait_for_controller, wait_for_http
 
 log = logging.getLogger("uw3hil.sim")
+STARTUP_TIMEOUT_S = 60.0  # generous: a loaded machine starts the cameras slowly
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,12 +40,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SPEC",
         help="passed on to the emulator (see `uw3hil emulator --help`)",
     )
+    parser.add_argument("--api-port", type=int, help="the page and API (default [backend.api])")
+    parser.add_argument("--video-port", type=int, help="camera streams (default [emulator.video])")
+    parser.add_argument("--harness-port", type=int, help="test harness (default [emulator])")
+    parser.add_argument("--no-backend", action="store_true", help="bus and emulator only")
+
+
+def backend_environment(
+    video_url: str, backend: BackendConfig
+) -> tuple[dict[str, str], str | None]:
+    """The backend child's environment: camera URLs matching the emulator's, and tokens
+    for this run unless some are configured; plus the operator token to print, if made."""
+    env = {
+        "UW3HIL_BACKEND__STREAMS__LEFT": f'"{video_url}/cameras/left.mjpg"',
+        "UW3HIL_BACKEND__STREAMS__RIGHT": f'"{video_url}/cameras/right.mjpg"',
+    }
+    if backend.api.tokens or backend.api.tokens_file:
+        return env, None
+    tokens = generate_tokens()
+    env["UW3HIL_BACKEND__API__TOKENS"] = (
+        "["
+        + ", ".join(
+            f'{{name = "{t.name}", role = "{t.role}", token = "{t.token}"}}' for t in tokens
+        )
+        + "]"
+    )
+    operator = next(t.token for t in tokens if t.role == "operator")
+    return env, operator
 
 
 def run(args: argparse.Namespace) -> int:
     spec = resolve(args.interface, args.channel)
     bus_args = ["--interface", spec.interface, "--channel", spec.channel]
     config_args = ["--config", args.config] if args.config else []
+    emulator = load_section("emulator", EmulatorConfig, args.config)
+    backend = load_section("backend", BackendConfig, args.config)
+    video_port = args.video_port or emulator.video.port
+    harness_port = args.harness_port or emulator.harness.port
+    api_port = args.api_port or backend.api.port
     children: list[subprocess.Popen] = []
     stopping = False
 
@@ -54,22 +93,31 @@ def run(args: argparse.Namespace) -> int:
             children.append(spawn("bus", "--port", port))
             wait_for_bus(spec.interface, spec.channel, children, timeout=10)
         faults = [a for f in args.fault for a in ("--fault", f)]
-        children.append(spawn("emulator", *bus_args, *config_args, *faults))
-        if not wait_for_controller(spec.interface, spec.channel, timeout=15):
+        ports = ["--video-port", str(video_port), "--harness-port", str(harness_port)]
+        children.append(spawn("emulator", *bus_args, *config_args, *ports, *faults))
+        if not wait_for_controller(spec.interface, spec.channel, timeout=STARTUP_TIMEOUT_S):
             log.error("the emulator did not come up on %s", spec.describe())
             return 1
+        token = None
+        api_url = f"http://{backend.api.host}:{api_port}"
+        if not args.no_backend:
+            video_url = f"http://{emulator.video.host}:{video_port}"
+            env, token = backend_environment(video_url, backend)
+            api_args = ["--api-port", str(api_port)]
+            children.append(spawn("backend", *bus_args, *config_args, *api_args, env=env))
+            wait_for_http(f"{api_url}/api/v1/health", children, STARTUP_TIMEOUT_S)
         pids = ", ".join(f"{c.args[3]} pid {c.pid}" for c in children)
         print(f"uw3hil sim: rig up on {spec.describe()} ({pids}); Ctrl-C stops it", flush=True)
+        if not args.no_backend:
+            fragment = f"/#token={token}" if token else "/"
+            print(f"  page:      {api_url}{fragment}", flush=True)
+            print(f"  api:       {api_url}/docs", flush=True)
         print(f"  watch it:  uw3hil can monitor -i {spec.interface} -c {spec.channel}", flush=True)
-        emulator = load_section("emulator", EmulatorConfig, args.config)
         if emulator.video.enabled:
-            print(
-                f"  cameras:   http://{emulator.video.host}:{emulator.video.port}/cameras",
-                flush=True,
-            )
+            print(f"  cameras:   http://{emulator.video.host}:{video_port}/cameras", flush=True)
         if emulator.harness.enabled:
             print(
-                f"  harness:   http://{emulator.harness.host}:{emulator.harness.port}/truth"
+                f"  harness:   http://{emulator.harness.host}:{harness_port}/truth"
                 " (simulation truth, for tests)",
                 flush=True,
             )
@@ -80,5 +128,8 @@ def run(args: argparse.Namespace) -> int:
                     return 1
             time.sleep(0.2)
         return 0
+    except RuntimeError as exc:
+        log.error("%s", exc)
+        return 1
     finally:
         stop_all(children)

@@ -1,0 +1,1 @@
+"""The operator station's HTTP and WebSocket API (docs/api.md)."""

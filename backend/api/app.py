@@ -1,0 +1,57 @@
+"""The FastAPI application: REST under /api/v1, the WebSocket, and the page at /."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from fastapi import FastAPI, WebSocket
+from fastapi.staticfiles import StaticFiles
+
+from . import errors, routes_command, routes_read
+from .station import Station
+from .ws import Hub
+
+API_PREFIX = "/api/v1"
+FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
+
+DESCRIPTION = """The UW3 operator station: state, cameras, touch-based target estimation,
+planning with a preview, assisted motion, tele-operation, stop and e-stop, and the control
+lock. SI units (m, rad, s) unless a field says otherwise. Every request needs a bearer
+token; stop and e-stop are accepted from every role. See docs/api.md."""
+
+
+def create_app(station: Station) -> FastAPI:
+    hub = Hub(station)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await hub.start()
+        try:
+            yield
+        finally:
+            await hub.stop()
+
+    app = FastAPI(
+        title="uw3-hil operator API",
+        version="1.0",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url="/docs",
+        redoc_url=None,
+    )
+    app.state.station = station
+    app.state.hub = hub
+    errors.install(app)
+    app.include_router(routes_read.router, prefix=API_PREFIX)
+    app.include_router(routes_command.router, prefix=API_PREFIX)
+
+    @app.websocket(f"{API_PREFIX}/ws")
+    async def websocket(ws: WebSocket) -> None:
+        await hub.serve(ws)
+
+    frontend = Path(station.config.frontend_dir or FRONTEND_DIR)
+    if frontend.is_dir():
+        app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")
+    return app

@@ -1,0 +1,85 @@
+"""Domain errors to HTTP answers, in one place: `{"detail": ..., "error": kind}`."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from .. import errors as e
+from ..vision import DegenerateTaps
+
+log = logging.getLogger("uw3hil.backend.api")
+
+# (exception, status, kind); the first match wins, so subclasses come first.
+ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
+    (e.Unauthorized, 401, "unauthorized"),
+    (e.Forbidden, 403, "forbidden"),
+    (e.NotInControl, 409, "not_in_control"),
+    (e.WrongMode, 409, "wrong_mode"),
+    (e.NotReady, 409, "not_ready"),
+    (e.Unreachable, 422, "unreachable"),
+    (DegenerateTaps, 422, "degenerate_taps"),
+    (e.BusFault, 503, "bus_fault"),
+    (ValueError, 422, "invalid"),
+)
+
+
+def classify(exc: Exception) -> tuple[int, str]:
+    for kind, status, name in ERRORS:
+        if isinstance(exc, kind):
+            return status, name
+    return 500, "internal"
+
+
+def error_kind(exc: Exception) -> str:
+    return classify(exc)[1]
+
+
+def describe_validation(errors: Iterable[Mapping[str, Any]]) -> str:
+    """Pydantic's errors as one line: each field's dotted path and what is wrong with it."""
+    parts = []
+    for error in errors:
+        if error.get("type") == "json_invalid":
+            reason = (error.get("ctx") or {}).get("error", "")
+            parts.append(f"the body is not valid JSON ({reason}); send a JSON object")
+            continue
+        loc = ".".join(str(p) for p in error.get("loc", ()) if p != "body") or "body"
+        parts.append(f"{loc}: {error.get('msg', 'invalid')}")
+    return "; ".join(parts) or "invalid request"
+
+
+def problem(status: int, kind: str, detail: str, **headers: str) -> JSONResponse:
+    return JSONResponse({"detail": detail, "error": kind}, status_code=status, headers=headers)
+
+
+def install(app: FastAPI) -> None:
+    async def on_domain_error(request: Request, exc: Exception) -> JSONResponse:
+        status, kind = classify(exc)
+        if status == 401:
+            station = request.app.state.station
+            if request.method != "GET":  # a command attempt without credentials
+                command = f"{request.method} {request.url.path}"
+                station.audit.record(None, "rest", command, None, "refused", str(exc))
+            return problem(status, kind, str(exc), **{"WWW-Authenticate": "Bearer"})
+        if status == 500:
+            log.exception("unexpected error on %s %s", request.method, request.url.path)
+            return problem(500, kind, "internal error; it has been logged")
+        return problem(status, kind, str(exc))
+
+    async def on_validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return problem(422, "invalid", describe_validation(exc.errors()))
+
+    async def on_http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        kinds = {404: "not_found", 405: "method_not_allowed"}
+        return problem(exc.status_code, kinds.get(exc.status_code, "http"), str(exc.detail))
+
+    app.add_exception_handler(e.BackendError, on_domain_error)
+    app.add_exception_handler(ValueError, on_domain_error)
+    app.add_exception_handler(RequestValidationError, on_validation_error)
+    app.add_exception_handler(StarletteHTTPException, on_http_error)

@@ -1,0 +1,147 @@
+"""Request and response models of the REST API: what a caller may send, with units.
+
+Requests are strict: unknown fields, wrong types and non-finite numbers are refused with
+a 422 that names the field (NaN is valid JSON to Python's parser, so it is refused here).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..control.supervisor import Mode
+
+Pixel = tuple[float, float]
+Vector3 = tuple[float, float, float]
+Quaternion = tuple[float, float, float, float]
+Valve = Literal["stop", "open", "close"]
+CameraName = Literal["left", "right"]
+
+MAX_PIXEL = 100_000.0  # far outside any camera, small enough to stay finite in the math
+
+
+class Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class Empty(Request):
+    """No fields."""
+
+
+class ImageTapsIn(Request):
+    t: Pixel = Field(description="T, the grip centre, [u, v] px of the raw image")
+    x: Pixel = Field(description="X, a point along the approach direction, [u, v] px")
+    y: Pixel = Field(description="Y, a point along the normal, [u, v] px")
+
+
+class TapsIn(Request):
+    """Three taps on each camera image; (0, 0) is the centre of the top-left pixel."""
+
+    left: ImageTapsIn = Field(description="taps on camera 1's image")
+    right: ImageTapsIn = Field(description="taps on camera 2's image")
+
+
+class EpipolarIn(Request):
+    camera: CameraName = Field(description="the view the pixel is in")
+    pixel: Pixel = Field(description="[u, v] px in that view's raw image")
+
+
+class ModeIn(Request):
+    mode: Mode = Field(description="teleop: joint-by-joint; assist: tap, plan and go")
+
+
+class ToolPossessionIn(Request):
+    holding_tool: bool = Field(
+        description="true: the arm holds the gripping tool (offset T_O + T_tool, eq. 5)"
+    )
+
+
+class TeleopIn(Request):
+    velocities_rad_s: tuple[float, float, float, float, float, float] = Field(
+        description="joint 1..6 velocities, rad/s, each within its limit; valid for the "
+        "deadman time (0.3 s): repeat at >= 5 Hz to keep moving"
+    )
+    jaw: Valve = Field("stop", description="jaw valve: open or close while commanded")
+    tool: Valve = Field("stop", description="the gripping tool's valve")
+
+
+class ReleaseIn(Request):
+    to: str | None = Field(
+        None, max_length=64, description="hand control to this requester instead of freeing it"
+    )
+
+
+class Problem(BaseModel):
+    """Every error answer: what was wrong, what is allowed."""
+
+    detail: str = Field(description="what was wrong and what is allowed")
+    error: str = Field(description="kind: unauthorized, forbidden, not_in_control, ...")
+
+
+class Ack(BaseModel):
+    ok: bool = True
+    detail: str = ""
+
+
+class PoseOut(BaseModel):
+    position_m: Vector3 = Field(description="origin in the base frame, m")
+    quaternion_xyzw: Quaternion = Field(description="orientation, unit quaternion (x, y, z, w)")
+
+
+class FramePixels(BaseModel):
+    """A frame drawn into an image: origin and the axis tips 0.1 m from it, px."""
+
+    origin: Pixel | None
+    x: Pixel | None
+    y: Pixel | None
+    z: Pixel | None
+
+
+class Overlay(BaseModel):
+    object: FramePixels
+    goal: FramePixels
+
+
+class TargetOut(BaseModel):
+    """An estimated object pose (eqs. 1-4), its quality, and the eq. 6 goal."""
+
+    position_m: Vector3 = Field(description="T*, the object origin, m")
+    rotation: tuple[Vector3, Vector3, Vector3] = Field(description="R = [n_X, n_Y, n_Z], rows")
+    quaternion_xyzw: Quaternion
+    ray_gap_mm: float = Field(description="distance between the two rays through T, mm")
+    plane_angle_x_deg: float = Field(description="angle between the two planes of X, deg")
+    plane_angle_y_deg: float = Field(description="angle between the two planes of Y, deg")
+    kept: str = Field(description="the axis eq. 3 keeps as it was estimated")
+    holding_tool: bool
+    offset_mm: float = Field(description="T_O (+ T_tool when holding the tool), mm")
+    goal: PoseOut = Field(description="the TCP goal in front of the object (eq. 6)")
+    overlay: dict[str, Overlay] = Field(description="the frames projected into each view")
+
+
+class PathSampleOut(BaseModel):
+    t_s: float
+    position_m: Vector3
+
+
+class PreviewOut(BaseModel):
+    duration_s: float
+    samples: list[PathSampleOut] = Field(description="TCP path, every 0.1 s and the end")
+    path: dict[str, list[Pixel | None]] = Field(
+        description="the TCP path projected into each view, px (null behind the camera)"
+    )
+    min_sigma: float = Field(description="closest approach to a singularity on the path")
+    max_check_error_mm: float = Field(description="largest IK error of the pre-check, mm")
+    goal: PoseOut
+
+
+class EpipolarOut(BaseModel):
+    camera: CameraName = Field(description="the view the curve is drawn in")
+    points: list[Pixel] = Field(description="the curve, px, inside that image")
+
+
+class ControlOut(BaseModel):
+    holder: str | None
+    holder_role: str | None
+    since_s: float | None = Field(description="held for, s")
+    handover_request: dict | None

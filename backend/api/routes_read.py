@@ -1,0 +1,86 @@
+"""REST routes that only read: state, events, cameras, the current target, control, audit."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query, Response
+
+from ..errors import NotReady
+from .deps import Caller, StationDep
+from .models import ControlOut, EpipolarIn, EpipolarOut, TargetOut
+from .security import Permission
+from .serialize import events_out
+
+router = APIRouter()
+
+
+@router.get("/health", summary="Liveness, without a token")
+def health(station: StationDep) -> dict:
+    state = station.backend.state
+    status = state.status if state is not None else None
+    return {
+        "status": "ok",
+        "controller": None if status is None else status.state.name,
+        "link": station.state()["link"]["status"],
+    }
+
+
+@router.get("/state", summary="Joints, TCP pose, mode, faults, link health, loop timing")
+def state(station: StationDep, who: Caller) -> dict:
+    station.require(who, Permission.READ, "reading the state")
+    return station.state()
+
+
+@router.get("/events", summary="The backend's recent events (up to 200), oldest first")
+def events(station: StationDep, who: Caller) -> list[dict]:
+    station.require(who, Permission.READ, "reading events")
+    return events_out(station.backend)
+
+
+@router.get("/cameras", summary="Both calibrations and stream status")
+def cameras(station: StationDep, who: Caller) -> dict:
+    station.require(who, Permission.READ, "reading the cameras")
+    return station.cameras_out()
+
+
+@router.get(
+    "/cameras/{camera}/frame.jpg",
+    summary="The newest frame, byte for byte as the camera sent it",
+    response_class=Response,
+    responses={200: {"content": {"image/jpeg": {}}}},
+)
+def frame(camera: Literal["left", "right"], station: StationDep, who: Caller) -> Response:
+    station.require(who, Permission.READ, "reading the cameras")
+    stream = station.backend.streams.get(camera)
+    latest = stream.latest() if stream is not None else None
+    if latest is None:
+        raise NotReady(f"no frame from camera {camera} yet")
+    headers = {"X-Sequence": str(latest.sequence), "X-Timestamp": f"{latest.capture_time:.6f}"}
+    return Response(latest.jpeg, media_type="image/jpeg", headers=headers)
+
+
+@router.post("/vision/epipolar", summary="The other view's epipolar curve of a pixel")
+def epipolar(body: EpipolarIn, station: StationDep, who: Caller) -> EpipolarOut:
+    station.require(who, Permission.READ, "epipolar guidance")
+    return EpipolarOut(**station.epipolar(body.camera, body.pixel))
+
+
+@router.get("/targets/current", summary="The current target, with the present tool possession")
+def current_target(station: StationDep, who: Caller) -> TargetOut:
+    station.require(who, Permission.READ, "reading the target")
+    return TargetOut(**station.current_target())
+
+
+@router.get("/control", summary="Who holds the control lock, and any hand-over request")
+def control(station: StationDep, who: Caller) -> ControlOut:
+    station.require(who, Permission.READ, "reading the control lock")
+    return ControlOut(**station.control.snapshot())
+
+
+@router.get("/audit", summary="The newest audit entries (role system)")
+def audit(
+    station: StationDep, who: Caller, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+) -> list[dict]:
+    station.require(who, Permission.AUDIT, "reading the audit log")
+    return station.audit.recent(limit)

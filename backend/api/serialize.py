@@ -1,0 +1,197 @@
+"""The backend's objects as the JSON the API sends (docs/api.md): SI units, finite numbers
+or null, nothing the page has to compute with camera geometry."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..assist import Plan, Target
+from ..control.supervisor import Activity
+from ..vision import Camera
+from .overlays import frame_pixels, project_points
+
+if TYPE_CHECKING:
+    from ..app import Backend
+
+SIDES = ("left", "right")
+PREVIEW_STEP_S = 0.1
+
+
+def finite(value: float, digits: int = 6) -> float | None:
+    return round(float(value), digits) if math.isfinite(value) else None
+
+
+def vector(values: Any, digits: int = 6) -> list[float | None]:
+    return [finite(v, digits) for v in np.asarray(values, dtype=float).ravel()]
+
+
+def pose_out(pose: np.ndarray) -> dict:
+    return {
+        "position_m": vector(pose[:3, 3]),
+        "quaternion_xyzw": vector(Rotation.from_matrix(pose[:3, :3]).as_quat()),
+    }
+
+
+def target_out(target: Target, cameras: tuple[Camera, Camera]) -> dict:
+    estimate = target.estimate
+    overlay = {
+        side: {
+            "object": frame_pixels(camera, estimate.pose),
+            "goal": frame_pixels(camera, target.goal),
+        }
+        for side, camera in zip(SIDES, cameras, strict=True)
+    }
+    return {
+        "position_m": vector(estimate.position),
+        "rotation": [vector(row) for row in estimate.rotation],
+        "quaternion_xyzw": vector(Rotation.from_matrix(estimate.rotation).as_quat()),
+        "ray_gap_mm": finite(estimate.ray_gap_m * 1000, 3),
+        "plane_angle_x_deg": finite(math.degrees(estimate.plane_angle_x_rad), 3),
+        "plane_angle_y_deg": finite(math.degrees(estimate.plane_angle_y_rad), 3),
+        "kept": estimate.kept,
+        "holding_tool": target.holding_tool,
+        "offset_mm": finite(target.offset_m * 1000, 3),
+        "goal": pose_out(target.goal),
+        "overlay": overlay,
+    }
+
+
+def preview_out(plan: Plan, cameras: tuple[Camera, Camera]) -> dict:
+    samples = plan.path.samples(PREVIEW_STEP_S)
+    points = np.array([s.pose[:3, 3] for s in samples])
+    return {
+        "duration_s": finite(plan.duration_s, 3),
+        "samples": [{"t_s": finite(s.t, 3), "position_m": vector(s.pose[:3, 3])} for s in samples],
+        "path": {
+            side: project_points(cam, points) for side, cam in zip(SIDES, cameras, strict=True)
+        },
+        "min_sigma": finite(plan.check.min_sigma, 4),
+        "max_check_error_mm": finite(plan.check.max_error_m * 1000, 3),
+        "goal": pose_out(plan.target.goal),
+    }
+
+
+def joints_out(backend: Backend) -> list[dict]:
+    kin, limits, state = backend.kinematics, backend.limits, backend.state
+    status = state.status if state is not None else None
+    joints = []
+    for i, name in enumerate(kin.names):
+        at_limit = status is not None and (status.at_min[i] or status.at_max[i])
+        joints.append(
+            {
+                "name": name,
+                "position_rad": None if state is None else finite(state.q[i]),
+                "velocity_rad_s": None if state is None else finite(state.qdot[i]),
+                "lower_rad": finite(kin.lower[i]),
+                "upper_rad": finite(kin.upper[i]),
+                "soft_lower_rad": finite(limits.soft_lower[i]),
+                "soft_upper_rad": finite(limits.soft_upper[i]),
+                "max_velocity_rad_s": finite(kin.velocity_limits[i]),
+                "at_limit": bool(at_limit),
+            }
+        )
+    return joints
+
+
+def controller_out(backend: Backend) -> dict | None:
+    state = backend.state
+    status = state.status if state is not None else None
+    if status is None:
+        return None
+    return {
+        "state": status.state.name,
+        "mode": status.mode.name,
+        "fault_code": status.fault_code.name,
+        "last_request": status.last_request.name,
+        "request_result": status.request_result.name,
+        "rejected_frames": {
+            k.name.lower(): n for k, n in backend.hardware.client.rx_errors.items()
+        },
+    }
+
+
+def gripper_out(backend: Backend) -> dict | None:
+    state = backend.state
+    gripper = state.gripper if state is not None else None
+    if gripper is None:
+        return None
+    return {
+        "jaw_opening_m": finite(gripper.jaw_opening_m, 5),
+        "jaw_state": gripper.jaw_state.name,
+        "tool_opening": finite(gripper.tool_opening, 3),
+        "tool_state": gripper.tool_state.name,
+    }
+
+
+def link_out(backend: Backend) -> dict:
+    state = backend.state
+    if state is None or not math.isfinite(state.feedback_age_s):
+        return {"status": "down", "feedback_age_ms": None, "detail": "no feedback yet"}
+    return {
+        "status": "ok" if state.valid else "stale",
+        "feedback_age_ms": finite(max(0.0, state.feedback_age_s) * 1000, 1),
+        "detail": state.fault,
+    }
+
+
+def motion_out(backend: Backend) -> dict | None:
+    supervisor = backend.supervisor
+    assist = supervisor.assist
+    if supervisor.activity != Activity.ASSIST or assist is None:
+        return None
+    now = backend.clock()
+    return {
+        "progress": finite(assist.progress(now), 3),
+        "elapsed_s": finite(now - assist.started, 2),
+        "duration_s": finite(assist.path.duration, 2),
+        "tracking_error_mm": finite(assist.tracking_error_m * 1000, 1),
+    }
+
+
+def result_out(backend: Backend) -> dict | None:
+    result = backend.supervisor.last_result
+    if result is None:
+        return None
+    return {
+        "reached": result.reached,
+        "position_error_mm": finite(result.position_error_m * 1000, 2),
+        "rotation_error_deg": finite(math.degrees(result.rotation_error_rad), 3),
+        "max_tracking_error_mm": finite(result.max_tracking_error_m * 1000, 1),
+    }
+
+
+def cameras_status_out(backend: Backend) -> dict:
+    out = {}
+    now = time.time()
+    for side in SIDES:
+        stream = backend.streams.get(side)
+        frame = stream.latest() if stream is not None else None
+        out[side] = {
+            "status": stream.status if stream is not None else "off",
+            "age_ms": None if frame is None else finite((now - frame.capture_time) * 1000, 1),
+            "sequence": None if frame is None else frame.sequence,
+        }
+    return out
+
+
+def loop_out(backend: Backend) -> dict:
+    stats = backend.runner.stats
+    samples = stats.samples()  # a copy: the loop thread appends while this reads
+    return {
+        "rate_hz": backend.config.loop_rate_hz,
+        "jitter_ms_p99": finite(np.percentile(samples, 99) * 1000, 3) if samples else None,
+        "overruns": stats.overruns,
+        "cycles": stats.cycles,
+    }
+
+
+def events_out(backend: Backend, last: int | None = None) -> list[dict]:
+    events = list(backend.supervisor.events)
+    if last is not None:
+        events = events[-last:]
+    return [{"time_s": finite(e.time, 3), "kind": e.kind, "text": e.text} for e in events]

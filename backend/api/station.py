@@ -1,0 +1,241 @@
+"""The operator station: the backend plus who may command it, the control lock, the
+current target and the audit log. REST routes and WebSocket messages both come through
+`Station.execute`, so permissions, the lock and the audit are the same on either path.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar
+
+from protocol.messages import ValveCommand
+
+from ..app import Backend
+from ..config import ApiConfig
+from ..control.supervisor import Mode
+from ..errors import BackendError, BusFault, Forbidden, NotReady, Unauthorized
+from ..vision import Camera, ImageTaps, PoseEstimate, Taps
+from . import serialize
+from .audit import AuditLog
+from .control_lock import ControlLock
+from .overlays import epipolar_curve
+from .security import ROLE_PERMISSIONS, Permission, Principal, TokenStore
+
+log = logging.getLogger("uw3hil.backend.api")
+Result = TypeVar("Result")
+
+# command -> (what the role must be allowed, whether the control lock is needed)
+COMMANDS: dict[str, tuple[Permission, bool]] = {
+    "stop": (Permission.STOP, False),
+    "estop": (Permission.STOP, False),
+    "estimate": (Permission.ESTIMATE, False),
+    "clear_target": (Permission.ESTIMATE, False),
+    "enable": (Permission.CONTROL, True),
+    "mode": (Permission.CONTROL, True),
+    "tool_possession": (Permission.CONTROL, True),
+    "plan": (Permission.CONTROL, True),
+    "go": (Permission.CONTROL, True),
+    "teleop": (Permission.CONTROL, True),
+    "control.acquire": (Permission.CONTROL, False),
+    "control.release": (Permission.CONTROL, False),
+    "control.request": (Permission.CONTROL, False),
+    "control.deny": (Permission.CONTROL, False),
+}
+# commands that need the arm's feedback to be fresh: without it they are a bus fault (503)
+NEEDS_LINK = frozenset({"enable", "plan", "go", "teleop"})
+VALVES = {"stop": ValveCommand.STOP, "open": ValveCommand.OPEN, "close": ValveCommand.CLOSE}
+
+
+class Station:
+    def __init__(
+        self, backend: Backend, config: ApiConfig, tokens: TokenStore, audit: AuditLog
+    ) -> None:
+        if backend.cameras is None:
+            raise ValueError("the operator station needs the cameras' calibration")
+        self.backend, self.config, self.tokens, self.audit = backend, config, tokens, audit
+        self.cameras = (Camera(backend.cameras.left), Camera(backend.cameras.right))
+        self.control = ControlLock(config.handover_timeout_s, on_change=self._control_changed)
+        self._estimate: PoseEstimate | None = None
+        self._lock = threading.Lock()
+
+    # -- who ----------------------------------------------------------------------------------
+    def authenticate(self, token: str | None) -> Principal:
+        principal = self.tokens.lookup(token)
+        if principal is None:
+            raise Unauthorized(
+                "a valid bearer token is needed (Authorization: Bearer <token>)"
+                if token
+                else "no token: send Authorization: Bearer <token>"
+            )
+        return principal
+
+    def require(self, who: Principal, permission: Permission, what: str) -> None:
+        if not who.may(permission):
+            allowed = ", ".join(sorted(p.value for p in ROLE_PERMISSIONS[who.role]))
+            raise Forbidden(
+                f"{what} is not allowed for role {who.role.value!r} ({who.name}); "
+                f"that role may: {allowed}"
+            )
+
+    def execute(
+        self,
+        who: Principal,
+        channel: str,
+        command: str,
+        params: Mapping[str, Any] | None,
+        action: Callable[[], Result],
+    ) -> Result:
+        """Check the role and the lock, run ``action``, and audit the outcome either way."""
+        permission, needs_control = COMMANDS[command]
+        try:
+            self.require(who, permission, command.replace("_", " "))
+            if needs_control:
+                self.control.require(who)
+            if command in NEEDS_LINK:
+                self._require_link()
+            result = action()
+        except (BackendError, ValueError) as exc:
+            self.audit.record(who, channel, command, params, "refused", str(exc))
+            raise
+        except Exception as exc:
+            self.audit.record(who, channel, command, params, "error", repr(exc))
+            raise
+        self.audit.record(who, channel, command, params, "ok")
+        return result
+
+    def _require_link(self) -> None:
+        link = serialize.link_out(self.backend)
+        if link["status"] != "ok":
+            raise BusFault(
+                f"the CAN link to the arm's controller is {link['status']}"
+                + (f" ({link['detail']})" if link["detail"] else "")
+                + ": motion commands wait for fresh feedback"
+            )
+
+    def _control_changed(self, old: Principal | None, new: Principal | None, why: str) -> None:
+        # Control changing hands must never hand over a motion in progress.
+        if old is not None:
+            self.backend.stop(f"control passed from {old.name} ({why})")
+        log.info("control: %s -> %s (%s)", old and old.name, new and new.name, why)
+
+    # -- operations (called through execute) -------------------------------------------------
+    def stop(self, who: Principal) -> None:
+        self.backend.stop(f"stop by {who.name}")
+
+    def estop(self, who: Principal) -> None:
+        self.backend.estop()
+
+    def enable(self) -> None:
+        if not self.backend.enable():
+            raise NotReady(self.backend.fault or "the controller did not enable")
+
+    def set_mode(self, mode: Mode) -> None:
+        self.backend.set_mode(mode)
+
+    def set_tool_possession(self, holding_tool: bool) -> None:
+        self.backend.set_tool_possession(holding_tool)
+
+    def teleop(self, velocities: tuple[float, ...], jaw: str, tool: str) -> None:
+        self.backend.teleop(velocities, VALVES[jaw], VALVES[tool])
+
+    def estimate(self, taps: Mapping[str, Mapping[str, tuple[float, float]]]) -> dict:
+        estimate = self.backend.estimate(
+            Taps(*(ImageTaps(*(taps[side][k] for k in "txy")) for side in serialize.SIDES))
+        )
+        with self._lock:
+            self._estimate = estimate
+        return self.current_target()
+
+    def clear_target(self) -> None:
+        with self._lock:
+            self._estimate = None
+
+    def current_target(self) -> dict:
+        """The current target with the present tool possession (the offset follows it)."""
+        with self._lock:
+            estimate = self._estimate
+        if estimate is None:
+            raise NotReady("no target: tap T, X and Y on both views first")
+        return serialize.target_out(self.backend.target(estimate), self.cameras)
+
+    def plan(self) -> dict:
+        with self._lock:
+            estimate = self._estimate
+        if estimate is None:
+            raise NotReady("no target to plan to: tap T, X and Y on both views first")
+        plan = self.backend.plan(self.backend.target(estimate))
+        return serialize.preview_out(plan, self.cameras)
+
+    def go(self) -> dict:
+        plan = self.backend.go()
+        return {"duration_s": round(plan.duration_s, 3)}
+
+    # -- reading ------------------------------------------------------------------------------
+    def epipolar(self, camera: str, pixel: tuple[float, float]) -> dict:
+        index = serialize.SIDES.index(camera)
+        other = 1 - index
+        points = epipolar_curve(self.cameras[index], self.cameras[other], pixel)
+        return {"camera": serialize.SIDES[other], "points": points}
+
+    def cameras_out(self) -> dict:
+        calibrations = self.backend.cameras
+        status = serialize.cameras_status_out(self.backend)
+        return {
+            side: getattr(calibrations, side).model_dump(mode="json") | {"stream": status[side]}
+            for side in serialize.SIDES
+        }
+
+    def state(self) -> dict:
+        backend = self.backend
+        supervisor = backend.supervisor
+        tcp = backend.tcp_pose()
+        with self._lock:
+            has_target = self._estimate is not None
+        state = {
+            "controller": serialize.controller_out(backend),
+            "joints": serialize.joints_out(backend),
+            "gripper": serialize.gripper_out(backend),
+            "tcp": None if tcp is None else serialize.pose_out(tcp),
+            "mode": supervisor.mode.value,
+            "activity": supervisor.activity.value,
+            "holding_tool": supervisor.holding_tool,
+            "fault": supervisor.fault,
+            "motion": serialize.motion_out(backend),
+            "pending_plan": supervisor.pending_plan is not None,
+            "has_target": has_target,
+            "last_result": serialize.result_out(backend),
+            "link": serialize.link_out(backend),
+            "loop": serialize.loop_out(backend),
+            "cameras": serialize.cameras_status_out(backend),
+            "control": self.control.snapshot(),
+            "events": serialize.events_out(backend, last=8),
+        }
+        state["hint"] = hint(state)
+        return state
+
+
+def hint(state: dict) -> str | None:
+    """What the operator should do next, when something stands in the way."""
+    controller = state["controller"]
+    if state["link"]["status"] == "down" or controller is None:
+        return "no feedback from the arm's controller: check the CAN link and the controller"
+    if state["fault"]:
+        return "make the cause safe, then press Enable / reset to clear the fault"
+    if controller["state"] in ("ESTOP", "WATCHDOG", "FAULT"):
+        return f"the controller is in {controller['state']}: press Enable / reset"
+    if controller["state"] == "DISABLED":
+        return "the controller is disabled: take control and press Enable"
+    if state["link"]["status"] == "stale":
+        return "the controller's feedback is late: motion is stopped until it is fresh"
+    stalled = [
+        side for side, cam in state["cameras"].items() if cam["status"] not in ("live", "off")
+    ]
+    if stalled:
+        return (
+            f"camera {', '.join(stalled)} not live: targets can still be tapped on the last frame"
+        )
+    if state["control"]["holder"] is None:
+        return "nobody is in control: take control to command motion"
+    return None

@@ -1,0 +1,280 @@
+"""The page's WebSocket: state pushed at a fixed rate, camera frames relayed untouched,
+and the commands that must be fast (teleop, stop, e-stop).
+
+Each client has one slot per kind of news (state, each camera) that newer news
+overwrites, and a sender task that sends whatever is in the slots when it is free: a slow
+client gets fewer frames, never a queue, and never slows the others down.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import struct
+import time
+from collections import deque
+from typing import Any
+
+from fastapi import WebSocket, WebSocketDisconnect
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from ..control.supervisor import Activity
+from ..errors import BackendError
+from ..vision.stream import StreamFrame
+from .errors import describe_validation, error_kind
+from .models import TeleopIn
+from .security import Principal, origin_allowed, websocket_credentials
+from .station import Station
+
+log = logging.getLogger("uw3hil.backend.ws")
+
+FRAME_HEADER = struct.Struct(">4sBBHIdd")  # docs/api.md: magic, version, camera, seq, times
+FRAME_MAGIC, FRAME_VERSION = b"UW3F", 1
+CAMERA_INDEX = {"left": 0, "right": 1}
+MAX_REPLIES = 32  # acks and errors a client has not yet taken; older ones are dropped
+COMMAND_TYPES = ("teleop", "stop", "estop", "video", "ping")
+
+
+def pack_frame(frame: StreamFrame) -> bytes:
+    header = FRAME_HEADER.pack(
+        FRAME_MAGIC,
+        FRAME_VERSION,
+        CAMERA_INDEX[frame.camera],
+        0,
+        frame.sequence & 0xFFFFFFFF,
+        frame.capture_time,
+        time.time(),
+    )
+    return header + frame.jpeg
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number this API accepts")
+
+
+class Client:
+    def __init__(self, websocket: WebSocket, principal: Principal) -> None:
+        self.websocket, self.principal = websocket, principal
+        self.video = True
+        self.state: str | None = None
+        self.frames: dict[str, StreamFrame] = {}
+        self.replies: deque[str] = deque(maxlen=MAX_REPLIES)
+        self.wake = asyncio.Event()
+
+    def reply(self, message: dict) -> None:
+        self.replies.append(json.dumps(message))
+        self.wake.set()
+
+    async def send_forever(self) -> None:
+        while True:
+            await self.wake.wait()
+            self.wake.clear()
+            while self.replies:
+                await self.websocket.send_text(self.replies.popleft())
+            state, self.state = self.state, None
+            if state is not None:
+                await self.websocket.send_text(state)
+            for name in list(self.frames):
+                frame = self.frames.pop(name, None)
+                if frame is not None and self.video:
+                    await self.websocket.send_bytes(pack_frame(frame))
+
+
+class Hub:
+    """Every connected page, and the tasks that feed them."""
+
+    def __init__(self, station: Station) -> None:
+        self.station = station
+        self.clients: set[Client] = set()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._task: asyncio.Task | None = None
+        self.state_messages = 0
+
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        for stream in self.station.backend.streams.values():
+            stream.listeners.append(self._on_frame)
+        self._task = asyncio.create_task(self._push_state())
+
+    async def stop(self) -> None:
+        for stream in self.station.backend.streams.values():
+            with contextlib.suppress(ValueError):
+                stream.listeners.remove(self._on_frame)
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    def _on_frame(self, frame: StreamFrame) -> None:
+        """On the camera's reader thread: hand over to the event loop, nothing more."""
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._publish_frame, frame)
+
+    def _publish_frame(self, frame: StreamFrame) -> None:
+        for client in self.clients:
+            if client.video:
+                client.frames[frame.camera] = frame
+                client.wake.set()
+
+    async def _push_state(self) -> None:
+        period = 1.0 / self.station.config.state_rate_hz
+        next_at = time.monotonic()
+        while True:
+            try:
+                self.station.control.tick()
+                if self.clients:
+                    text = json.dumps(
+                        {"type": "state", "time": time.time(), **self.station.state()}
+                    )
+                    for client in self.clients:
+                        client.state = text
+                        client.wake.set()
+                    self.state_messages += 1
+            except Exception:  # a bad snapshot must not end the push for everybody
+                log.exception("state push failed")
+            next_at += period
+            await asyncio.sleep(max(0.0, next_at - time.monotonic()))
+            next_at = max(next_at, time.monotonic() - period)
+
+    # -- one connection -------------------------------------------------------------------------
+    async def serve(self, websocket: WebSocket) -> None:
+        station = self.station
+        headers = websocket.headers
+        if not origin_allowed(
+            headers.get("origin"), headers.get("host"), station.config.allowed_origins
+        ):
+            await _deny(websocket, 403, "forbidden", "this page's origin is not allowed")
+            return
+        token, subprotocol = websocket_credentials(
+            headers.get("authorization"), websocket.scope.get("subprotocols", [])
+        )
+        try:
+            principal = station.authenticate(token)
+        except BackendError as exc:
+            station.audit.record(None, "ws", "connect", None, "refused", str(exc))
+            await _deny(websocket, 401, "unauthorized", str(exc))
+            return
+        await websocket.accept(subprotocol=subprotocol)
+        client = Client(websocket, principal)
+        hello = {
+            "type": "hello",
+            "principal": {"name": principal.name, "role": principal.role.value},
+            "cameras": station.cameras_out(),
+            "limits": {"ws_max_message_bytes": station.config.ws_max_message_bytes},
+        }
+        await websocket.send_text(json.dumps(hello))
+        self.clients.add(client)
+        sender = asyncio.create_task(client.send_forever())
+        try:
+            await self._receive(client)
+        except WebSocketDisconnect:
+            pass
+        finally:
+            self.clients.discard(client)
+            sender.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await sender
+            self._left(client)
+
+    def _left(self, client: Client) -> None:
+        """The controlling operator's last page closed during a motion: stop, not carry on
+        unwatched. (Teleop stops by its deadman anyway.)"""
+        who = client.principal
+        still_there = any(c.principal == who for c in self.clients)
+        backend = self.station.backend
+        if (
+            not still_there
+            and self.station.control.holder == who
+            and backend.activity == Activity.ASSIST
+        ):
+            backend.stop(f"{who.name}'s page disconnected during the motion")
+
+    async def _receive(self, client: Client) -> None:
+        limit = self.station.config.ws_max_message_bytes
+        while True:
+            message = await client.websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                raise WebSocketDisconnect(message.get("code", 1000))
+            text = message.get("text")
+            if text is None:
+                client.reply(_error(None, "invalid", "binary messages are not accepted: send JSON"))
+                continue
+            if len(text.encode()) > limit:
+                client.reply(
+                    _error(
+                        None,
+                        "too_large",
+                        f"message of {len(text.encode())} bytes; the limit is {limit}",
+                    )
+                )
+                continue
+            self._handle(client, text)
+
+    def _handle(self, client: Client, text: str) -> None:
+        try:
+            data = json.loads(text, parse_constant=_refuse_constant)
+        except ValueError as exc:
+            client.reply(_error(None, "invalid", f"not valid JSON: {exc}"))
+            return
+        if not isinstance(data, dict) or not isinstance(data.get("type"), str):
+            client.reply(_error(None, "invalid", 'send a JSON object with a "type" field'))
+            return
+        ident = data.get("id")
+        if not (ident is None or isinstance(ident, int | str)):
+            ident = None
+        kind = data["type"]
+        try:
+            detail = self._dispatch(client, kind, data)
+        except ValidationError as exc:
+            client.reply(_error(ident, "invalid", describe_validation(exc.errors())))
+        except (BackendError, ValueError) as exc:
+            client.reply(_error(ident, error_kind(exc), str(exc)))
+        else:
+            if detail is not None:
+                client.reply({"type": "ack", "id": ident, "command": kind, "detail": detail})
+
+    def _dispatch(self, client: Client, kind: str, data: dict) -> str | None:
+        station, who = self.station, client.principal
+        fields = {k: v for k, v in data.items() if k not in ("type", "id")}
+        if kind == "teleop":
+            body = TeleopIn(**fields)
+            station.execute(
+                who,
+                "ws",
+                "teleop",
+                body.model_dump(),
+                lambda: station.teleop(body.velocities_rad_s, body.jaw, body.tool),
+            )
+            return "commanded"
+        if kind in ("stop", "estop"):
+            action = station.stop if kind == "stop" else station.estop
+            station.execute(who, "ws", kind, None, lambda: action(who))
+            return "stopped: holding" if kind == "stop" else "e-stop sent"
+        if kind == "video":
+            enabled = fields.get("enabled")
+            if not isinstance(enabled, bool) or set(fields) != {"enabled"}:
+                raise ValueError('video takes one field: "enabled": true or false')
+            client.video = enabled
+            client.frames.clear()
+            return f"video {'on' if enabled else 'off'}"
+        if kind == "ping":
+            client.reply({"type": "pong", "t": data.get("t"), "server_time": time.time()})
+            return None
+        raise ValueError(f"unknown message type {kind!r}; allowed: {', '.join(COMMAND_TYPES)}")
+
+
+def _error(ident: Any, kind: str, detail: str) -> dict:
+    return {"type": "error", "id": ident, "error": kind, "detail": detail}
+
+
+async def _deny(websocket: WebSocket, status: int, kind: str, detail: str) -> None:
+    """Refuse the handshake with an HTTP status where the server can send one."""
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        await websocket.send_denial_response(
+            JSONResponse({"detail": detail, "error": kind}, status_code=status)
+        )
+    else:
+        await websocket.close(code=1008, reason=detail[:120])
