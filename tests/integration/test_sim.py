@@ -32,8 +32,23 @@ def start_sim(channel: str, tmp_path) -> Sim:
     env = os.environ | {"UW3HIL_BACKEND__API__AUDIT_DB": f'"{tmp_path / "audit.sqlite3"}"'}
     env.pop("UW3HIL_BACKEND__API__TOKENS", None)
     sim = subprocess.Popen(
-        [sys.executable, "-m", "rig", "-q", "sim", "-i", "remote", "-c", channel]
-        + ["--api-port", ports[0], "--video-port", ports[1], "--harness-port", ports[2]],
+        [
+            sys.executable,
+            "-m",
+            "rig",
+            "-q",
+            "sim",
+            "-i",
+            "remote",
+            "-c",
+            channel,
+            "--api-port",
+            ports[0],
+            "--video-port",
+            ports[1],
+            "--harness-port",
+            ports[2],
+        ],
         stdout=subprocess.PIPE,
         text=True,
         start_new_session=True,
