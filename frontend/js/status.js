@@ -1,0 +1,151 @@
+// What the operator reads: the status bar, the joint bars (with the jog buttons either
+// side), the fault banner, the link-lost banner and the motion progress. Text is only
+// written when it changes, so 25 state messages a second cost little and nothing flickers.
+
+import { app, CAMERAS, holder, myName } from "./store.js";
+import { capitalize, deg, describe, finite, h, num, RAD_TO_DEG, setHidden, setLine, setText } from "./format.js";
+
+const JOINTS = 6;
+const KEYS = [["Q", "A"], ["W", "S"], ["E", "D"], ["R", "F"], ["T", "G"], ["Y", "H"]];
+const $ = (id) => document.getElementById(id);
+const rows = [];
+
+function stat(id, text, level = "") {
+  const el = $(id);
+  setText(el.querySelector(".v"), text);
+  if ((el.dataset.level ?? "") !== level) el.dataset.level = level;
+}
+
+// Six rows exist from the start, so the jog buttons are there before the first state.
+export function buildJointRows() {
+  const container = $("joint-bars");
+  for (let i = 0; i < JOINTS; i += 1) {
+    const n = i + 1;
+    const [plusKey, minusKey] = KEYS[i];
+    const jog = (dir, sign, key) => h("button", {
+      class: "jog", type: "button", "data-joint": String(n), "data-dir": dir,
+      title: `Joint ${n} ${sign} while held (${key})`, "aria-label": `Joint ${n} ${sign}`,
+    }, sign);
+    const row = {
+      el: h("div", { class: "joint-row", "data-joint": String(n) }),
+      name: h("span", { class: "jname" }, ""),
+      value: h("span", { class: "jval" }, "–"),
+      speed: h("span", { class: "jvel" }, ""),
+      badge: h("span", { class: "jbadge" }, "AT LIMIT"),
+      soft: h("div", { class: "soft", style: "left: 0; width: 100%" }),
+      marker: h("div", { class: "pos", hidden: "" }),
+      lo: h("span", { class: "lim lo" }, ""),
+      hi: h("span", { class: "lim hi" }, ""),
+    };
+    const head = h("div", { class: "joint-head" }, h("span", { class: "jn" }, `J${n}`), row.name,
+      row.badge, row.value, row.speed);
+    const track = h("div", { class: "track" }, row.soft, row.lo, row.hi, row.marker);
+    row.el.append(jog("-1", "−", minusKey), h("div", { class: "joint-bar" }, head, track), jog("+1", "+", plusKey));
+    container.append(row.el);
+    rows.push(row);
+  }
+}
+
+function wrapAngle(rad) {
+  return Math.atan2(Math.sin(rad), Math.cos(rad));
+}
+
+function renderJoint(row, joint) {
+  const continuous = !finite(joint.lower_rad) || !finite(joint.upper_rad);
+  const lower = continuous ? -Math.PI : joint.lower_rad;
+  const upper = continuous ? Math.PI : joint.upper_rad;
+  const frac = (x) => Math.min(1, Math.max(0, (x - lower) / (upper - lower)));
+  const pos = continuous ? wrapAngle(joint.position_rad) : joint.position_rad;
+  const softLo = finite(joint.soft_lower_rad) ? frac(joint.soft_lower_rad) : 0;
+  const softHi = finite(joint.soft_upper_rad) ? frac(joint.soft_upper_rad) : 1;
+  setText(row.name, (joint.name ?? "").replaceAll("_", " "));
+  setText(row.value, deg(joint.position_rad));
+  setText(row.speed, `${num((joint.velocity_rad_s ?? 0) * RAD_TO_DEG, 1)}°/s`);
+  setText(row.lo, continuous ? "−180° · continuous" : `${num(lower * RAD_TO_DEG)}°`);
+  setText(row.hi, `${num(upper * RAD_TO_DEG)}°`);
+  row.soft.style.left = `${softLo * 100}%`;
+  row.soft.style.width = `${Math.max(0, softHi - softLo) * 100}%`;
+  row.marker.hidden = !finite(pos); // no feedback yet: no position to show
+  if (finite(pos)) row.marker.style.left = `${frac(pos) * 100}%`;
+  row.el.classList.toggle("at-limit", !!joint.at_limit);
+  row.el.title = `${joint.name}: hard limits ${deg(lower, 0)} … ${deg(upper, 0)}, `
+    + `soft ${deg(joint.soft_lower_rad, 0)} … ${deg(joint.soft_upper_rad, 0)}, `
+    + `max ${num(joint.max_velocity_rad_s * RAD_TO_DEG)}°/s`;
+}
+
+const levelOf = (value, good, bad) => (good.includes(value) ? "ok" : bad.includes(value) ? "bad" : "warn");
+
+export function renderState(state) {
+  const c = state.controller ?? {};
+  stat("status-controller", c.state ?? "no feedback", levelOf(c.state, ["ENABLED"], ["ESTOP", "FAULT"]));
+  $("status-controller").title = `Arm controller: ${c.state ?? "no feedback"}${c.mode ? `, mode ${c.mode}` : ""}`
+    + `${c.fault_code && c.fault_code !== "NONE" ? `, fault ${c.fault_code}` : ""}`;
+  stat("status-mode", capitalize(state.mode ?? "–"));
+  stat("status-activity", capitalize(state.activity ?? "–"), state.activity === "hold" ? "" : "active");
+  const link = state.link ?? {};
+  stat("status-link", `${link.status ?? "–"} · ${num(link.feedback_age_ms)} ms`,
+    levelOf(link.status, ["ok"], ["down"]));
+  const loop = state.loop ?? {};
+  const jitterDigits = loop.jitter_ms_p99 < 1 ? 2 : 1;
+  stat("status-loop", `${num(loop.rate_hz)} Hz · ${num(loop.jitter_ms_p99, jitterDigits)} ms · ${num(loop.overruns)}`,
+    loop.overruns > 0 ? "warn" : "");
+  const cams = state.cameras ?? {};
+  const camText = CAMERAS.map((n) => `${n[0].toUpperCase()} ${cams[n]?.status ?? "–"} ${num(cams[n]?.age_ms)}`);
+  stat("status-cameras", camText.join(" · "),
+    CAMERAS.every((n) => cams[n]?.status === "live") ? "ok" : "warn");
+  const who = holder();
+  stat("status-control", who ? (who === myName() ? `${who} (me)` : who) : "free", who === myName() ? "ok" : "");
+
+  (state.joints ?? []).slice(0, JOINTS).forEach((joint, i) => renderJoint(rows[i], joint));
+  const g = state.gripper ?? {};
+  setText($("jaw-state"), `${(g.jaw_state ?? "–").toLowerCase()} · ${num((g.jaw_opening_m ?? NaN) * 1000)} mm`);
+  setText($("tool-state"), `${(g.tool_state ?? "–").toLowerCase()}${finite(g.tool_opening) ? ` · ${num(g.tool_opening * 100)} % open` : ""}`);
+
+  const fault = describe(state.fault);
+  setHidden($("fault-banner"), !fault);
+  setText($("fault-text"), fault ? `Fault: ${fault}` : "");
+  setText($("fault-hint"), fault ? (state.hint ?? "") : "");
+  setLine($("hint"), !fault && state.hint ? `Next: ${state.hint}` : "");
+  renderMotion(state);
+}
+
+function renderMotion(state) {
+  const bar = $("motion-progress");
+  const m = state.motion;
+  const value = m ? Math.min(1, Math.max(0, m.progress ?? 0)) : 0;
+  if (Math.abs(bar.value - value) > 1e-4) bar.value = value;
+  bar.dataset.active = m ? "true" : "false";
+  let text = "No motion";
+  if (m) {
+    text = `Moving ${num(m.elapsed_s, 1)} of ${num(m.duration_s, 1)} s (${num(value * 100)} %)`;
+  } else if (state.last_result) {
+    const r = state.last_result;
+    text = r.reached ? `Last path: reached, error ${num(r.position_error_mm, 1)} mm` : "Last path: stopped before the goal";
+  }
+  setText($("motion-text"), text);
+}
+
+export function renderMe(me) {
+  stat("status-role", me ? `${me.name} · ${me.role}` : "–");
+}
+
+export function renderLink(up, info = {}) {
+  stat("status-backend", up ? "connected" : info.delayMs ? "lost" : "connecting…", up ? "ok" : "bad");
+  setHidden($("link-lost"), up || !info.delayMs);
+  if (!up && info.delayMs) {
+    setText($("link-lost-detail"), `Reconnecting (attempt ${info.attempt}, next in ${num(info.delayMs / 1000, 1)} s).`);
+  }
+  document.body.classList.toggle("link-down", !up);
+}
+
+// Frame ages change between frames too, so they tick on a timer rather than on messages.
+export function tick(views) {
+  for (const name of CAMERAS) {
+    const age = views[name].frameAgeMs();
+    const el = $(`age-${name}`);
+    setText(el, age === null ? "no video" : `frame age ${num(age)} ms`);
+    el.dataset.level = age === null || age > 1000 ? "bad" : age > 250 ? "warn" : "";
+  }
+  const recent = app.stats.glass_ms.slice(-100).sort((a, b) => a - b);
+  stat("status-glass", recent.length ? `${num(recent[recent.length >> 1])} ms` : "–");
+}

@@ -1,0 +1,151 @@
+// The two camera views. Each canvas's drawing buffer is the camera's native resolution, so
+// image pixel coordinates are canvas coordinates (plus half a pixel); CSS scales it
+// uniformly to fit its box. Everything on a view (frame, path, target frames, epipolar
+// guide, tap markers) is redrawn from `app` whenever a frame arrives or something changes.
+
+import { app, POINTS, recordGlass } from "./store.js";
+import { COLORS, frameAxes, marker, placeholder, polyline } from "./draw.js";
+
+const LETTERS = { t: "T", x: "X", y: "Y" };
+
+export class View {
+  constructor(name, canvas) {
+    this.name = name;
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.wrap = canvas.parentElement;
+    this.width = canvas.width;
+    this.height = canvas.height;
+    this.sized = false; // true once the size came from the camera's calibration or a frame
+    this.unit = 1; // image px per CSS px
+    this.bitmap = null;
+    this.captureTime = null;
+    this.sequence = null;
+    this.frameQueued = false;
+    this.onRendered = null; // the loupe refreshes itself from here while it is shown
+    new ResizeObserver(() => this.fit()).observe(this.wrap);
+    this.invalidate();
+  }
+
+  setSize(width, height) {
+    if (!(width > 0 && height > 0)) return;
+    this.sized = true;
+    if (width === this.width && height === this.height && this.canvas.width === width) return;
+    this.canvas.width = this.width = width;
+    this.canvas.height = this.height = height;
+    this.fit();
+    this.render();
+  }
+
+  // Uniform scale, centred: the same factor on both axes, so the image is never stretched.
+  fit() {
+    const boxW = this.wrap.clientWidth;
+    const boxH = this.wrap.clientHeight;
+    if (!boxW || !boxH) return;
+    const scale = Math.min(boxW / this.width, boxH / this.height);
+    this.canvas.style.width = `${this.width * scale}px`;
+    this.canvas.style.height = `${this.height * scale}px`;
+    this.unit = 1 / scale;
+    this.invalidate();
+  }
+
+  // Client (viewport) coordinates of image pixel (u, v), and back. The rectangle is read
+  // each time: the page may have been resized or scrolled since the last frame.
+  imageToClient(u, v) {
+    const r = this.canvas.getBoundingClientRect();
+    return {
+      x: r.left + ((u + 0.5) * r.width) / this.width,
+      y: r.top + ((v + 0.5) * r.height) / this.height,
+    };
+  }
+
+  clientToImage(x, y) {
+    const r = this.canvas.getBoundingClientRect();
+    return {
+      u: ((x - r.left) * this.width) / r.width - 0.5,
+      v: ((y - r.top) * this.height) / r.height - 0.5,
+    };
+  }
+
+  clampToImage(u, v) {
+    return [Math.min(Math.max(u, -0.5), this.width - 0.5), Math.min(Math.max(v, -0.5), this.height - 0.5)];
+  }
+
+  setFrame(frame, bitmap) {
+    if (!this.sized) this.setSize(bitmap.width, bitmap.height); // no calibration in hello
+    this.bitmap?.close();
+    this.bitmap = bitmap;
+    this.captureTime = frame.captureTime;
+    this.sequence = frame.sequence;
+    this.render();
+    // Glass latency: capture to pixels on this canvas (the compositor adds at most a frame).
+    app.stats.frames[this.name] += 1;
+    recordGlass((Date.now() / 1000 - frame.captureTime) * 1000);
+  }
+
+  // Coalesce redraws for overlay changes into the next animation frame.
+  invalidate() {
+    if (this.frameQueued) return;
+    this.frameQueued = true;
+    requestAnimationFrame(() => {
+      this.frameQueued = false;
+      this.render();
+    });
+  }
+
+  render() {
+    const ctx = this.ctx;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    if (this.bitmap) {
+      ctx.drawImage(this.bitmap, 0, 0, this.width, this.height);
+    } else {
+      placeholder(ctx, this.width, this.height, "No video");
+    }
+    ctx.translate(0.5, 0.5); // image coordinates: (0, 0) at the first pixel's centre
+    this.drawOverlays(ctx, this.unit, { showDrag: true });
+    this.onRendered?.(this);
+  }
+
+  // Also used by the loupe with its own transform; it leaves out the marker being moved
+  // so that its crosshair shows the image underneath.
+  drawOverlays(ctx, unit, { showDrag }) {
+    // The operator's markers under the estimate, so the estimated frame can be checked
+    // against them.
+    const taps = app.taps[this.name];
+    const drag = app.drag?.camera === this.name ? app.drag : null;
+    for (const key of POINTS) {
+      if (drag?.key === key) continue;
+      marker(ctx, taps[key], LETTERS[key], COLORS[key], unit);
+    }
+    const overlay = app.target?.overlay?.[this.name];
+    if (overlay) {
+      frameAxes(ctx, overlay.goal, unit, { dashed: true, name: "goal" });
+      frameAxes(ctx, overlay.object, unit, { name: "object" });
+    }
+    const guide = app.epipolar[this.name];
+    if (guide) {
+      ctx.save();
+      ctx.globalAlpha = taps.t ? 0.5 : 1; // its job is done once T is placed here
+      polyline(ctx, guide, unit, { color: COLORS.epipolar, width: 2, dash: [10, 7] });
+      ctx.restore();
+    }
+    // The path last (but for a marker being moved): after Preview it is what is checked.
+    const state = app.state;
+    const path = app.preview?.path?.[this.name];
+    if (path) {
+      const live = state?.pending_plan || state?.motion;
+      ctx.save();
+      ctx.globalAlpha = live ? 1 : 0.45; // an executed or dropped plan stays as a faint trace
+      polyline(ctx, path, unit, { color: COLORS.path, width: 3, minWidthPx: 3 });
+      ctx.restore();
+    }
+    if (drag && showDrag) marker(ctx, drag.pos, LETTERS[drag.key], COLORS[drag.key], unit, { lifted: true });
+  }
+
+  // Milliseconds since the newest drawn frame was captured, or null before the first one.
+  frameAgeMs() {
+    return this.captureTime === null ? null : Date.now() - this.captureTime * 1000;
+  }
+}
+
+export const pointLetter = (key) => LETTERS[key];
