@@ -1,0 +1,41 @@
+# The rig on the host's SocketCAN vcan0 (or a real can0: change the channel): no bus
+# server; host networking, because CAN interfaces live in the host's network namespace.
+# On the host first:  sudo modprobe vcan && sudo ip link add dev vcan0 type vcan \
+#                     && sudo ip link set up vcan0
+#   docker compose -f docker/compose.vcan.yaml up
+x-rig: &rig
+  image: uw3-hil:0.1.0
+  network_mode: host
+  restart: unless-stopped
+
+services:
+  emulator:
+    <<: *rig
+    build: { context: .., dockerfile: docker/Dockerfile }
+    command: ["emulator", "--interface", "socketcan", "--channel", "vcan0"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras/left.jpg', timeout=3)"]
+      interval: 15s
+      timeout: 5s
+      start_period: 30s
+
+  backend:
+    <<: *rig
+    command: ["backend", "--interface", "socketcan", "--channel", "vcan0"]
+    depends_on: { emulator: { condition: service_healthy } }
+    environment:
+      UW3HIL_BACKEND__API__TOKENS_FILE: '"/run/secrets/uw3hil_tokens"'
+    secrets: [uw3hil_tokens]
+    volumes: ["uw3hil-data:/var/lib/uw3hil"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8080/api/v1/health', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      start_period: 20s
+
+secrets:
+  uw3hil_tokens:
+    file: ./secrets/tokens.toml
+
+volumes:
+  uw3hil-data:
