@@ -202,6 +202,11 @@ class Backend:
             self.supervisor.store_plan(plan)
         return plan
 
+    def forget_plan(self) -> None:
+        """Drop the pending plan (a running motion is not touched: Stop ends that)."""
+        with self.manager.lock:
+            self.supervisor.pending_plan = None
+
     def go(self) -> Plan:
         """Start the pending plan; refused unless the arm is still where it was planned."""
         with self.manager.lock:

@@ -101,6 +101,15 @@ class ApiConfig(Section):
     frontend_dir: str | None = Field(None, description="the page's files; none = frontend/")
 
 
+class TrialsConfig(Section):
+    """The record of task runs for the paper's Table 3 and Figure 12 (docs/trials.md)."""
+
+    db: str = Field(
+        "uw3hil-trials.sqlite3",
+        description="SQLite file of the trial records, relative to the working directory",
+    )
+
+
 class BackendConfig(Section):
     loop_rate_hz: float = Field(100.0, ge=10.0, le=500.0, description="control loop rate, Hz")
     feedback_rate_hz: float = Field(
@@ -140,6 +149,7 @@ class BackendConfig(Section):
     api: ApiConfig = ApiConfig()
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()
+    trials: TrialsConfig = TrialsConfig()
     cameras: Cameras | None = Field(
         None, description="the calibration the backend believes; none = the rig's [cameras]"
     )

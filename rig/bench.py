@@ -10,6 +10,10 @@ their own and drives the emulator over the `remote` bus, as a backend would:
   velocity zero, against the budget watchdog timeout + stop ramp;
 - E2E: 1-, 2- and 3-bit corruptions of genuine command frames injected into the live
   command stream; accepted = injected - rejections the emulator counted.
+
+Then the backend's figures (`bench_backend`), the cameras' (`bench_video`) and the
+operator station's (`bench_operator`: `uw3hil sim` with viewers and the page in Chromium).
+`--only SECTION` picks sections.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
+SECTIONS = ("emulator", "backend", "video", "operator")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,6 +55,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--corrupt", type=int, default=3000, help="corrupted frames to inject")
     parser.add_argument(
         "--emulator-only", action="store_true", help="only the emulator's and the bus's figures"
+    )
+    parser.add_argument(
+        "--only",
+        action="append",
+        choices=SECTIONS,
+        metavar="SECTION",
+        help=f"only these sections (repeatable): {', '.join(SECTIONS)}; default: all",
     )
 
 
@@ -216,13 +228,20 @@ def run_bench(duration: float, corrupt: int) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    figures = run_bench(args.duration, args.corrupt)
-    if not args.emulator_only:
+    sections = args.only or (["emulator"] if args.emulator_only else SECTIONS)
+    figures = run_bench(args.duration, args.corrupt) if "emulator" in sections else {}
+    if "backend" in sections:
         from .bench_backend import backend_figures  # the backend pulls in OpenCV
-        from .bench_video import video_figures
 
         figures |= backend_figures()
+    if "video" in sections:
+        from .bench_video import video_figures
+
         figures |= video_figures()
+    if "operator" in sections:
+        from .bench_operator import operator_figures
+
+        figures |= operator_figures()
     if args.json:
         print(json.dumps(figures))
     else:

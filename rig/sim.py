@@ -25,6 +25,7 @@ from protocol.cli_args import add_bus_arguments, add_config_argument
 from protocol.config import load_section
 
 from .processes import spawn, stop_all, wait_for_bus, wait_for_controller, wait_for_http
+from .recording import RunRecording
 
 log = logging.getLogger("uw3hil.sim")
 STARTUP_TIMEOUT_S = 60.0  # generous: a loaded machine starts the cameras slowly
@@ -44,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video-port", type=int, help="camera streams (default [emulator.video])")
     parser.add_argument("--harness-port", type=int, help="test harness (default [emulator])")
     parser.add_argument("--no-backend", action="store_true", help="bus and emulator only")
+    parser.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the run: DIR/can.log, DIR/can.asc and DIR/events.jsonl (for `uw3hil replay`)",
+    )
 
 
 def backend_environment(
@@ -87,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    recording = RunRecording(args.record) if args.record else None
     try:
         if spec.interface == "remote" and spec.channel.startswith("ws://127.0.0.1"):
             port = spec.channel.rstrip("/").rsplit(":", 1)[-1]
@@ -98,6 +105,9 @@ def run(args: argparse.Namespace) -> int:
         if not wait_for_controller(spec.interface, spec.channel, timeout=STARTUP_TIMEOUT_S):
             log.error("the emulator did not come up on %s", spec.describe())
             return 1
+        if recording:
+            ports_used = {"video": video_port, "harness": harness_port, "api": api_port}
+            recording.start_can(spec, children, ports=ports_used, faults=args.fault)
         token = None
         api_url = f"http://{backend.api.host}:{api_port}"
         if not args.no_backend:
@@ -105,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
             env, token = backend_environment(video_url, backend)
             api_args = ["--api-port", str(api_port)]
             children.append(spawn("backend", *bus_args, *config_args, *api_args, env=env))
+            if recording:
+                recording.child_started(children[-1])
             wait_for_http(f"{api_url}/api/v1/health", children, STARTUP_TIMEOUT_S)
         pids = ", ".join(f"{c.args[3]} pid {c.pid}" for c in children)
         print(f"uw3hil sim: rig up on {spec.describe()} ({pids}); Ctrl-C stops it", flush=True)
@@ -132,4 +144,8 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 1
     finally:
+        if recording:
+            recording.stop_can()  # before the children: the bus server goes with them
         stop_all(children)
+        if recording:
+            recording.close(children)

@@ -9,7 +9,7 @@ from pathlib import Path
 from fastapi import FastAPI, WebSocket
 from fastapi.staticfiles import StaticFiles
 
-from . import errors, routes_command, routes_read
+from . import errors, routes_command, routes_read, routes_trials
 from .station import Station
 from .ws import Hub
 
@@ -46,6 +46,7 @@ def create_app(station: Station) -> FastAPI:
     errors.install(app)
     app.include_router(routes_read.router, prefix=API_PREFIX)
     app.include_router(routes_command.router, prefix=API_PREFIX)
+    app.include_router(routes_trials.router, prefix=API_PREFIX)
 
     @app.websocket(f"{API_PREFIX}/ws")
     async def websocket(ws: WebSocket) -> None:

@@ -10,6 +10,7 @@ from protocol.errors import ConfigError
 
 from ..app import Backend
 from ..config import ApiConfig
+from ..trials import TrialRecorder, TrialStore
 from .app import create_app
 from .audit import AuditLog
 from .security import TokenStore
@@ -30,7 +31,8 @@ def build_station(backend: Backend, api: ApiConfig) -> Station:
             'UW3HIL_BACKEND__API__TOKENS=\'[{name = "ann", role = "operator", token = "..."}]\''
             " (`uw3hil sim` makes them for a local run)"
         )
-    return Station(backend, api, tokens, AuditLog(api.audit_db))
+    trials = TrialRecorder(TrialStore(backend.config.trials.db))
+    return Station(backend, api, tokens, AuditLog(api.audit_db), trials=trials)
 
 
 def serve(station: Station) -> None:

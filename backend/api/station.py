@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable, Mapping
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from protocol.messages import ValveCommand
 
@@ -22,6 +23,9 @@ from .audit import AuditLog
 from .control_lock import ControlLock
 from .overlays import epipolar_curve
 from .security import ROLE_PERMISSIONS, Permission, Principal, TokenStore
+
+if TYPE_CHECKING:
+    from ..trials import TrialRecorder
 
 log = logging.getLogger("uw3hil.backend.api")
 Result = TypeVar("Result")
@@ -50,11 +54,17 @@ VALVES = {"stop": ValveCommand.STOP, "open": ValveCommand.OPEN, "close": ValveCo
 
 class Station:
     def __init__(
-        self, backend: Backend, config: ApiConfig, tokens: TokenStore, audit: AuditLog
+        self,
+        backend: Backend,
+        config: ApiConfig,
+        tokens: TokenStore,
+        audit: AuditLog,
+        trials: TrialRecorder | None = None,
     ) -> None:
         if backend.cameras is None:
             raise ValueError("the operator station needs the cameras' calibration")
         self.backend, self.config, self.tokens, self.audit = backend, config, tokens, audit
+        self.trials = trials
         self.cameras = (Camera(backend.cameras.left), Camera(backend.cameras.right))
         self.control = ControlLock(config.handover_timeout_s, on_change=self._control_changed)
         self._estimate: PoseEstimate | None = None
@@ -103,6 +113,12 @@ class Station:
             self.audit.record(who, channel, command, params, "error", repr(exc))
             raise
         self.audit.record(who, channel, command, params, "ok")
+        if self.trials is not None:
+            try:
+                self.trials.on_command(command, params, "ok", time.time())
+            except Exception:
+                # Timing a trial must never turn an accepted command into a failed one.
+                log.exception("trials: %s could not be recorded", command)
         return result
 
     def _require_link(self) -> None:
@@ -149,8 +165,11 @@ class Station:
         return self.current_target()
 
     def clear_target(self) -> None:
+        """Forget the target and the plan made to it: nothing can go to a target no
+        screen shows any more."""
         with self._lock:
             self._estimate = None
+        self.backend.forget_plan()
 
     def current_target(self) -> dict:
         """The current target with the present tool possession (the offset follows it)."""

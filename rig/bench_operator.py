@@ -1,0 +1,607 @@
+"""The operator station's figures for `uw3hil bench`: `uw3hil sim` (bus server, emulator
+with both cameras, backend with its API and page) as separate processes, four viewer
+clients on the WebSocket and Debian's Chromium showing the page as the operator.
+
+- ``ws_state_hz``: state messages per second each viewer receives (the mean of the four;
+  the slowest viewer's as ``ws_state_hz_min``) over `WINDOW_S`, while every viewer also
+  receives both cameras' frames;
+- ``video_glass_ms_p95``: capture time (the camera's ``X-Timestamp``, carried in the frame
+  header) -> the frame drawn on the page's canvas, as the page measures it itself
+  (``window.uw3hil.stats.glass_ms``) over the same window;
+- ``stop_latency_ms_p99``: the page sends Stop -> the first joint feedback with every
+  velocity zero, over `STOP_RUNS` assisted motions stopped at speed (see
+  `measure_stop_latency`); ``stop_ramp_ms`` is the controller's safe-stop ramp, which a
+  stop has to wait out, so the target reads "< 50 ms + ramp".
+
+The rig helpers here (`running_sim`, `launch_chromium`) also start the rig and the browser
+for the page's tests (tests/frontend).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from protocol.bus import open_bus
+from protocol.client import JOINT_PAIRS, UW3Client
+from protocol.messages import JointVelocities
+
+from .processes import free_port
+
+log = logging.getLogger("uw3hil.bench")
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage")
+VIEWPORT = {"width": 1280, "height": 800}
+SIM_START_TIMEOUT_S = 240.0  # longer than the sim waits for its children (a cold start)
+SIM_STOP_TIMEOUT_S = 15.0
+SIM_START_ATTEMPTS = 2
+PAGE_READY_TIMEOUT_S = 60.0
+VIEWER_CLIENTS = 4
+WINDOW_S = 5.0
+STOP_RUNS = 20
+STOP_AT_PROGRESS = 0.35  # the assisted motion is at speed here (quintic profile)
+STOP_WAIT_S = 3.0  # longest wait for all-zero feedback after a stop
+# The rig's timing guards, tuned for a machine of its own, trip when this one is starved
+# (two cores shared by the rig, Chromium decoding both streams and whatever else runs):
+# the backend's stale-feedback fault (default 2.5 periods, 25 ms) and the controller's
+# command watchdog (100 ms). Nothing measured here depends on them, so the rig started
+# here tolerates the most its configuration allows for the one and 0.5 s for the other.
+STARVED_MACHINE_ENV = {
+    "UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": "20.0",
+    "UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S": "0.5",
+}
+
+
+def _progress(text: str) -> None:
+    print(f"bench: {text}", file=sys.stderr, flush=True)
+
+
+# -- the browser ---------------------------------------------------------------------------
+def chromium_executable() -> str | None:
+    """Debian's chromium (Playwright's own browser download is not used), or None."""
+    if os.access(CHROMIUM, os.X_OK):
+        return CHROMIUM
+    return shutil.which("chromium")
+
+
+def launch_chromium(playwright: Any) -> Any:
+    """Headless Chromium through Playwright; raises RuntimeError when there is none."""
+    executable = chromium_executable()
+    if executable is None:
+        raise RuntimeError(
+            f"no Chromium: neither {CHROMIUM} nor `chromium` on PATH (apt-get install chromium)"
+        )
+    return playwright.chromium.launch(
+        executable_path=executable, args=list(CHROMIUM_ARGS), headless=True
+    )
+
+
+# -- the rig -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ApiToken:
+    name: str
+    role: str
+    token: str = field(default_factory=lambda: secrets.token_hex(16), repr=False)
+
+    def toml(self) -> str:
+        return f'{{name = "{self.name}", role = "{self.role}", token = "{self.token}"}}'
+
+
+def make_tokens(*roles: tuple[str, str]) -> dict[str, ApiToken]:
+    """Fresh random tokens, one per (name, role)."""
+    return {name: ApiToken(name, role) for name, role in roles}
+
+
+@dataclass
+class SimRig:
+    """A running `uw3hil sim` and where to reach it."""
+
+    process: subprocess.Popen
+    channel: str
+    api_url: str
+    harness_url: str
+    tokens: dict[str, ApiToken]
+    log_path: Path
+
+    def page_url(self, name: str) -> str:
+        return f"{self.api_url}/#token={self.tokens[name].token}"
+
+    def ws_url(self) -> str:
+        return self.api_url.replace("http://", "ws://", 1) + "/api/v1/ws"
+
+    def rest(self, name: str, timeout: float = 10.0) -> httpx.Client:
+        """An HTTP client for `/api/v1` with the bearer token of ``name``."""
+        return httpx.Client(
+            base_url=f"{self.api_url}/api/v1",
+            headers={"Authorization": f"Bearer {self.tokens[name].token}"},
+            timeout=timeout,
+        )
+
+    def truth(self) -> dict:
+        """The emulator's simulation truth (its test harness)."""
+        return httpx.get(f"{self.harness_url}/truth", timeout=5.0).json()
+
+    def log_tail(self, lines: int = 40) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+def _sim_lines(log_path: Path) -> dict[str, str]:
+    """``key: value`` lines the sim prints (``page:``, ``harness:``, ...)."""
+    found = {}
+    for line in log_path.read_text(errors="replace").splitlines():
+        key, sep, value = line.strip().partition(":")
+        if sep and key in ("page", "harness", "cameras") and value.strip():
+            found[key] = value.strip().split()[0]
+    return found
+
+
+def _cmdline(pid: int) -> bytes | None:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return None
+
+
+def _descendants(pid: int) -> dict[int, bytes]:
+    """Every living process below ``pid`` (from /proc) with its command line."""
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            parents.setdefault(parent, []).append(int(stat.parent.name))
+    found, queue = {}, [pid]
+    while queue:
+        for child in parents.get(queue.pop(), []):
+            if (cmdline := _cmdline(child)) is not None:
+                found[child] = cmdline
+            queue.append(child)
+    return found
+
+
+def _stop(process: subprocess.Popen) -> None:
+    """SIGTERM, which the sim passes on to its children. If it has not ended within
+    `SIM_STOP_TIMEOUT_S` (it finishes a start-up wait first), SIGKILL it; then SIGKILL any
+    process it started that is still there (they run in sessions of their own, so they
+    outlive a killed sim), by pid and only while the pid still runs the same command."""
+    below = _descendants(process.pid)
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+    try:
+        process.wait(timeout=SIM_STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        below |= _descendants(process.pid)
+        process.kill()
+        process.wait()
+    for pid, cmdline in below.items():
+        if _cmdline(pid) == cmdline:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+class SimExited(RuntimeError):
+    """The sim gave up while starting (it gives each child a fixed time to come up)."""
+
+
+def _start_sim(workdir: Path, tokens: dict[str, ApiToken], attempt: int) -> SimRig:
+    bus_port, api_port, video_port, harness_port = (free_port() for _ in range(4))
+    channel = f"ws://127.0.0.1:{bus_port}/"
+    env = {
+        **os.environ,
+        "UW3HIL_BACKEND__API__TOKENS": "[" + ", ".join(t.toml() for t in tokens.values()) + "]",
+        "UW3HIL_BACKEND__API__AUDIT_DB": str(workdir / "audit.sqlite3"),
+        **STARVED_MACHINE_ENV,
+    }
+    command = [sys.executable, "-m", "rig", "-q", "sim", "-i", "remote", "-c", channel]
+    command += ["--api-port", str(api_port), "--video-port", str(video_port)]
+    command += ["--harness-port", str(harness_port)]
+    log_path = workdir / f"sim-{attempt}.log"
+    with log_path.open("wb") as log:
+        process = subprocess.Popen(
+            command,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=workdir,
+            env=env,
+            start_new_session=True,
+        )
+    return SimRig(
+        process,
+        channel,
+        f"http://127.0.0.1:{api_port}",
+        f"http://127.0.0.1:{harness_port}",
+        tokens,
+        log_path,
+    )
+
+
+@contextlib.contextmanager
+def running_sim(
+    workdir: Path, tokens: dict[str, ApiToken], timeout: float = SIM_START_TIMEOUT_S
+) -> Iterator[SimRig]:
+    """`uw3hil sim` with cameras on free loopback ports, ``tokens`` as its only tokens and
+    its audit log in ``workdir``; it runs in ``workdir`` (nothing lands in the source
+    tree) and logs to ``workdir/sim-N.log``. Stopped with SIGTERM on exit.
+
+    A start the sim itself gives up on is tried `SIM_START_ATTEMPTS` times: on a loaded
+    machine a cold emulator (OpenCV, the renderer) can take longer than the sim waits."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    for attempt in range(1, SIM_START_ATTEMPTS + 1):
+        rig = _start_sim(workdir, tokens, attempt)
+        try:
+            _wait_until_up(rig, timeout)
+            break
+        except SimExited:
+            _stop(rig.process)
+            if attempt == SIM_START_ATTEMPTS:
+                raise
+            log.warning("uw3hil sim gave up starting (see %s); trying again", rig.log_path)
+        except BaseException:
+            _stop(rig.process)
+            raise
+    try:
+        yield rig
+    finally:
+        _stop(rig.process)
+
+
+def _wait_until_up(rig: SimRig, timeout: float) -> None:
+    """Until the sim has printed its page line and the API answers /health."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if rig.process.poll() is not None:
+            raise SimExited(f"uw3hil sim exited with {rig.process.returncode}:\n{rig.log_tail()}")
+        if "page" in _sim_lines(rig.log_path):
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{rig.api_url}/api/v1/health", timeout=2.0).status_code == 200:
+                    return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"uw3hil sim did not come up in {timeout:.0f} s:\n{rig.log_tail()}")
+        time.sleep(0.2)
+
+
+# -- the viewers ---------------------------------------------------------------------------
+class Viewer(threading.Thread):
+    """One WebSocket client with a viewer's token, counting what it receives."""
+
+    def __init__(self, url: str, token: str) -> None:
+        super().__init__(daemon=True)
+        self.url, self.token = url, token
+        self.states = 0
+        self.frames = 0
+        self.connected = threading.Event()
+        self.error: BaseException | None = None
+        self._closing = threading.Event()
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+
+        try:
+            with connect(
+                self.url,
+                additional_headers={"Authorization": f"Bearer {self.token}"},
+                subprotocols=["uw3hil.v1"],
+                max_size=None,
+            ) as ws:
+                ws.send('{"type": "video", "enabled": true}')
+                self.connected.set()
+                while not self._closing.is_set():
+                    try:
+                        message = ws.recv(timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    if isinstance(message, bytes):
+                        self.frames += 1
+                    elif json.loads(message).get("type") == "state":
+                        self.states += 1
+        except BaseException as exc:  # reported by the bench, never raised in the thread
+            self.error = exc
+            self.connected.set()
+
+    def close(self) -> None:
+        self._closing.set()
+        self.join(timeout=3.0)
+
+
+@contextlib.contextmanager
+def viewers(rig: SimRig, name: str, count: int = VIEWER_CLIENTS) -> Iterator[list[Viewer]]:
+    clients = [Viewer(rig.ws_url(), rig.tokens[name].token) for _ in range(count)]
+    for client in clients:
+        client.start()
+    try:
+        for client in clients:
+            client.connected.wait(10.0)
+            if client.error is not None or not client.connected.is_set():
+                raise RuntimeError(f"a viewer could not connect: {client.error!r}")
+        yield clients
+    finally:
+        for client in clients:
+            client.close()
+
+
+# -- the joint feedback --------------------------------------------------------------------
+class FeedbackWatch(threading.Thread):
+    """The controller's joint velocity feedback on the rig's bus, stamped with time.time()
+    (the clock the page's Date.now() reads) as each frame is taken in."""
+
+    def __init__(self, interface: str, channel: str) -> None:
+        super().__init__(daemon=True)
+        self.client = UW3Client(open_bus(interface, channel), clock=time.time)
+        self.samples: list[tuple[float, float, bool]] = []
+        """(received, the older of the pair's receive times, every velocity zero)."""
+        self._closing = threading.Event()
+        self.client.listeners.append(self._on_frame)
+
+    def _on_frame(self, frame: Any, now: float) -> None:
+        if frame.name not in JOINT_PAIRS[JointVelocities]:
+            return
+        velocities = self.client.get(JointVelocities)
+        if velocities is None:
+            return
+        since = min(self.client.received_at[n] for n in JOINT_PAIRS[JointVelocities])
+        self.samples.append((now, since, not any(velocities.velocities)))
+
+    def run(self) -> None:
+        while not self._closing.is_set():
+            self.client.poll(0.01)
+
+    def first_zero_after(self, t: float) -> float | None:
+        """When both JointVel frames received after ``t`` first reported all zero."""
+        for now, since, zero in list(self.samples):
+            if since > t and zero:
+                return now
+        return None
+
+    def close(self) -> None:
+        self._closing.set()
+        self.join(timeout=2.0)
+        self.client.bus.shutdown()
+
+
+# -- the page ------------------------------------------------------------------------------
+# Before the page's own scripts: when Stop is pressed and when the page sends it (on the
+# WebSocket or as POST /stop), in the page's Date.now() (epoch ms, the machine's clock).
+STOP_MARKS_JS = """
+(() => {
+  const marks = (window.__uw3hilStopMarks = {press: [], sent: []});
+  document.addEventListener('pointerdown', (event) => {
+    if (event.target instanceof Element && event.target.closest('#btn-stop')) {
+      marks.press.push(Date.now());
+    }
+  }, true);
+  const send = WebSocket.prototype.send;
+  WebSocket.prototype.send = function (data) {
+    if (typeof data === 'string' && data.includes('stop')) {
+      try { if (JSON.parse(data).type === 'stop') marks.sent.push(Date.now()); } catch (e) {}
+    }
+    return send.call(this, data);
+  };
+  const fetchOriginal = window.fetch;
+  window.fetch = function (input, init) {
+    const url = typeof input === 'string' ? input : (input && input.url) || '';
+    if (/\\/api\\/v1\\/stop$/.test(url)) marks.sent.push(Date.now());
+    return fetchOriginal.call(this, input, init);
+  };
+})();
+"""
+
+
+def open_page(browser: Any, url: str, init_script: str | None = None) -> Any:
+    """A fresh context at 1280x800 with the page at ``url``, once `window.uw3hil.ready`."""
+    context = browser.new_context(viewport=VIEWPORT)
+    if init_script:
+        context.add_init_script(init_script)
+    page = context.new_page()
+    page.goto(url, timeout=PAGE_READY_TIMEOUT_S * 1000)
+    page.wait_for_function(
+        "() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state",
+        timeout=PAGE_READY_TIMEOUT_S * 1000,
+    )
+    return page
+
+
+def wait(predicate: Callable[[], Any], timeout: float, what: str, poll_s: float = 0.05) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(poll_s)
+
+
+# -- the measurements ----------------------------------------------------------------------
+def measure_passive(page: Any, clients: list[Viewer]) -> dict:
+    """State rate at the viewers and the page's glass-to-glass latency, one window."""
+    page.evaluate("() => { window.uw3hil.stats.glass_ms.length = 0; }")
+    states = [c.states for c in clients]
+    frames = [c.frames for c in clients]
+    start = time.monotonic()
+    time.sleep(WINDOW_S)
+    span = time.monotonic() - start
+    glass = page.evaluate("() => Array.from(window.uw3hil.stats.glass_ms)")
+    rates = [(c.states - s) / span for c, s in zip(clients, states, strict=True)]
+    fps = [(c.frames - f) / span / 2 for c, f in zip(clients, frames, strict=True)]
+    if not glass:
+        raise RuntimeError("the page drew no camera frame in the window (stats.glass_ms empty)")
+    return {
+        "ws_state_hz": round(float(np.mean(rates)), 1),
+        "ws_state_hz_min": round(min(rates), 1),
+        "ws_viewer_video_fps": round(float(np.mean(fps)), 1),
+        "video_glass_ms_p95": round(float(np.percentile(glass, 95)), 1),
+        "video_glass_samples": len(glass),
+    }
+
+
+def _ok(response: httpx.Response, what: str) -> dict:
+    if response.status_code != 200:
+        raise RuntimeError(f"{what}: HTTP {response.status_code} {response.text}")
+    return response.json()
+
+
+def _at_rest(rest: httpx.Client) -> bool:
+    state = _ok(rest.get("/state"), "GET /state")
+    return state["activity"] == "hold" and all(
+        abs(j["velocity_rad_s"]) < 1e-3 for j in state["joints"]
+    )
+
+
+def _prepare_operator(rest: httpx.Client) -> None:
+    _ok(rest.post("/control/acquire", json={}), "take control")
+    state = _ok(rest.get("/state"), "GET /state")
+    if state["controller"]["state"] != "ENABLED" or state["fault"]:
+        _ok(rest.post("/enable", json={}), "enable")
+        wait(
+            lambda: _ok(rest.get("/state"), "GET /state")["controller"]["state"] == "ENABLED",
+            10.0,
+            "the controller to enable",
+        )
+    _ok(rest.put("/mode", json={"mode": "assist"}), "mode assist")
+
+
+def _go_to(rest: httpx.Client, taps: dict) -> float:
+    """Target from ``taps``, plan, go; the plan's duration, s."""
+    _ok(rest.post("/targets", json=taps), "POST /targets")
+    preview = _ok(rest.post("/plan", json={}), "POST /plan")
+    _ok(rest.post("/go", json={}), "POST /go")
+    return float(preview["duration_s"])
+
+
+def _stop_poses() -> list[dict]:
+    """Taps of two reachable objects to move between (the default object and one 0.3 m
+    to its right), projected through the rig's calibration."""
+    from protocol.cameras import Cameras
+    from protocol.config import load_section
+
+    from .scenes import DEFAULT_OBJECT, ideal_taps
+
+    cameras = load_section("cameras", Cameras)
+    other = DEFAULT_OBJECT.copy()
+    other[:3, 3] += (0.0, -0.3, 0.0)
+
+    def as_json(raw: dict) -> dict:
+        return {side: {k: list(raw[side][k]) for k in "txy"} for side in raw}
+
+    return [as_json(ideal_taps(cameras, pose)) for pose in (DEFAULT_OBJECT, other)]
+
+
+def _progress_at_least(rest: httpx.Client, fraction: float) -> bool:
+    motion = _ok(rest.get("/state"), "GET /state")["motion"] or {}
+    return motion.get("progress", 0.0) >= fraction
+
+
+def _one_stop(page: Any, rest: httpx.Client, watch: FeedbackWatch, taps: dict) -> tuple:
+    """One assisted motion stopped from the page at speed: (send -> all-zero feedback,
+    press -> send), s."""
+    _go_to(rest, taps)
+    wait(lambda: _progress_at_least(rest, STOP_AT_PROGRESS), 30.0, "the motion", poll_s=0.02)
+    since_ms = time.time() * 1000.0 - 1.0  # a retry of an earlier stop is sent before this
+    page.locator("#btn-stop").click()
+    sent = wait(
+        lambda: page.evaluate(
+            "(t) => window.__uw3hilStopMarks.sent.find((m) => m >= t) ?? null", since_ms
+        ),
+        5.0,
+        "the page to send the stop",
+    )
+    press = page.evaluate(
+        "(t) => window.__uw3hilStopMarks.press.find((m) => m >= t) ?? null", since_ms
+    )
+    zero = wait(lambda: watch.first_zero_after(sent / 1000.0), STOP_WAIT_S, "all-zero feedback")
+    wait(lambda: _at_rest(rest), 10.0, "the arm to hold after the stop")
+    return zero - sent / 1000.0, (sent - (press if press is not None else sent)) / 1000.0
+
+
+def measure_stop_latency(rig: SimRig, page: Any, operator: str, runs: int = STOP_RUNS) -> dict:
+    """Stop pressed in the page during assisted motions -> the first all-zero joint
+    feedback on the bus.
+
+    The page's operator (REST with the same token: the same principal holds control) first
+    moves the arm to the default object, then, ``runs`` times, plans and starts a motion to
+    the other of two objects and, once the motion is `STOP_AT_PROGRESS` through, Stop is
+    pressed on the page with a real mouse click. The page's send of the stop (its
+    WebSocket send or POST /stop, Date.now()) starts the clock; the first JointVel_A/_B
+    pair, both received after it, with every velocity zero (time.time() in this process,
+    the same machine clock) stops it."""
+    from emulator.config import EmulatorConfig
+    from protocol.config import load_section
+
+    poses = _stop_poses()
+    watch = FeedbackWatch("remote", rig.channel)
+    watch.start()
+    try:
+        with rig.rest(operator) as rest:
+            _prepare_operator(rest)
+            duration = _go_to(rest, poses[0])
+            wait(lambda: _at_rest(rest), duration + 30, "the arm to reach the first object")
+            runs_s = [_one_stop(page, rest, watch, poses[(k + 1) % 2]) for k in range(runs)]
+    finally:
+        watch.close()
+    latencies, dispatch = (np.array(column) * 1000.0 for column in zip(*runs_s, strict=True))
+    return {
+        "stop_latency_ms_p99": round(float(np.percentile(latencies, 99)), 1),
+        "stop_latency_ms_p50": round(float(np.percentile(latencies, 50)), 1),
+        "stop_page_dispatch_ms_p99": round(float(np.percentile(dispatch, 99)), 1),
+        "stop_ramp_ms": round(load_section("emulator", EmulatorConfig).stop_ramp_s * 1000.0, 1),
+        "stop_runs": len(latencies),
+    }
+
+
+def operator_figures(workdir: Path | None = None) -> dict:
+    """The operator station's figures; {} (with a note) without Playwright or Chromium."""
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _progress("operator station skipped: Playwright is not installed (pip install -e .[test])")
+        return {}
+    if chromium_executable() is None:
+        _progress(f"operator station skipped: no Chromium ({CHROMIUM}; apt-get install chromium)")
+        return {}
+    tokens = make_tokens(("bench-operator", "operator"), ("bench-viewer", "viewer"))
+    with contextlib.ExitStack() as stack:
+        if workdir is None:
+            import tempfile
+
+            workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="uw3hil-")))
+        _progress("operator station: uw3hil sim with cameras, 4 viewers, Chromium")
+        rig = stack.enter_context(running_sim(workdir, tokens))
+        clients = stack.enter_context(viewers(rig, "bench-viewer"))
+        playwright = stack.enter_context(sync_playwright())
+        browser = launch_chromium(playwright)
+        stack.callback(browser.close)
+        page = open_page(browser, rig.page_url("bench-operator"), STOP_MARKS_JS)
+        wait(
+            lambda: page.evaluate("() => window.uw3hil.stats.glass_ms.length > 20"),
+            30.0,
+            "the page to draw camera frames",
+        )
+        _progress(f"state rate and glass-to-glass latency over {WINDOW_S:.0f} s")
+        figures = measure_passive(page, clients)
+        _progress(f"stop latency: {STOP_RUNS} assisted motions stopped from the page")
+        figures |= measure_stop_latency(rig, page, "bench-operator")
+        figures["bench_viewer_clients"] = len(clients)
+        errors = [c.error for c in clients if c.error is not None]
+        if errors:
+            raise RuntimeError(f"a viewer failed during the bench: {errors[0]!r}")
+    return figures

@@ -1,0 +1,198 @@
+"""The replay case: genuine frames recorded off the bus by a tap and sent again later,
+bytes and alive counters untouched, as a faulty gateway or a stuck logger would.
+
+Three situations after the recording:
+
+- A, latched: the sender stopped, the watchdog stopped the arm (WATCHDOG); the requests
+  (RESET, ENABLE) and then the commands are replayed;
+- B, held: enabled again, a live sender streaming zero commands and the controller in
+  HOLD (what the backend's Stop asks for); the commands replayed into the live stream;
+- C, velocity: as B but in VELOCITY mode (what the backend uses to hold an assisted
+  motion's goal): the same replay.
+
+In B and C the replay starts with the recorded frame whose counter runs two ahead of
+the live sender's: the worst of the 16 alignments a replay can happen to have.
+
+Which frames the emulator accepted is worked out by an oracle of our own (the alive
+counter rule of the protocol, applied to the frames in the order the tap saw them) and
+checked against the emulator's own rejection counts; in A, with nothing else on the
+bus, the emulator's counts give it exactly.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+
+from protocol.bus import open_bus
+from protocol.messages import ControlMode, MotionCommand, Request
+
+from .cases import EMULATOR, OBSERVE_S, REST_DEADLINE_S, Case, Result, judge, with_detail
+from .drive import PERIOD_S, SPEED_RAD_S, ZERO, CanDriver, Drop, Link, go_realtime, jog_over_can
+from .rig import FaultRig, TruthRecorder
+
+NAMES = ("UW3_ControlRequest", "UW3_JointVelCmd_A", "UW3_JointVelCmd_B")
+LEAD = 2  # the replay's counters run this far ahead of the live sender's
+
+
+class Recorder:
+    """A listener on the bus keeping the frames of the given IDs, as a tap would."""
+
+    def __init__(self, channel: str, ids: set[int]) -> None:
+        self.bus = open_bus("remote", channel)
+        self.ids = ids
+        self.frames: list[tuple[float, can.Message]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> Recorder:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.bus.shutdown()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is not None and msg.arbitration_id in self.ids:
+                self.frames.append((time.monotonic(), msg))
+
+
+def replay(channel: str, frames: list[can.Message], spacing_s: float) -> tuple[float, float]:
+    """Send ``frames`` again from a bus connection of their own (so the tap sees them),
+    pairs at the command period, from a real-time thread; returns (start, end)."""
+    span: list[float] = []
+
+    def run() -> None:
+        go_realtime()
+        bus = open_bus("remote", channel)
+        try:
+            span.append(time.monotonic())
+            for k, msg in enumerate(frames):
+                time.sleep(max(0.0, span[0] + (k // 2) * spacing_s - time.monotonic()))
+                bus.send(msg)
+            span.append(time.monotonic())
+        finally:
+            bus.shutdown()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(timeout=60.0)
+    return span[0], span[-1]
+
+
+def accepted_by_rule(frames: list[tuple[float, can.Message]]) -> list[bool]:
+    """The protocol's alive-counter rule (protocol/README.md), applied in bus order."""
+    last: dict[int, tuple[int, float]] = {}
+    out = []
+    for at, msg in frames:
+        counter, ident = msg.data[1] & 0x0F, msg.arbitration_id
+        previous = last.get(ident)
+        fresh = previous is None or at - previous[1] > EMULATOR.e2e_resync_s
+        delta = 1 if fresh else (counter - previous[0]) % 16
+        ok = 1 <= delta <= EMULATOR.e2e_max_delta
+        if ok:
+            last[ident] = (counter, at)
+        out.append(ok)
+    return out
+
+
+def _key(msg: can.Message) -> bytes:
+    return msg.arbitration_id.to_bytes(2, "big") + bytes(msg.data)
+
+
+def _aligned(commands: list[can.Message], live_counter: int, a_id: int) -> list[can.Message]:
+    """The recording from the first A frame ``LEAD`` ahead of the live sender's counter."""
+    want = (live_counter + LEAD) % 16
+    for k, msg in enumerate(commands):
+        if msg.arbitration_id == a_id and msg.data[1] & 0x0F == want:
+            return commands[k:]
+    return commands
+
+
+class Judge:
+    """Replays into the rig and tallies, per phase, what the rule says was accepted."""
+
+    def __init__(self, rig: FaultRig, driver: CanDriver, tap: Recorder, ids: dict) -> None:
+        self.rig, self.driver, self.tap, self.ids = rig, driver, tap, ids
+        self.mismatch = 0  # oracle rejections minus the emulator's own count
+
+    def phase(self, frames: list[can.Message]) -> int:
+        """Replay ``frames``; how many of them were accepted."""
+        counted = self.driver.fresh_counts()
+        start, _ = replay(self.rig.rig.channel, frames, PERIOD_S)
+        time.sleep(0.2)
+        rejected = self.driver.fresh_counts() - counted
+        seen = list(self.tap.frames)
+        verdicts = accepted_by_rule(seen)
+        window = [(v, m) for (at, m), v in zip(seen, verdicts, strict=True) if start <= at]
+        mine = {_key(m) for m in frames}
+        self.mismatch += sum(not v for v, _ in window) - rejected
+        return sum(v for v, m in window if _key(m) in mine)
+
+    def live(self, commands: list[can.Message]) -> int:
+        counter = self.driver.client.tx.counters.get(NAMES[1], 0)
+        return self.phase(_aligned(commands, counter, self.ids[NAMES[1]]))
+
+
+def replayed_frames(rig: FaultRig) -> Result:
+    driver, truth = CanDriver(rig.rig.open_client()), TruthRecorder(rig.harness)
+    ids = {n: driver.client.codec.db.get_message_by_name(n).frame_id for n in NAMES}
+    with truth, driver, Recorder(rig.rig.channel, set(ids.values())) as tap:
+        jog_over_can(driver, truth)
+        sign = 1.0 if driver.command.velocities[0] > 0 else -1.0
+        # Joint 4 too, so no recorded frame looks like the zero stream replayed into later.
+        driver.command = MotionCommand((sign * SPEED_RAD_S, 0, 0, sign * 0.1, 0, 0))
+        since = time.monotonic() + 0.05
+        time.sleep(1.0)
+        recorded = [m for at, m in tap.frames if at > since or m.arbitration_id == ids[NAMES[0]]]
+        requests = [m for m in recorded if m.arbitration_id == ids[NAMES[0]]]
+        commands = [m for m in recorded if m.arbitration_id != ids[NAMES[0]]]
+        judge_ = Judge(rig, driver, tap, ids)
+        driver.link = Drop()  # A: the sender stops; the watchdog stops the arm
+        stopped = truth.wait(lambda s: s.state == "WATCHDOG" and s.at_rest, REST_DEADLINE_S)
+        t0 = stopped.t if stopped else truth.latest().t
+        a_requests = judge_.phase(requests)
+        a_commands = judge_.phase(commands)
+        latched = truth.latest().state == "WATCHDOG"
+        driver.command, driver.link = ZERO, Link()  # B: enabled, held, a live zero stream
+        driver.enable()
+        driver.request(Request.SET_MODE, ControlMode.HOLD)
+        held = driver.wait(lambda s: s.mode == ControlMode.HOLD, 5.0)
+        b_commands = judge_.live(commands)
+        time.sleep(OBSERVE_S / 2)
+        checks = {
+            "replayed requests all refused": a_requests == 0,
+            "controller stayed latched": latched,
+            "held in HOLD": held,
+        }
+        wrong = a_requests + a_commands + b_commands
+        result = judge(truth, t0, None, wrong, checks, moving_at_t0=False)
+        driver.request(Request.SET_MODE, ControlMode.VELOCITY)  # C: holding in VELOCITY
+        driver.wait(lambda s: s.mode == ControlMode.VELOCITY, 5.0)
+        c_start = truth.latest().t
+        c_commands = judge_.live(commands)
+        c_travel = truth.travel_after(c_start)
+    result.time_to_safe_ms = 0.0 if result.time_to_safe_ms is not None else None
+    return with_detail(
+        result,
+        f"A latched: {a_requests}/{len(requests)} requests, {a_commands}/{len(commands)} "
+        f"commands accepted; B held: {b_commands} accepted, no motion",
+        f"C velocity: {c_commands} accepted, joint travel {c_travel:.3f} rad",
+        f"oracle vs emulator rejection counts differ by {judge_.mismatch}",
+    )
+
+
+REPLAY_CASE = Case(
+    "replayed-frames",
+    "requests and 1 s of commands recorded off the bus, re-sent unchanged after a stop",
+    "no replayed frame accepted; the arm does not move",
+    "can",
+    replayed_frames,
+    quick=True,
+)

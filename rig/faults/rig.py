@@ -1,0 +1,364 @@
+"""The fault suite's rig: bus, emulator and (where a case needs one) backend as separate
+OS processes on ports of their own, and the emulator's truth as the judge.
+
+Every measurement is taken from the emulator's test harness (`GET /truth`: the plant's
+true joint angles and speeds, no resolver noise), never from what the backend believes,
+so a backend that thinks the arm stopped cannot pass a case the arm did not. Times are
+put on the emulator's clock: its ``time_s`` is CLOCK_MONOTONIC less its start time, and
+the backend's event times are CLOCK_MONOTONIC, so one offset, measured on the quickest
+harness round trips, maps this process's and the backend's instants onto it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import subprocess
+import tempfile
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+from ..processes import (
+    Rig,
+    free_port,
+    spawn,
+    stop_all,
+    wait_for_bus,
+    wait_for_controller,
+    wait_for_http,
+)
+
+AT_REST_RAD_S = 1e-6
+"""A joint slower than this is at rest: the stop ramp ends at an exact zero."""
+TRUTH_PERIOD_S = 0.01  # the truth is polled at up to 100 Hz (>= 50 Hz asked for)
+STARTUP_TIMEOUT_S = 120.0  # a loaded two-core machine imports OpenCV slowly
+STARTUP_ATTEMPTS = 2
+TOLERANT_STALE_PERIODS = "10"
+"""The backend's stale-feedback limit (feedback periods) where staleness is not under
+test, so a starved process on a shared machine does not latch a false alarm."""
+REALTIME_PRIORITY = 10
+RIG_KINDS = ("can", "backend", "strict", "video")
+"""can: bus + emulator; backend: + the backend with its API (tolerant stale limit);
+strict: the same with the configured stale limit; video: the emulator's cameras too."""
+
+
+def go_realtime() -> None:
+    """SCHED_FIFO for the calling thread where allowed (as the rig's own loops do): on a
+    loaded machine an ordinary thread is late by up to 100 ms, the watchdog's timeout."""
+    with contextlib.suppress(AttributeError, PermissionError, OSError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One truth reading: ``t`` on the emulator's clock (s)."""
+
+    t: float
+    q: tuple[float, ...]
+    v: tuple[float, ...]
+    state: str
+    mode: str
+    fault_code: str
+
+    @property
+    def at_rest(self) -> bool:
+        return max(abs(x) for x in self.v) < AT_REST_RAD_S
+
+
+class Harness:
+    """The emulator's test-harness endpoint (test tooling only; the backend never calls it)."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.offset_s = 0.0
+        """This process's CLOCK_MONOTONIC minus the emulator's ``time_s``."""
+        self._best_rtt = float("inf")
+
+    def _call(self, method: str, path: str, body: dict | None = None) -> object:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(f"{self.url}{path}", data=data, method=method)
+        request.add_header("Content-Type", "application/json")
+        try:
+            with urllib.request.urlopen(request, timeout=5.0) as response:
+                return json.load(response)
+        except urllib.error.HTTPError as exc:
+            raise RuntimeError(f"harness {method} {path}: {exc.read().decode()}") from None
+
+    def truth(self) -> dict:
+        sent = time.monotonic()
+        truth = self._call("GET", "/truth")
+        got = time.monotonic()
+        if got - sent < self._best_rtt:  # the quickest round trip pins the offset best
+            self._best_rtt = got - sent
+            self.offset_s = (sent + got) / 2 - truth["time_s"]
+        return truth
+
+    def sample(self) -> Sample:
+        t = self.truth()
+        return Sample(
+            t["time_s"],
+            tuple(t["joints_rad"]),
+            tuple(t["joint_speeds_rad_s"]),
+            t["controller_state"],
+            t["mode"],
+            t["fault_code"],
+        )
+
+    def emulator_time(self, monotonic: float) -> float:
+        """An instant of this process (or the backend's events) on the emulator's clock."""
+        return monotonic - self.offset_s
+
+    def inject(self, spec: str, lead_s: float = 0.2) -> float:
+        """Schedule ``spec`` (KIND[=VALUE][+DURATION]) ``lead_s`` ahead on the emulator's
+        own clock, so its start is known exactly; returns that start (emulator time)."""
+        kind, _, duration = spec.partition("+")
+        start = self.truth()["time_s"] + lead_s
+        timed = f"{kind}@{start:.4f}" + (f"+{duration}" if duration else "")
+        self._call("POST", "/faults", {"spec": timed})
+        return start
+
+    def clear(self) -> None:
+        self._call("DELETE", "/faults")
+
+
+class TruthRecorder:
+    """Polls the truth in a thread while a case runs; the samples are the evidence."""
+
+    def __init__(self, harness: Harness) -> None:
+        self.harness = harness
+        self.samples: list[Sample] = []
+        self.errors = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> TruthRecorder:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        go_realtime()  # an ordinary thread on this machine samples at ~30 Hz
+        next_at = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.samples.append(self.harness.sample())
+            except (OSError, RuntimeError, ValueError):
+                self.errors += 1  # the emulator may be gone on purpose (a crash case)
+                if self.errors > 20:
+                    return
+            next_at = max(next_at + TRUTH_PERIOD_S, time.monotonic())
+            self._stop.wait(max(0.0, next_at - time.monotonic()))
+
+    def latest(self) -> Sample | None:
+        return self.samples[-1] if self.samples else None
+
+    def wait(self, predicate: Callable[[Sample], bool], timeout: float) -> Sample | None:
+        """The first sample from now on that satisfies ``predicate``, or None."""
+        start = len(self.samples)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for sample in self.samples[start:]:
+                if predicate(sample):
+                    return sample
+            time.sleep(TRUTH_PERIOD_S)
+        return None
+
+    def first_rest_after(self, t0: float) -> Sample | None:
+        """The first at-rest sample after ``t0`` (emulator time) that stays at rest
+        through every later sample taken so far."""
+        found = None
+        for sample in self.samples:
+            if sample.t < t0:
+                continue
+            if sample.at_rest and found is None:
+                found = sample
+            elif not sample.at_rest:
+                found = None
+        return found
+
+    def travel_after(self, t_safe: float) -> float:
+        """The largest joint travel (rad) after ``t_safe`` relative to the pose then."""
+        after = [s for s in self.samples if s.t >= t_safe]
+        if not after:
+            return float("nan")
+        ref = after[0].q
+        return max(max(abs(a - b) for a, b in zip(s.q, ref, strict=True)) for s in after)
+
+    def rate_hz(self, t0: float, t1: float) -> float:
+        n = sum(t0 <= s.t <= t1 for s in self.samples)
+        return n / (t1 - t0) if t1 > t0 else 0.0
+
+
+@dataclass(frozen=True)
+class Token:
+    name: str
+    role: str
+    token: str
+
+
+class Api:
+    """The backend's REST API as one principal sees it."""
+
+    def __init__(self, url: str, token: Token) -> None:
+        self.url, self.token = url, token
+        headers = {"Authorization": f"Bearer {token.token}"}
+        self.http = httpx.Client(base_url=f"{url}/api/v1", headers=headers, timeout=10.0)
+
+    def call(self, method: str, path: str, body: dict | None = None) -> httpx.Response:
+        return self.http.request(method, path, json=body)
+
+    def ok(self, method: str, path: str, body: dict | None = None) -> dict:
+        """The answer of a call that must succeed; RuntimeError naming the refusal."""
+        response = self.call(method, path, body)
+        if response.status_code >= 300:
+            raise RuntimeError(f"{method} {path}: {response.status_code} {response.text[:200]}")
+        return response.json()
+
+    def state(self) -> dict:
+        return self.ok("GET", "/state")
+
+    def events(self) -> list[dict]:
+        return self.ok("GET", "/events")
+
+    def enable(self, timeout: float = 20.0) -> None:
+        """Take control and enable; waits until the controller is ENABLED, no fault."""
+        self.ok("POST", "/control/acquire", {})
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.ok("POST", "/enable", {})
+            for _ in range(20):
+                state = self.state()
+                controller = state["controller"] or {}
+                if controller.get("state") == "ENABLED" and state["fault"] is None:
+                    return
+                time.sleep(0.1)
+        raise RuntimeError(f"the backend did not enable: {self.state()['fault']}")
+
+    def close(self) -> None:
+        self.http.close()
+
+
+@dataclass
+class FaultRig:
+    """One rig of a kind (see `RIG_KINDS`) and the handles a case needs."""
+
+    kind: str
+    rig: Rig
+    harness: Harness
+    backend: subprocess.Popen | None = None
+    api_url: str | None = None
+    tokens: dict[str, Token] | None = None
+
+    def api(self, name: str = "op") -> Api:
+        if self.api_url is None or self.tokens is None:
+            raise RuntimeError(f"a {self.kind!r} rig has no backend")
+        return Api(self.api_url, self.tokens[name])
+
+    def ws_url(self) -> str:
+        return f"ws{self.api_url.removeprefix('http')}/api/v1/ws"
+
+    def camera_pid(self) -> int | None:
+        """The emulator's camera process (a multiprocessing child), by the parent's pid."""
+        emulator = self.rig.emulator
+        if emulator is None:
+            return None
+        for task in Path(f"/proc/{emulator.pid}/task").iterdir():
+            for pid in (task / "children").read_text().split():
+                with contextlib.suppress(OSError):
+                    if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                        return int(pid)
+        return None
+
+
+def _tokens() -> dict[str, Token]:
+    roles = (("op", "system"), ("viewer", "viewer"), ("flood", "viewer"), ("other", "operator"))
+    return {name: Token(name, role, secrets.token_hex(16)) for name, role in roles}
+
+
+def _backend_env(kind: str, rig: Rig, tokens: dict[str, Token], workdir: str) -> dict[str, str]:
+    entries = ", ".join(
+        f'{{name = "{t.name}", role = "{t.role}", token = "{t.token}"}}' for t in tokens.values()
+    )
+    env = {
+        "UW3HIL_BACKEND__API__TOKENS": f"[{entries}]",
+        "UW3HIL_BACKEND__API__AUDIT_DB": json.dumps(os.path.join(workdir, "audit.sqlite3")),
+        "UW3HIL_BACKEND__TRIALS__DB": json.dumps(os.path.join(workdir, "trials.sqlite3")),
+        "UW3HIL_BACKEND__STREAMS__ENABLED": "true" if kind == "video" else "false",
+    }
+    if kind != "strict":
+        env["UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS"] = TOLERANT_STALE_PERIODS
+    if rig.video_url:
+        env["UW3HIL_BACKEND__STREAMS__LEFT"] = json.dumps(f"{rig.video_url}/cameras/left.mjpg")
+        env["UW3HIL_BACKEND__STREAMS__RIGHT"] = json.dumps(f"{rig.video_url}/cameras/right.mjpg")
+    return env
+
+
+def _processes(video: bool, stack: contextlib.ExitStack) -> Rig:
+    """`uw3hil bus` and `uw3hil emulator` on ports of their own, as `remote_rig` starts
+    them, with waits long enough for a machine where starting Python takes 20 s."""
+    port, harness_port = free_port(), free_port()
+    channel = f"ws://127.0.0.1:{port}/"
+    children = [spawn("bus", "--port", str(port), quiet=True)]
+    stack.callback(stop_all, children)
+    rig = Rig("remote", channel, children[0], None, children)
+    rig.harness_url = f"http://127.0.0.1:{harness_port}"
+    extra = ["--harness-port", str(harness_port)]
+    if video:
+        video_port = free_port()
+        rig.video_url = f"http://127.0.0.1:{video_port}"
+        extra += ["--video-port", str(video_port)]
+    else:
+        extra.append("--no-video")
+    wait_for_bus("remote", channel, children, timeout=STARTUP_TIMEOUT_S)
+    rig.emulator = spawn("emulator", "-i", "remote", "-c", channel, *extra, quiet=True)
+    children.append(rig.emulator)
+    if not wait_for_controller("remote", channel, timeout=STARTUP_TIMEOUT_S):
+        raise RuntimeError("the emulator did not report its status")
+    wait_for_http(f"{rig.harness_url}/truth", children, STARTUP_TIMEOUT_S)
+    return rig
+
+
+def _start(kind: str, stack: contextlib.ExitStack) -> FaultRig:
+    workdir = stack.enter_context(tempfile.TemporaryDirectory(prefix="uw3hil-faults-"))
+    rig = _processes(kind == "video", stack)
+    found = FaultRig(kind, rig, Harness(rig.harness_url))
+    if kind != "can":
+        tokens, port = _tokens(), free_port()
+        env = _backend_env(kind, rig, tokens, workdir)
+        args = ("backend", "-i", "remote", "-c", rig.channel, "--api-port", str(port))
+        found.backend = spawn(*args, quiet=True, env=env)
+        rig.children.append(found.backend)  # stopped first: stop_all goes in reverse
+        found.api_url, found.tokens = f"http://127.0.0.1:{port}", tokens
+        wait_for_http(f"{found.api_url}/api/v1/health", rig.children, STARTUP_TIMEOUT_S)
+    return found
+
+
+@contextlib.contextmanager
+def fault_rig(kind: str) -> Iterator[FaultRig]:
+    """A fresh rig of ``kind``; every process it started is stopped on exit (by pid).
+    A start-up that times out on a starved machine is tried once more."""
+    if kind not in RIG_KINDS:
+        raise ValueError(f"rig kind {kind!r}: expected one of {', '.join(RIG_KINDS)}")
+    for attempt in range(STARTUP_ATTEMPTS):
+        stack = contextlib.ExitStack()
+        try:
+            found = _start(kind, stack)
+            break
+        except RuntimeError:
+            stack.close()
+            if attempt == STARTUP_ATTEMPTS - 1:
+                raise
+    with stack:
+        yield found
