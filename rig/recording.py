@@ -127,32 +127,29 @@ def read_events(path: str | Path) -> list[dict[str, Any]]:
 class RunRecording:
     """What `uw3hil sim --record DIR` keeps: DIR/can.log, DIR/can.asc, DIR/events.jsonl.
 
-    The event log opens first; the CAN recording starts once the bus is up (`start_can`)
-    and stops before the children do, so a bus server going away is not recorded as a
-    receive error."""
+    The event log opens first, with the bus and ``fields`` (ports, faults injected); the
+    CAN recording starts once the bus is up (`start_can`) and stops before the children
+    do, so a bus server going away is not recorded as a receive error."""
 
     CAN_FILES = ("can.log", "can.asc")
 
-    def __init__(self, directory: str | Path) -> None:
-        self.directory = Path(directory)
+    def __init__(self, directory: str | Path, spec: BusSpec, **fields: Any) -> None:
+        self.directory, self.spec = Path(directory), spec
         self.directory.mkdir(parents=True, exist_ok=True)
         self.events = EventLog(self.directory / "events.jsonl")
+        self.events.write("run_started", bus=spec.describe(), **fields)
         self._bus: can.BusABC | None = None
         self._recorder: Recorder | None = None
 
-    def start_can(self, spec: BusSpec, children: Iterable[subprocess.Popen], **fields: Any) -> None:
-        """Record ``spec``'s bus from now on; logs the children already running, and
-        ``fields`` (ports, faults injected) with the start."""
-        for child in children:  # up before the bus could be recorded; their start not seen
-            self.events.write("child_running", name=_name(child), pid=child.pid)
-        self._bus = open_bus(spec.interface, spec.channel, **dict(spec.options))
-        self._recorder = Recorder(self._bus, [self.directory / f for f in self.CAN_FILES])
-        self.events.write(
-            "recording_started", bus=spec.describe(), files=list(self.CAN_FILES), **fields
-        )
-
     def child_started(self, child: subprocess.Popen) -> None:
         self.events.write("child_started", name=_name(child), pid=child.pid, args=child.args[3:])
+
+    def start_can(self) -> None:
+        """Record the bus from now on, to every file of `CAN_FILES`."""
+        spec = self.spec
+        self._bus = open_bus(spec.interface, spec.channel, **dict(spec.options))
+        self._recorder = Recorder(self._bus, [self.directory / f for f in self.CAN_FILES])
+        self.events.write("recording_started", files=list(self.CAN_FILES))
 
     def stop_can(self) -> None:
         if self._recorder is not None:

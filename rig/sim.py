@@ -93,21 +93,27 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
-    recording = RunRecording(args.record) if args.record else None
+    recording = None
+    if args.record:
+        ports_used = {"video": video_port, "harness": harness_port, "api": api_port}
+        recording = RunRecording(args.record, spec, ports=ports_used, faults=args.fault)
     try:
         if spec.interface == "remote" and spec.channel.startswith("ws://127.0.0.1"):
             port = spec.channel.rstrip("/").rsplit(":", 1)[-1]
             children.append(spawn("bus", "--port", port))
+            if recording:
+                recording.child_started(children[-1])
             wait_for_bus(spec.interface, spec.channel, children, timeout=10)
         faults = [a for f in args.fault for a in ("--fault", f)]
         ports = ["--video-port", str(video_port), "--harness-port", str(harness_port)]
         children.append(spawn("emulator", *bus_args, *config_args, *ports, *faults))
+        if recording:
+            recording.child_started(children[-1])
         if not wait_for_controller(spec.interface, spec.channel, timeout=STARTUP_TIMEOUT_S):
             log.error("the emulator did not come up on %s", spec.describe())
             return 1
         if recording:
-            ports_used = {"video": video_port, "harness": harness_port, "api": api_port}
-            recording.start_can(spec, children, ports=ports_used, faults=args.fault)
+            recording.start_can()
         token = None
         api_url = f"http://{backend.api.host}:{api_port}"
         if not args.no_backend:

@@ -14,6 +14,7 @@ let pollTimer = null;
 let lastKey = null; // what the current trial looked like at the last poll
 let figureUrl = null;
 let polling = false;
+let pollFailed = false; // the message line shows a polling error, to clear once it works
 
 const rest = createRest({
   getToken,
@@ -168,11 +169,18 @@ function showCurrent(trial) {
     `approaching ${seconds(trial.approaching_s)} s, seizing ${seconds(trial.seizing_s)} s`;
 }
 
-async function refreshAll() {
-  const [report, trials] = await Promise.all([rest.get("/trials/report"), rest.get("/trials")]);
-  showReport(report);
+// The list changes with every step; the table and the figure only when a trial ends
+// (running trials do not count), and drawing the figure is the backend's slowest answer.
+async function refresh({ report }) {
+  const [trials, table] = await Promise.all([
+    rest.get("/trials"),
+    report ? rest.get("/trials/report") : null,
+  ]);
   showTrials(trials);
-  await showFigure();
+  if (table) {
+    showReport(table);
+    await showFigure();
+  }
 }
 
 async function poll() {
@@ -181,14 +189,20 @@ async function poll() {
   try {
     const trial = await rest.get("/trials/current");
     showCurrent(trial);
-    const key = trial ? `${trial.id}:${trial.step}` : null;
+    const key = trial ? `${trial.id}:${trial.step}` : "none";
     if (key !== lastKey) {
-      if (typeof lastKey === "string" && trial === null) message("The trial ended: the report is updated.", "ok");
-      lastKey = key;
-      await refreshAll();
+      const first = lastKey === undefined;
+      await refresh({ report: first || trial === null });
+      if (!first && lastKey !== "none" && trial === null) {
+        message("The trial ended: the report is updated.", "ok");
+      }
+      lastKey = key; // only once shown: a failed refresh is tried again at the next poll
     }
+    if (pollFailed) message("");
+    pollFailed = false;
     document.body.dataset.ready = "true";
   } catch (err) {
+    pollFailed = true;
     failed(err);
   } finally {
     polling = false;
@@ -202,7 +216,7 @@ function stop() {
 
 function start() {
   stop();
-  lastKey = undefined; // differs from every key: the first poll loads everything
+  lastKey = undefined; // the first poll loads everything
   poll();
   pollTimer = setInterval(poll, POLL_MS);
 }

@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable
 from .cases import CAN_CASES, Case, Inconclusive, Result
 from .cases_backend import BACKEND_CASES
 from .replay_case import REPLAY_CASE
-from .rig import FaultRig, fault_rig
+from .rig import FaultRig, fault_rig, go_realtime
 
 CASE_ATTEMPTS = 3
 CASES: list[Case] = [*CAN_CASES, REPLAY_CASE, *BACKEND_CASES]
@@ -38,6 +38,7 @@ def run_suite(cases: list[Case], progress: Callable[[str], None]) -> list[Case]:
     """Run every case, each on a rig of its kind; a case that raises fails with the
     error as its detail, and the rig it ran on is not reused. An `Inconclusive` run (a
     load-induced stop came before the fault) is run again, up to `CASE_ATTEMPTS` times."""
+    go_realtime()  # the waits and polls of the cases must not be starved either
     rigs = _Rigs(progress)
     try:
         for index, case in enumerate(cases, 1):

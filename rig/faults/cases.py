@@ -78,6 +78,13 @@ class Inconclusive(RuntimeError):
     the case proves nothing and is run again."""
 
 
+def require_moving(truth: TruthRecorder, t0: float, speed: float = 0.5 * SPEED_RAD_S) -> None:
+    """`Inconclusive` unless the last sample before ``t0`` has a joint at ``speed``."""
+    before = [s for s in truth.samples if s.t < t0]
+    if not (before and max(map(abs, before[-1].v)) > speed):
+        raise Inconclusive(f"not moving when the fault came: {before[-1] if before else None}")
+
+
 def judge(
     truth: TruthRecorder,
     t0: float,
@@ -88,10 +95,9 @@ def judge(
 ) -> Result:
     """The common verdict: rest after ``t0``, no travel after it, nothing wrong accepted,
     and every named case-specific check (``{"what": bool}``) true. With ``moving_at_t0``
-    the last sample before ``t0`` must show the jog under way, else `Inconclusive`."""
-    before = [s for s in truth.samples if s.t < t0]
-    if moving_at_t0 and not (before and abs(before[-1].v[0]) > 0.5 * SPEED_RAD_S):
-        raise Inconclusive(f"not moving when the fault came: {before[-1] if before else None}")
+    the arm must have been jogging just before ``t0`` (`require_moving`)."""
+    if moving_at_t0:
+        require_moving(truth, t0)
     rest = truth.first_rest_after(t0)
     time_ms = None if rest is None else (rest.t - t0) * 1000
     motion = None if rest is None else truth.travel_after(rest.t)

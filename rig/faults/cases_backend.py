@@ -26,6 +26,7 @@ from .cases import (
     Case,
     Result,
     judge,
+    require_moving,
     with_detail,
 )
 from .drive import SPEED_RAD_S, jog
@@ -75,8 +76,9 @@ def _staleness(rig: FaultRig, kill: bool) -> Result:
             teleop.stop()
         refused = teleop.last_refusal or "none"
         state = api.state()
-    api.close()
+        require_moving(truth, t0)
     found = fault_after(rig, api, t0)
+    api.close()
     zero = zero_commands_at(tap.frames, codec)
     zero_ms = None if zero is None else (rig.harness.emulator_time(zero) - t0) * 1000
     checks = {
@@ -156,7 +158,8 @@ def stuck_joint(rig: FaultRig) -> Result:
         time.sleep(OBSERVE_S + 0.5)
         found = fault_after(rig, api, t0)
         checks = {"tracking-error fault latched": found is not None and "tracking" in found[1]}
-        result = judge(truth, t0, None, None, checks)
+        require_moving(truth, t0, speed=0.01)
+        result = judge(truth, t0, None, None, checks, moving_at_t0=False)
     rig.harness.clear()
     api.ok("PUT", "/mode", {"mode": "teleop"})
     api.close()

@@ -261,10 +261,10 @@ def jog_over_can(driver: CanDriver, truth: TruthRecorder) -> int:
     problem = None
     for attempt in range(JOG_ATTEMPTS):
         driver.command = ZERO
-        driver.enable()
-        sign = direction(truth.wait(lambda s: True, 5.0))
-        driver.command = MotionCommand((sign * SPEED_RAD_S, 0.0, 0.0, 0.0, 0.0, 0.0))
         try:
+            driver.enable()
+            sign = direction(truth.wait(lambda s: True, 5.0))
+            driver.command = MotionCommand((sign * SPEED_RAD_S, 0.0, 0.0, 0.0, 0.0, 0.0))
             steady(truth, SPEED_RAD_S)
             return attempt
         except RuntimeError as exc:
@@ -277,7 +277,12 @@ def jog(rig: FaultRig, truth: TruthRecorder, api: Api) -> TeleopDriver:
     fault under test (a starved machine's false alarm) is cleared and the jog retried."""
     problem = None
     for _ in range(JOG_ATTEMPTS):
-        api.enable()
+        try:
+            api.enable()
+            api.ok("PUT", "/mode", {"mode": "teleop"})  # whatever an earlier case left
+        except RuntimeError as exc:
+            problem = str(exc)
+            continue
         sign = direction(truth.wait(lambda s: True, 5.0))
         teleop = TeleopDriver(rig.api("op"), (sign * SPEED_RAD_S, 0.0, 0.0, 0.0, 0.0, 0.0))
         teleop.__enter__()

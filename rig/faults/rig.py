@@ -33,7 +33,6 @@ from ..processes import (
     spawn,
     stop_all,
     wait_for_bus,
-    wait_for_controller,
     wait_for_http,
 )
 
@@ -54,8 +53,11 @@ strict: the same with the configured stale limit; video: the emulator's cameras 
 def go_realtime() -> None:
     """SCHED_FIFO for the calling thread where allowed (as the rig's own loops do): on a
     loaded machine an ordinary thread is late by up to 100 ms, the watchdog's timeout."""
+    # Reset on fork: threads and processes started from here begin as ordinary ones
+    # (the rig's processes run as they would without the suite).
     with contextlib.suppress(AttributeError, PermissionError, OSError):
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        policy = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+        os.sched_setscheduler(0, policy, os.sched_param(REALTIME_PRIORITY))
 
 
 @dataclass(frozen=True)
@@ -324,9 +326,14 @@ def _processes(video: bool, stack: contextlib.ExitStack) -> Rig:
     wait_for_bus("remote", channel, children, timeout=STARTUP_TIMEOUT_S)
     rig.emulator = spawn("emulator", "-i", "remote", "-c", channel, *extra, quiet=True)
     children.append(rig.emulator)
-    if not wait_for_controller("remote", channel, timeout=STARTUP_TIMEOUT_S):
-        raise RuntimeError("the emulator did not report its status")
+    # Up once the harness says it is past BOOT (a CAN client of this process could fall
+    # behind a starved machine's 700 frames/s and never see the status it waits for).
     wait_for_http(f"{rig.harness_url}/truth", children, STARTUP_TIMEOUT_S)
+    harness, deadline = Harness(rig.harness_url), time.monotonic() + STARTUP_TIMEOUT_S
+    while harness.truth()["controller_state"] == "BOOT":
+        if time.monotonic() > deadline:
+            raise RuntimeError("the emulator stayed in BOOT")
+        time.sleep(0.1)
     return rig
 
 

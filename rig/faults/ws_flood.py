@@ -1,16 +1,21 @@
 """The WebSocket flood case: one client sends valid pings and garbage as fast as it can
 while a viewer watches the state and another client stops the arm.
 
-What must hold: the flooder gets an answer per message it may get one for (pongs and
-errors, never an ack for garbage), the viewer's state keeps coming at >= 10 Hz, the
-control loop keeps cycling (``state.loop.cycles``), and a Stop sent by the viewer in the
-middle of it all brings the arm to rest.
+What must hold: the flooder gets errors for its garbage and never an ack, the viewer's
+state keeps coming at >= 10 Hz, the control loop keeps cycling (``state.loop.cycles``),
+and a Stop sent by the viewer in the middle of it all brings the arm to rest.
+
+The flooder runs as a process of its own (``python -m rig.faults.ws_flood URL TOKEN
+SECONDS``, printing its counts as JSON), so it competes with the backend for the CPU as
+a real client would, not with this process for its interpreter.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,11 +24,13 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 from .cases import BACKEND, EMULATOR, Result, judge, with_detail
-from .drive import go_realtime, jog
-from .rig import FaultRig, Token, TruthRecorder
+from .drive import jog
+from .rig import FaultRig, TruthRecorder
 
 FLOOD_S = 3.0
 MIN_STATE_HZ = 10.0
+OBSERVE_AFTER_STOP_S = 1.5
+STOP_ALLOWANCE_MS = 50.0  # REST/WebSocket to the loop to the bus, on top of the ramp
 GARBAGE = (
     "{not json",
     '{"type": "nope"}',
@@ -31,15 +38,12 @@ GARBAGE = (
     "[1, 2, 3]",
     '{"type": "ping", "t": ' + "9" * 5000 + "}",  # over ws_max_message_bytes
 )
-OBSERVE_AFTER_STOP_S = 1.5
-STOP_ALLOWANCE_MS = 50.0  # REST/WebSocket to the loop to the bus, on top of the ramp
+PING = json.dumps({"type": "ping", "t": 1})
 
 
-def _connect(rig: FaultRig, token: Token) -> ClientConnection:
-    headers = {"Authorization": f"Bearer {token.token}"}
-    return connect(
-        rig.ws_url(), additional_headers=headers, proxy=None, compression=None, open_timeout=30
-    )
+def _connect(url: str, token: str) -> ClientConnection:
+    headers = {"Authorization": f"Bearer {token}"}
+    return connect(url, additional_headers=headers, proxy=None, compression=None, open_timeout=30)
 
 
 @dataclass
@@ -71,80 +75,85 @@ class Viewer:
         return inside[-1] - inside[0] if len(inside) > 1 else 0
 
 
-@dataclass
-class Flooder:
-    ws: ClientConnection
-    sent: int = 0
-    garbage: int = 0
-    replies: dict = field(default_factory=lambda: {"pong": 0, "error": 0, "ack": 0})
-    stop: threading.Event = field(default_factory=threading.Event)
+def flood(url: str, token: str, seconds: float) -> dict:
+    """Send a ping and the garbage in turn as fast as the socket takes them; count the
+    replies by type. The flooder's side of the case."""
+    ws = _connect(url, token)
+    counts = {"sent": 0, "garbage": 0, "pong": 0, "error": 0, "ack": 0}
 
-    def send(self) -> None:
-        go_realtime()  # as fast as it can: do not let the scheduler pace it
-        messages = itertools.cycle([json.dumps({"type": "ping", "t": 1}), *GARBAGE])
+    def receive() -> None:
         try:
-            while not self.stop.is_set():
-                text = next(messages)
-                self.ws.send(text)
-                self.sent += 1
-                self.garbage += '"ping", "t": 1}' not in text
-        except ConnectionClosed:
-            pass
-
-    def receive(self) -> None:
-        try:
-            for text in self.ws:
+            for text in ws:
                 kind = json.loads(text).get("type")
-                if kind in self.replies:
-                    self.replies[kind] += 1
+                if kind in counts:
+                    counts[kind] += 1
         except (ConnectionClosed, ValueError):
             pass
+
+    reader = threading.Thread(target=receive, daemon=True)
+    reader.start()
+    print("ready", flush=True)
+    end = time.monotonic() + seconds
+    try:
+        for text in itertools.cycle([PING, *GARBAGE]):
+            if time.monotonic() > end:
+                break
+            ws.send(text)
+            counts["sent"] += 1
+            counts["garbage"] += text is not PING
+        time.sleep(0.5)  # the last replies
+    except ConnectionClosed:
+        pass
+    finally:
+        ws.close()
+    reader.join(timeout=5.0)
+    return counts
 
 
 def ws_flood(rig: FaultRig) -> Result:
     api, truth = rig.api(), TruthRecorder(rig.harness)
-    viewer = Viewer(_connect(rig, rig.tokens["viewer"]))
-    flooder = Flooder(_connect(rig, rig.tokens["flood"]))
-    threads = [threading.Thread(target=f, daemon=True) for f in (viewer.run, flooder.receive)]
-    sender = threading.Thread(target=flooder.send, daemon=True)
+    viewer = Viewer(_connect(rig.ws_url(), rig.tokens["viewer"].token))
+    watching = threading.Thread(target=viewer.run, daemon=True)
+    args = [sys.executable, "-m", "rig.faults.ws_flood", rig.ws_url()]
     with truth:
         teleop = jog(rig, truth, api)
         try:
-            for thread in threads:
-                thread.start()
+            watching.start()
             time.sleep(1.0)
             quiet_hz = viewer.rate_hz(time.monotonic() - 1.0, time.monotonic())
+            flooder = subprocess.Popen(
+                [*args, rig.tokens["flood"].token, str(FLOOD_S)], stdout=subprocess.PIPE, text=True
+            )
+            if flooder.stdout.readline().strip() != "ready":
+                raise RuntimeError("the flooding client did not connect")
             started = time.monotonic()
-            sender.start()
             time.sleep(FLOOD_S)
             teleop.stop()  # the operator lets go, and at once the viewer presses Stop
             stop_sent = time.monotonic()
             viewer.ws.send(json.dumps({"type": "stop", "id": "stop-1"}))
             time.sleep(OBSERVE_AFTER_STOP_S)
-            flood_hz = viewer.rate_hz(started, stop_sent)
-            cycles = viewer.cycles(started, stop_sent)
+            counts = json.loads(flooder.communicate(timeout=60)[0].strip().splitlines()[-1])
         finally:
             teleop.stop()
-            flooder.stop.set()
-            sender.join(timeout=5.0)
-            for ws in (viewer.ws, flooder.ws):
-                ws.close()
+            viewer.ws.close()
         t0 = rig.harness.emulator_time(stop_sent)
-        ack = viewer.acks.get("stop-1", {})
-        expected_cycles = 0.5 * FLOOD_S * BACKEND.loop_rate_hz
+        flood_hz, cycles = viewer.rate_hz(started, stop_sent), viewer.cycles(started, stop_sent)
         checks = {
-            "flooder got errors": flooder.replies["error"] > 0,
+            "flooder got errors": counts["error"] > 0,
             f"viewer state >= {MIN_STATE_HZ:g} Hz": flood_hz >= MIN_STATE_HZ,
-            "the loop kept running": cycles >= expected_cycles,
-            "Stop acknowledged": ack.get("type") == "ack",
+            "the loop kept running": cycles >= 0.5 * FLOOD_S * BACKEND.loop_rate_hz,
+            "Stop acknowledged": viewer.acks.get("stop-1", {}).get("type") == "ack",
         }
         budget = EMULATOR.stop_ramp_s * 1000 + STOP_ALLOWANCE_MS
-        result = judge(truth, t0, budget, flooder.replies["ack"], checks)
+        result = judge(truth, t0, budget, counts["ack"], checks)
     api.close()
-    rate = flooder.sent / FLOOD_S
     return with_detail(
         result,
-        f"{flooder.sent} messages ({rate:.0f}/s, {flooder.garbage} garbage): "
-        f"{flooder.replies['pong']} pongs, {flooder.replies['error']} errors",
+        f"{counts['sent']} messages ({counts['sent'] / FLOOD_S:.0f}/s, {counts['garbage']} "
+        f"garbage): {counts['pong']} pongs, {counts['error']} errors, {counts['ack']} acks",
         f"viewer {quiet_hz:.1f} Hz before, {flood_hz:.1f} Hz during; loop {cycles} cycles",
     )
+
+
+if __name__ == "__main__":
+    print(json.dumps(flood(sys.argv[1], sys.argv[2], float(sys.argv[3]))), flush=True)

@@ -37,7 +37,7 @@ CART_M = (0.003, 0.05, 0.002)  # linear speed floor, ceiling (m/s) and the toler
 CART_RAD = (math.radians(0.3), math.radians(8.0), math.radians(0.5))  # the same in rad
 DAMPING = 0.01  # of the Jacobian pseudo-inverse, against a near-singular wrist
 REST_RAD_S = 0.005  # every joint slower than this: the arm is at rest
-MAX_RECOVERIES, ENABLE_ATTEMPTS = 30, 5
+MAX_RECOVERIES, ENABLE_ATTEMPTS = 60, 5
 
 
 class OperatorError(RuntimeError):
@@ -220,7 +220,7 @@ class Operator:
             seconds = float(np.max(np.abs(error) / self.speed_limits[joints]))
             state = self.teleop_loop(
                 lambda s, js=joints: self._jog_command(target, s, js),
-                3.0 * seconds + 30.0,
+                5.0 * seconds + 60.0,
                 f"{what} (joint {'s' if len(joints) > 1 else ''}{joints[0] + 1})",
             )
         return state

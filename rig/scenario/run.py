@@ -37,18 +37,20 @@ from .operator import Operator, OperatorError
 from .task import Harness, Task
 
 # Generous: a cold start on a busy two-core machine imports OpenCV and SciPy slowly.
-BUS_TIMEOUT_S, CONTROLLER_TIMEOUT_S, API_TIMEOUT_S = 60.0, 120.0, 300.0
-STOP_TIMEOUT_S = 15.0
+BUS_TIMEOUT_S, CONTROLLER_TIMEOUT_S, API_TIMEOUT_S, STOP_TIMEOUT_S = 60.0, 120.0, 300.0, 15.0
 REST_RAD_S = 0.005  # true joint speeds below this: the arm is at rest
-# The runner's rig tolerates a starved scheduler (two cores shared with whatever else
-# runs): when the bus server is not scheduled for a few hundred ms, the backend's
-# stale-feedback fault (default 25 ms) and the controller's watchdog (100 ms) trip and latch
-# a fault the operator must clear (a recovery, reported). Here they allow 200 ms (the most
-# the backend's configuration allows) and 500 ms, so a run measures the task, not the load;
-# a scenario's [emulator] overrides come after these (a watchdog scenario sets its own).
+# The runner's rig tolerates a starved scheduler (two cores shared with other work): when
+# the bus server is not scheduled for a few hundred ms, the backend's stale-feedback fault
+# (2.5 periods, 25 ms) and the controller's watchdog (100 ms) latch faults the operator must
+# clear (recoveries, reported). Here: feedback at 50 Hz on both sides, 20 periods (400 ms),
+# a 500 ms watchdog, the plant at 500 Hz (the least allowed; half the emulator's CPU). The
+# task is the same; a run measures it, not the load. Scenario overrides come after these.
 RIG_ENV = {
     "UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": "20.0",
+    "UW3HIL_BACKEND__FEEDBACK_RATE_HZ": "50.0",
+    "UW3HIL_EMULATOR__FEEDBACK_RATE_HZ": "50.0",
     "UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S": "0.5",
+    "UW3HIL_EMULATOR__INTERNAL_RATE_HZ": "500.0",
 }
 Progress = Callable[[str], None]
 
@@ -132,7 +134,7 @@ def _bus(channel: str) -> tuple[str, ...]:
 
 
 def _spawn(rig: Rig, env: dict, name: str, *args: str) -> subprocess.Popen:
-    """``python -m rig NAME ARGS`` in a session of its own, logging to NAME.log."""
+    """``python -m rig NAME ARGS``, apart from this terminal's Ctrl-C, logging to NAME.log."""
     with (rig.workdir / f"{name}.log").open("ab") as log:
         return subprocess.Popen(
             [sys.executable, "-m", "rig", name, *args],
@@ -184,12 +186,8 @@ def run_scenario(
                 report["rig"]["log_tail"] = started.log_tail()
     except RigError as exc:
         progress(str(exc))
-        return _head(scenario) | {
-            "result": "failure",
-            "passed": False,
-            "reason": str(exc),
-            "simulated": True,
-        }
+        failed = {"result": "failure", "passed": False, "reason": str(exc)}
+        return _head(scenario) | failed | {"simulated": True}
     if report["passed"] and not keep_rig:
         shutil.rmtree(started.workdir, ignore_errors=True)
     return report
@@ -199,10 +197,8 @@ def _run_on(scenario: Scenario, rig: Rig, progress: Progress, config: str | None
     harness = Harness(rig.harness_url)
     deadline = time.monotonic() + scenario.timeout_s
     operator = Operator(rig.api_url, rig.token, scenario.jog_speed_fraction, deadline, progress)
-    backend, cameras = (
-        load_section("backend", BackendConfig, config),
-        load_section("cameras", Cameras, config),
-    )
+    backend = load_section("backend", BackendConfig, config)
+    cameras = load_section("cameras", Cameras, config)  # the images come from the true ones
     scene = emulator_config(scenario, config).scene
     task = Task(operator, harness, scenario, scene, backend, cameras)
     harness.call("DELETE", "/faults")

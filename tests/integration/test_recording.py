@@ -161,13 +161,12 @@ def test_sim_record_keeps_the_traffic_and_its_events(tmp_path):
             sim.kill()
     events = read_events(out / "events.jsonl")
     kinds = [e["kind"] for e in events]
-    assert kinds[:3] == ["child_running", "child_running", "recording_started"]
-    assert {e["name"] for e in events if e["kind"] == "child_running"} == {"bus", "emulator"}
-    started = events[2]
-    assert started["ports"]["harness"] == int(ports[3]) and started["faults"] == []
+    assert kinds[:4] == ["run_started", "child_started", "child_started", "recording_started"]
+    assert [e["name"] for e in events[1:3]] == ["bus", "emulator"]
+    assert events[0]["ports"]["harness"] == int(ports[3]) and events[0]["faults"] == []
     stopped = next(e for e in events if e["kind"] == "recording_stopped")
     assert stopped["frames"] > 0 and stopped["error"] is None
-    assert kinds[-1] == "run_ended" and kinds.count("child_exited") == 2
+    assert kinds[-3:] == ["child_exited", "child_exited", "run_ended"]
     assert all(a["t"] <= b["t"] for a, b in itertools.pairwise(events))
     log_plan = schedule(read_log(out / "can.log"))
     asc_plan = schedule(read_log(out / "can.asc"))

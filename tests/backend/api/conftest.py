@@ -10,7 +10,8 @@ lock and never through the backend or the API.
 A rig (emulator + backend) lives for a test module; every test gets a fresh `Station`
 (new control lock, target and audit log) over it, and the rig is brought back to rest,
 mode teleop, not holding the tool, before each test. Tests that need a rig of their own
-(a dead bus, camera streams) make one with `make_rig`.
+(a dead bus, an arm left at the goal) make one with `make_rig`; a module may override
+`rig` (test_ws.py's reads camera streams).
 """
 
 from __future__ import annotations
@@ -78,7 +79,8 @@ SAMPLE_PERIOD_S = 0.005
 # processes, two machines) never sees: the backend calls feedback stale after 1 s
 # (stale_feedback_periods / feedback_rate_hz; only the threshold uses the rate, the
 # emulator still sends at 100 Hz), and the emulator's watchdog and overrun fault wait
-# as long as their bounds allow. The API's behaviour does not depend on any of this.
+# as long as their bounds allow. It integrates at 500 Hz, its lowest allowed rate, which
+# halves what it takes from the interpreter. The API's behaviour depends on none of this.
 STALE_FEEDBACK_PERIODS = 10.0
 STALE_FEEDBACK_RATE_HZ = 10.0
 TOLERANT_EMULATOR = EmulatorConfig(
@@ -89,7 +91,7 @@ _channels = itertools.count()
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, period: float = 0.01) -> bool:
-    """Poll ``predicate`` until it is truthy or ``timeout`` s have passed; its last value."""
+    """Poll ``predicate`` until it is truthy or ``timeout`` s have passed; whether it was."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():

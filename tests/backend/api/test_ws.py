@@ -83,6 +83,12 @@ def synthetic_jpegs(shape: tuple[int, int], count: int, seed: int) -> list[bytes
     ]
 
 
+def with_comment(jpeg: bytes, text: str) -> bytes:
+    """The JPEG with a COM segment after SOI: still a valid image, and unique per frame."""
+    payload = text.encode("ascii")
+    return jpeg[:2] + b"\xff\xfe" + struct.pack(">H", len(payload) + 2) + payload + jpeg[2:]
+
+
 @dataclass(frozen=True)
 class Sent:
     jpeg: bytes
@@ -90,7 +96,8 @@ class Sent:
 
 
 class CameraSource:
-    """Two cameras publishing JPEGs from a pool at SOURCE_FPS, remembering every frame."""
+    """Two cameras publishing JPEGs at SOURCE_FPS, each frame's bytes unique (a pool of
+    images, told apart by a comment segment), remembering every frame sent."""
 
     def __init__(self) -> None:
         self.small = synthetic_jpegs(SMALL_FRAME_PX, 4, seed=1)
@@ -121,7 +128,7 @@ class CameraSource:
                 return
             pool = self.pool
             for name, holder in self.frames.items():
-                frame = holder.publish(pool[k % len(pool)])
+                frame = holder.publish(with_comment(pool[k % len(pool)], f"{name} {k}"))
                 self.sent[name][frame.sequence] = Sent(frame.jpeg, f"{frame.capture_time:.6f}")
 
 
@@ -277,9 +284,11 @@ def open_ws(
     how: str = "subprotocol",
     token: str | None = None,
     headers: dict[str, str] | None = None,
+    video: bool = False,
 ) -> Iterator[tuple[WsClient, dict]]:
     """A WebSocket of ``who`` (or of a raw ``token``), the token offered as browsers do
-    (subprotocol) or in the Authorization header; yields the client and its hello."""
+    (subprotocol) or in the Authorization header; yields the client and its hello.
+    Without ``video`` the client turns the frames off first (less to relay and read)."""
     secret = token if who is None else TOKENS[who][1]
     subprotocols, extra = [SUBPROTOCOL], dict(headers or {})
     if secret is not None:
@@ -290,6 +299,9 @@ def open_ws(
     with api.client.websocket_connect(WS_PATH, subprotocols=subprotocols, headers=extra) as ws:
         client = WsClient(_testclient_receive(ws), ws.send_text, ws.send_bytes)
         hello = client.next()
+        if not video:
+            client.send({"type": "video", "enabled": False, "id": "no-video"})
+            assert client.reply("no-video")["type"] == "ack"
         yield client, hello
 
 
@@ -559,7 +571,7 @@ def frames_of(client: WsClient, per_camera: int) -> dict[str, list[Frame]]:
 def test_frames_are_relayed_with_the_documented_header_and_the_cameras_bytes(
     api: Api, source: CameraSource
 ) -> None:
-    with open_ws(api, "viewer") as (client, _):
+    with open_ws(api, "viewer", video=True) as (client, _):
         got = frames_of(client, FRAMES_TO_CHECK)
     for camera, frames in got.items():
         sequences = [f.sequence for f in frames]
@@ -583,7 +595,7 @@ def test_the_newest_frame_over_rest_is_the_cameras(api: Api, source: CameraSourc
 
 
 def test_video_off_stops_the_frames_and_on_brings_them_back(api: Api, source: CameraSource) -> None:
-    with open_ws(api, "viewer") as (client, _):
+    with open_ws(api, "viewer", video=True) as (client, _):
         frames_of(client, 1)
         client.send({"type": "video", "enabled": False, "id": "off"})
         assert client.reply("off")["type"] == "ack"

@@ -60,17 +60,19 @@ class FakeClock:
 
 
 def paper_like_trials(
-    operators: tuple[str, ...] = ("A", "B"), sets: int = 6, seed: int = 12
+    operators: tuple[str, ...] = ("A", "B"), sets: int = 6, seed: int = 52, spread: float = 0.25
 ) -> list[Trial]:
-    """Two subjects x six sets in both modes, scattered around the paper's means and then
-    shifted so that each mode's step means are exactly the paper's."""
+    """Two subjects x six sets in both modes, scattered around the paper's means (relative
+    standard deviation ``spread``) and then shifted so that each mode's step means are
+    exactly the paper's. The default seed gives p values near the paper's (0.021, 0.002,
+    0.020 and 0.005 for its 0.019, 0.004, 0.008 and 0.002)."""
     rng = np.random.default_rng(seed)
     n = len(operators) * sets
     times: dict[str, dict[str, np.ndarray]] = {}
     for mode, means in PAPER_MEANS.items():
         times[mode] = {}
         for step, mean in means.items():
-            values = mean * rng.normal(1.0, 0.15, n)
+            values = mean * rng.normal(1.0, spread, n)
             times[mode][step] = values - values.mean() + mean
     trials = []
     start = T0
