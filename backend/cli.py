@@ -20,6 +20,7 @@ import numpy as np
 
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
+from protocol.timing import go_realtime
 
 from .app import Backend, load_cameras
 from .config import BackendConfig
@@ -57,6 +58,10 @@ def open_backend(args: argparse.Namespace, config: BackendConfig | None = None) 
 
 def run(args: argparse.Namespace) -> int:
     config = load_section("backend", BackendConfig, args.config)
+    # The whole process, before any thread starts (they inherit it): the API's threads
+    # share the GIL with the control loop, and one preempted while holding it at normal
+    # priority would hold the real-time loop back with it.
+    go_realtime(config.realtime_priority, "the backend")
     if args.no_api or not config.api.enabled:
         return run_loop(open_backend(args, config), args)
     overrides = {"host": args.api_host, "port": args.api_port}

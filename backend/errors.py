@@ -13,6 +13,10 @@ class NotReady(BackendError):
     """The arm cannot take the command now: faulted, not enabled, no feedback (HTTP 409)."""
 
 
+class NotFound(BackendError):
+    """The thing asked for does not exist (yet): no target, say (HTTP 404)."""
+
+
 class Unreachable(BackendError):
     """A goal or path the arm cannot follow (HTTP 422)."""
 

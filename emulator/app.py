@@ -12,6 +12,7 @@ import threading
 from protocol.cameras import Cameras
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
+from protocol.timing import go_realtime
 
 from .cameras import ScenePublisher, renderer_config
 from .config import EmulatorConfig
@@ -82,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args)
     cameras = load_section("cameras", Cameras, args.config)
     validate_scene(config.scene, cameras)  # refuse a scene the cameras cannot show
+    # The whole process, before any thread starts (they inherit it): a thread at normal
+    # priority that holds the GIL while a busy machine keeps it off the CPU would hold
+    # the real-time control loop back with it.
+    go_realtime(config.realtime_priority, "the emulator")
     bus = bus_from_args(args)
     stopped = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

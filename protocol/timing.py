@@ -7,6 +7,7 @@ missed deadlines are skipped rather than run back to back.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -20,6 +21,28 @@ log = logging.getLogger(__name__)
 
 Cycle = Callable[[float, float], None]
 """One loop iteration: ``cycle(now, period)`` with ``now`` on the monotonic clock."""
+
+
+def go_normal() -> None:
+    """Ordinary scheduling for the calling thread (always allowed): for a process a
+    real-time one starts, which would inherit its policy (a renderer at SCHED_FIFO would
+    starve the machine)."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def go_realtime(priority: int, what: str) -> bool:
+    """SCHED_FIFO at ``priority`` for the calling thread (and the threads it starts
+    later, which inherit it), where the OS allows it (root, CAP_SYS_NICE or an rtprio
+    limit); else it carries on at normal priority and says so. 0 = normal."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        log.warning("no real-time priority for %s (%s); timing may jitter", what, exc)
+        return False
+    return True
 
 
 class LatenessStats:
@@ -67,18 +90,8 @@ class FixedRateRunner:
     def stopped(self) -> bool:
         return self._stop.is_set()
 
-    def _go_realtime(self) -> None:
-        """SCHED_FIFO for the calling thread, where the OS allows it (root, or
-        CAP_SYS_NICE, or an rtprio limit); else carry on at normal priority."""
-        if self.realtime_priority <= 0 or not hasattr(os, "sched_setscheduler"):
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-        except (PermissionError, OSError) as exc:
-            log.warning("no real-time priority for the control loop (%s); timing may jitter", exc)
-
     def run(self, cycle: Cycle) -> None:
-        self._go_realtime()
+        go_realtime(self.realtime_priority, "the control loop")
         deadline = self.clock()
         while not self._stop.is_set():
             remaining = deadline - self.clock()

@@ -11,8 +11,14 @@ import threading
 from can_remote.server import RemoteServer
 
 from protocol.bus import REMOTE_PORT, VIRTUAL_CHANNEL
+from protocol.timing import go_realtime
 
 log = logging.getLogger("uw3hil.bus")
+
+REALTIME_PRIORITY = 10
+"""The wire must be as timely as the nodes on it: at normal priority a busy machine (a
+browser decoding both videos, say) holds the relay back for longer than the backend's
+stale-feedback limit, which is then a fault of the bus, not of the controller."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,6 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the python-can interface the server bridges (virtual: a shared in-memory bus)",
     )
     parser.add_argument("--serve-channel", default=VIRTUAL_CHANNEL, help="its channel")
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=REALTIME_PRIORITY,
+        help="SCHED_FIFO priority of the server's threads where allowed, 0 = normal "
+        f"(default {REALTIME_PRIORITY}, as the emulator's and the backend's loops)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     server = RemoteServer(
         args.host, args.port, interface=args.serve_interface, channel=args.serve_channel
     )
+    go_realtime(args.realtime_priority, "the bus server")  # its client threads inherit it
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

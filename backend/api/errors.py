@@ -13,8 +13,11 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from .. import errors as e
 from ..vision import DegenerateTaps
+from .security import bearer_token
+from .station import COMMANDS
 
 log = logging.getLogger("uw3hil.backend.api")
+UNPARSABLE_BODY = "There was an error parsing the body"  # FastAPI's 400 detail
 
 # (exception, status, kind); the first match wins, so subclasses come first.
 ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
@@ -23,6 +26,7 @@ ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
     (e.NotInControl, 409, "not_in_control"),
     (e.WrongMode, 409, "wrong_mode"),
     (e.NotReady, 409, "not_ready"),
+    (e.NotFound, 404, "not_found"),
     (e.Unreachable, 422, "unreachable"),
     (DegenerateTaps, 422, "degenerate_taps"),
     (e.BusFault, 503, "bus_fault"),
@@ -72,10 +76,27 @@ def install(app: FastAPI) -> None:
             return problem(500, kind, "internal error; it has been logged")
         return problem(status, kind, str(exc))
 
+    async def refuse_request(request: Request, detail: str) -> JSONResponse:
+        """A request the API could not take as sent. FastAPI reads it before the route's
+        dependencies run, so the token is checked here: a caller without one hears 401
+        and nothing about the body; a known caller's refused command is audited."""
+        station = request.app.state.station
+        try:
+            who = station.authenticate(bearer_token(request.headers.get("authorization")))
+        except e.Unauthorized as exc:
+            return await on_domain_error(request, exc)
+        command = getattr(request.scope.get("route"), "name", None)
+        if command in COMMANDS:
+            station.audit.record(who, "rest", command, None, "refused", detail)
+        return problem(422, "invalid", detail)
+
     async def on_validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return problem(422, "invalid", describe_validation(exc.errors()))
+        return await refuse_request(request, describe_validation(exc.errors()))
 
     async def on_http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400 and exc.detail == UNPARSABLE_BODY:
+            # FastAPI's answer to a body that is not even text (bytes that are not UTF-8).
+            return await refuse_request(request, "the body is not UTF-8 JSON; send a JSON object")
         kinds = {404: "not_found", 405: "method_not_allowed"}
         return problem(exc.status_code, kinds.get(exc.status_code, "http"), str(exc.detail))
 

@@ -6,13 +6,17 @@ a 422 that names the field (NaN is valid JSON to Python's parser, so it is refus
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..control.supervisor import Mode
 
-Pixel = tuple[float, float]
+# Strict scalars: pydantic's lax mode would take "0.1" or true for a velocity and 1 or
+# "yes" for a flag; a caller that sends those has made a mistake worth hearing about.
+Number = Annotated[float, Field(strict=True)]
+Flag = Annotated[bool, Field(strict=True)]
+Pixel = tuple[Number, Number]
 Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 Valve = Literal["stop", "open", "close"]
@@ -52,13 +56,13 @@ class ModeIn(Request):
 
 
 class ToolPossessionIn(Request):
-    holding_tool: bool = Field(
+    holding_tool: Flag = Field(
         description="true: the arm holds the gripping tool (offset T_O + T_tool, eq. 5)"
     )
 
 
 class TeleopIn(Request):
-    velocities_rad_s: tuple[float, float, float, float, float, float] = Field(
+    velocities_rad_s: tuple[Number, Number, Number, Number, Number, Number] = Field(
         description="joint 1..6 velocities, rad/s, each within its limit; valid for the "
         "deadman time (0.3 s): repeat at >= 5 Hz to keep moving"
     )
@@ -77,6 +81,20 @@ class Problem(BaseModel):
 
     detail: str = Field(description="what was wrong and what is allowed")
     error: str = Field(description="kind: unauthorized, forbidden, not_in_control, ...")
+
+
+def problem_response(when: str) -> dict:
+    return {"model": Problem, "description": when}
+
+
+PROBLEMS: dict[int | str, dict] = {
+    401: problem_response("no token, or an unknown one (WWW-Authenticate: Bearer)"),
+    403: problem_response("the token's role may not do this"),
+    409: problem_response("not_in_control, wrong_mode or not_ready: not allowed now"),
+    422: problem_response("invalid, degenerate_taps or unreachable: cannot be carried out"),
+    503: problem_response("bus_fault: no fresh feedback from the arm's controller"),
+}
+"""The error answers every route may give, for the OpenAPI description (errors.py)."""
 
 
 class Ack(BaseModel):

@@ -10,6 +10,7 @@ from fastapi import APIRouter
 
 from .deps import Caller, StationDep
 from .models import (
+    PROBLEMS,
     Ack,
     ControlOut,
     Empty,
@@ -22,7 +23,7 @@ from .models import (
     ToolPossessionIn,
 )
 
-router = APIRouter()
+router = APIRouter(responses=PROBLEMS)
 
 
 @router.post("/targets", summary="Estimate the object pose from six taps (eqs. 1-6)")
@@ -101,13 +102,19 @@ def teleop(body: TeleopIn, station: StationDep, who: Caller) -> Ack:
     return Ack(detail="commanded")
 
 
-@router.post("/control/acquire", summary="Take the control lock if it is free")
+@router.post(
+    "/control/acquire", name="control.acquire", summary="Take the control lock if it is free"
+)
 def acquire(station: StationDep, who: Caller, body: Empty | None = None) -> ControlOut:
     station.execute(who, "rest", "control.acquire", None, lambda: station.control.acquire(who))
     return ControlOut(**station.control.snapshot())
 
 
-@router.post("/control/release", summary="Give up control, or hand it to the requester")
+@router.post(
+    "/control/release",
+    name="control.release",
+    summary="Give up control, or hand it to the requester",
+)
 def release(station: StationDep, who: Caller, body: ReleaseIn | None = None) -> ControlOut:
     to = body.to if body else None
     station.execute(
@@ -116,13 +123,13 @@ def release(station: StationDep, who: Caller, body: ReleaseIn | None = None) -> 
     return ControlOut(**station.control.snapshot())
 
 
-@router.post("/control/request", summary="Ask the holder for a hand-over")
+@router.post("/control/request", name="control.request", summary="Ask the holder for a hand-over")
 def request(station: StationDep, who: Caller, body: Empty | None = None) -> ControlOut:
     station.execute(who, "rest", "control.request", None, lambda: station.control.request(who))
     return ControlOut(**station.control.snapshot())
 
 
-@router.post("/control/deny", summary="Refuse the pending hand-over request")
+@router.post("/control/deny", name="control.deny", summary="Refuse the pending hand-over request")
 def deny(station: StationDep, who: Caller, body: Empty | None = None) -> ControlOut:
     station.execute(who, "rest", "control.deny", None, lambda: station.control.deny(who))
     return ControlOut(**station.control.snapshot())

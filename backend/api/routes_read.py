@@ -8,11 +8,11 @@ from fastapi import APIRouter, Query, Response
 
 from ..errors import NotReady
 from .deps import Caller, StationDep
-from .models import ControlOut, EpipolarIn, EpipolarOut, TargetOut
+from .models import PROBLEMS, ControlOut, EpipolarIn, EpipolarOut, TargetOut, problem_response
 from .security import Permission
 from .serialize import events_out
 
-router = APIRouter()
+router = APIRouter(responses=PROBLEMS)
 
 
 @router.get("/health", summary="Liveness, without a token")
@@ -66,7 +66,11 @@ def epipolar(body: EpipolarIn, station: StationDep, who: Caller) -> EpipolarOut:
     return EpipolarOut(**station.epipolar(body.camera, body.pixel))
 
 
-@router.get("/targets/current", summary="The current target, with the present tool possession")
+@router.get(
+    "/targets/current",
+    summary="The current target, with the present tool possession",
+    responses={404: problem_response("not_found: no target yet: tap T, X and Y on both views")},
+)
 def current_target(station: StationDep, who: Caller) -> TargetOut:
     station.require(who, Permission.READ, "reading the target")
     return TargetOut(**station.current_target())

@@ -20,11 +20,11 @@ from ..trials import Trial, TrialRecorder, format_table3, table3
 from ..trials.csvio import export_csv
 from ..trials.recorder import current_step
 from .deps import Caller, StationDep
-from .models import Request
+from .models import PROBLEMS, Request
 from .security import Permission, Principal
 from .station import Station
 
-router = APIRouter(prefix="/trials", tags=["trials"])
+router = APIRouter(prefix="/trials", tags=["trials"], responses=PROBLEMS)
 Result = TypeVar("Result")
 Mode = Literal["conventional", "assisted"]
 Status = Literal["running", "complete", "aborted"]

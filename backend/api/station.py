@@ -16,7 +16,7 @@ from protocol.messages import ValveCommand
 from ..app import Backend
 from ..config import ApiConfig
 from ..control.supervisor import Mode
-from ..errors import BackendError, BusFault, Forbidden, NotReady, Unauthorized
+from ..errors import BackendError, BusFault, Forbidden, NotFound, NotReady, Unauthorized
 from ..vision import Camera, ImageTaps, PoseEstimate, Taps
 from . import serialize
 from .audit import AuditLog
@@ -176,7 +176,7 @@ class Station:
         with self._lock:
             estimate = self._estimate
         if estimate is None:
-            raise NotReady("no target: tap T, X and Y on both views first")
+            raise NotFound("no target: tap T, X and Y on both views first")
         return serialize.target_out(self.backend.target(estimate), self.cameras)
 
     def plan(self) -> dict:
@@ -213,6 +213,7 @@ class Station:
         with self._lock:
             has_target = self._estimate is not None
         state = {
+            "time": time.time(),  # UNIX time of this snapshot, s
             "controller": serialize.controller_out(backend),
             "joints": serialize.joints_out(backend),
             "gripper": serialize.gripper_out(backend),

@@ -27,7 +27,7 @@ from ..vision.stream import StreamFrame
 from .errors import describe_validation, error_kind
 from .models import TeleopIn
 from .security import Principal, origin_allowed, websocket_credentials
-from .station import Station
+from .station import COMMANDS, Station
 
 log = logging.getLogger("uw3hil.backend.ws")
 
@@ -127,7 +127,7 @@ class Hub:
                 self.station.control.tick()
                 if self.clients:
                     text = json.dumps(
-                        {"type": "state", "time": time.time(), **self.station.state()}
+                        {"type": "state", **self.station.state()}
                     )
                     for client in self.clients:
                         client.state = text
@@ -229,7 +229,10 @@ class Hub:
         try:
             detail = self._dispatch(client, kind, data)
         except ValidationError as exc:
-            client.reply(_error(ident, "invalid", describe_validation(exc.errors())))
+            detail = describe_validation(exc.errors())
+            if kind in COMMANDS:  # refused before Station.execute could audit it
+                self.station.audit.record(client.principal, "ws", kind, None, "refused", detail)
+            client.reply(_error(ident, "invalid", detail))
         except (BackendError, ValueError) as exc:
             client.reply(_error(ident, error_kind(exc), str(exc)))
         else:

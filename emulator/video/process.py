@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.timing import go_normal
+
 from .frames import LatestFrame
 from .server import MjpegServer
 
@@ -258,6 +260,7 @@ def _child_main(
 ) -> None:
     """The child: build the renderer, serve, render at ``fps`` until told or orphaned."""
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    go_normal()  # rendering is bulk work: it must not inherit the emulator's SCHED_FIFO
     # Ctrl-C reaches the whole process group; the parent decides when cameras stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     terminated = [False]  # a plain flag: a handler must not take locks the loop may hold

@@ -13,10 +13,10 @@ import contextlib
 import time
 from collections.abc import Callable, Iterable
 
-from .cases import CAN_CASES, Case, Inconclusive, Result
+from .cases import CAN_CASES, Case, Result
 from .cases_backend import BACKEND_CASES
 from .replay_case import REPLAY_CASE
-from .rig import FaultRig, fault_rig, go_realtime
+from .rig import FaultRig, Inconclusive, fault_rig, go_realtime
 
 CASE_ATTEMPTS = 3
 CASES: list[Case] = [*CAN_CASES, REPLAY_CASE, *BACKEND_CASES]
@@ -37,20 +37,15 @@ def select(quick: bool = False, only: Iterable[str] = ()) -> list[Case]:
 def run_suite(cases: list[Case], progress: Callable[[str], None]) -> list[Case]:
     """Run every case, each on a rig of its kind; a case that raises fails with the
     error as its detail, and the rig it ran on is not reused. An `Inconclusive` run (a
-    load-induced stop came before the fault) is run again, up to `CASE_ATTEMPTS` times."""
+    load-induced stop came before the fault) is run again, up to `CASE_ATTEMPTS` times;
+    a case with a fallback rig moves to it after one such run (and later cases too)."""
     go_realtime()  # the waits and polls of the cases must not be starved either
     rigs = _Rigs(progress)
     try:
         for index, case in enumerate(cases, 1):
             progress(f"[{index}/{len(cases)}] {case.name}: {case.fault}")
             started = time.monotonic()
-            for attempt in range(1, CASE_ATTEMPTS + 1):
-                case.result = _attempt(case, rigs.get(case.rig), rigs)
-                if case.result is not None:
-                    break
-                progress(f"    inconclusive (attempt {attempt}): the arm had stopped already")
-            if case.result is None:
-                case.result = Result(False, None, None, None, "inconclusive in every attempt")
+            case.result = _run_case(case, rigs, progress)
             verdict = "passed" if case.result.passed else "FAILED"
             progress(f"    {verdict} in {time.monotonic() - started:.1f} s: {case.result.detail}")
     finally:
@@ -58,13 +53,31 @@ def run_suite(cases: list[Case], progress: Callable[[str], None]) -> list[Case]:
     return cases
 
 
-def _attempt(case: Case, rig: FaultRig, rigs: _Rigs) -> Result | None:
-    """One run of ``case``; None if inconclusive. Leaves the rig reusable or closes it."""
+def _run_case(case: Case, rigs: _Rigs, progress: Callable[[str], None]) -> Result:
+    kind, why = case.rig, ""
+    if case.fallback and case.rig in rigs.unusable:
+        kind, why = case.fallback, rigs.unusable[case.rig]
+    for attempt in range(1, CASE_ATTEMPTS + 1):
+        result = _attempt(case, rigs.get(kind), rigs)
+        if not isinstance(result, Inconclusive):
+            if kind != case.rig:
+                note = f"measured on a {kind!r} rig: the {case.rig!r} one could not hold the jog"
+                result.detail = "; ".join(n for n in (result.detail, note, why[:160]) if n)
+            return result
+        progress(f"    inconclusive (attempt {attempt}): {str(result)[:200]}")
+        if case.fallback and kind == case.rig:
+            rigs.unusable[case.rig] = str(result)
+            kind, why = case.fallback, str(result)
+    return Result(False, None, None, None, f"inconclusive in every attempt: {result}")
+
+
+def _attempt(case: Case, rig: FaultRig, rigs: _Rigs) -> Result | Inconclusive:
+    """One run of ``case``; leaves the rig reusable, or closes it."""
     reusable = not case.ends_rig
     try:
         return case.run(rig)
-    except Inconclusive:
-        return None
+    except Inconclusive as exc:
+        return exc
     except Exception as exc:  # a broken case must not hide the others
         reusable = False
         return Result(False, None, None, None, f"error: {exc}")
@@ -83,6 +96,8 @@ class _Rigs:
         self.progress = progress
         self.stack = contextlib.ExitStack()
         self.current: FaultRig | None = None
+        self.unusable: dict[str, str] = {}
+        """Rig kinds that could not hold a jog this run, and why."""
 
     def get(self, kind: str) -> FaultRig:
         if self.current is None or self.current.kind != kind:

@@ -28,7 +28,7 @@ from emulator.config import EmulatorConfig
 from protocol.config import load_section
 
 from .drive import SPEED_RAD_S, CanDriver, Corrupt, Delay, Drop, jog_over_can
-from .rig import FaultRig, TruthRecorder
+from .rig import FaultRig, Inconclusive, TruthRecorder
 
 MOTION_TOLERANCE_RAD = 1e-4
 """Travel after the safe state that still counts as "did not move" (0.006 deg): the
@@ -67,15 +67,13 @@ class Case:
     """The safe reaction."""
     rig: str
     run: Callable[[FaultRig], Result] = field(repr=False)
+    fallback: str | None = None
+    """A rig kind to measure on when this one cannot even hold the jog before the fault
+    (the configured stale limit on a starved machine)."""
     quick: bool = False
     ends_rig: bool = False
     """It kills a process of the rig: the next case needs a fresh one."""
     result: Result | None = None
-
-
-class Inconclusive(RuntimeError):
-    """The arm was not moving when the fault came (a load-induced stop got there first):
-    the case proves nothing and is run again."""
 
 
 def require_moving(truth: TruthRecorder, t0: float, speed: float = 0.5 * SPEED_RAD_S) -> None:

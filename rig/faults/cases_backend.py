@@ -241,6 +241,7 @@ BACKEND_CASES = [
         "strict",
         silence,
         quick=True,
+        fallback="backend",
     ),
     Case(
         "emulator-crash",
@@ -250,6 +251,7 @@ BACKEND_CASES = [
         emulator_crash,
         quick=True,
         ends_rig=True,
+        fallback="backend",
     ),
     Case(
         "stuck-joint",

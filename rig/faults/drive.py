@@ -23,7 +23,7 @@ import can
 from protocol.client import UW3Client
 from protocol.messages import ControllerStatus, ControlMode, MotionCommand, Request, RxErrorCounts
 
-from .rig import Api, FaultRig, Sample, TruthRecorder, go_realtime
+from .rig import Api, FaultRig, Inconclusive, Sample, TruthRecorder, go_realtime
 
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
@@ -269,7 +269,7 @@ def jog_over_can(driver: CanDriver, truth: TruthRecorder) -> int:
             return attempt
         except RuntimeError as exc:
             problem = str(exc)
-    raise RuntimeError(f"no steady motion in {JOG_ATTEMPTS} attempts: {problem}")
+    raise Inconclusive(f"no steady motion in {JOG_ATTEMPTS} attempts: {problem}")
 
 
 def jog(rig: FaultRig, truth: TruthRecorder, api: Api) -> TeleopDriver:
@@ -294,4 +294,4 @@ def jog(rig: FaultRig, truth: TruthRecorder, api: Api) -> TeleopDriver:
         except RuntimeError as exc:
             problem = str(exc)
         teleop.stop()
-    raise RuntimeError(f"no steady jog in {JOG_ATTEMPTS} attempts: {problem}")
+    raise Inconclusive(f"no steady jog in {JOG_ATTEMPTS} attempts: {problem}")

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import can
 
@@ -63,37 +64,43 @@ class Recorder:
                 self.frames.append((time.monotonic(), msg))
 
 
-def replay(channel: str, frames: list[can.Message], spacing_s: float) -> tuple[float, float]:
-    """Send ``frames`` again from a bus connection of their own (so the tap sees them),
-    pairs at the command period, from a real-time thread; returns (start, end)."""
-    span: list[float] = []
+class Replayer:
+    """A bus connection of its own (so the tap sees what it sends) that sends recorded
+    frames again, pairs at the command period, from a real-time thread."""
 
-    def run() -> None:
-        go_realtime()
-        bus = open_bus("remote", channel)
-        try:
-            span.append(time.monotonic())
-            for k, msg in enumerate(frames):
-                time.sleep(max(0.0, span[0] + (k // 2) * spacing_s - time.monotonic()))
-                bus.send(msg)
-            span.append(time.monotonic())
-        finally:
-            bus.shutdown()
+    def __init__(self, channel: str) -> None:
+        self.bus = open_bus("remote", channel)
 
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    thread.join(timeout=60.0)
-    return span[0], span[-1]
+    def send(self, frames: Callable[[], list[can.Message]]) -> tuple[float, list[can.Message]]:
+        """Send what ``frames()`` gives when called just before the first frame goes
+        out (so an alignment to a live counter is fresh); returns (start, those frames)."""
+        done: list[tuple[float, list[can.Message]]] = []
+
+        def run() -> None:
+            go_realtime()
+            chosen, start = frames(), time.monotonic()
+            for k, msg in enumerate(chosen):
+                time.sleep(max(0.0, start + (k // 2) * PERIOD_S - time.monotonic()))
+                self.bus.send(msg)
+            done.append((start, chosen))
+
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        thread.join(timeout=60.0)
+        return done[0]
 
 
-def accepted_by_rule(frames: list[tuple[float, can.Message]]) -> list[bool]:
-    """The protocol's alive-counter rule (protocol/README.md), applied in bus order."""
+def accepted_by_rule(frames: list[tuple[float, can.Message]], cyclic: set[int]) -> list[bool]:
+    """The protocol's alive-counter rule (protocol/README.md), applied in bus order:
+    accepted if 1 .. max_delta ahead of the last accepted counter of its ID; a cyclic ID
+    starts afresh after ``e2e_resync_s`` of silence, an event ID never does."""
     last: dict[int, tuple[int, float]] = {}
     out = []
     for at, msg in frames:
         counter, ident = msg.data[1] & 0x0F, msg.arbitration_id
         previous = last.get(ident)
-        fresh = previous is None or at - previous[1] > EMULATOR.e2e_resync_s
+        silent = previous is not None and at - previous[1] > EMULATOR.e2e_resync_s
+        fresh = previous is None or (ident in cyclic and silent)
         delta = 1 if fresh else (counter - previous[0]) % 16
         ok = 1 <= delta <= EMULATOR.e2e_max_delta
         if ok:
@@ -120,24 +127,35 @@ class Judge:
 
     def __init__(self, rig: FaultRig, driver: CanDriver, tap: Recorder, ids: dict) -> None:
         self.rig, self.driver, self.tap, self.ids = rig, driver, tap, ids
+        protected = driver.client.codec.protected_messages(sender="Backend")
+        self.cyclic = {i for i, m in protected.items() if m.cyclic}
+        self.replayer = Replayer(rig.rig.channel)
         self.mismatch = 0  # oracle rejections minus the emulator's own count
 
-    def phase(self, frames: list[can.Message]) -> int:
-        """Replay ``frames``; how many of them were accepted."""
+    def phase(self, frames: Callable[[], list[can.Message]]) -> tuple[int, int]:
+        """Replay ``frames()``; (how many of them were accepted, how many sent)."""
         counted = self.driver.fresh_counts()
-        start, _ = replay(self.rig.rig.channel, frames, PERIOD_S)
+        start, sent = self.replayer.send(frames)
         time.sleep(0.2)
         rejected = self.driver.fresh_counts() - counted
         seen = list(self.tap.frames)
-        verdicts = accepted_by_rule(seen)
+        verdicts = accepted_by_rule(seen, self.cyclic)
         window = [(v, m) for (at, m), v in zip(seen, verdicts, strict=True) if start <= at]
-        mine = {_key(m) for m in frames}
+        mine = {_key(m) for m in sent}
         self.mismatch += sum(not v for v, _ in window) - rejected
-        return sum(v for v, m in window if _key(m) in mine)
+        return sum(v for v, m in window if _key(m) in mine), len(sent)
 
     def live(self, commands: list[can.Message]) -> int:
-        counter = self.driver.client.tx.counters.get(NAMES[1], 0)
-        return self.phase(_aligned(commands, counter, self.ids[NAMES[1]]))
+        """Replay into the live stream, aligned to run ``LEAD`` ahead of it."""
+        a_id = self.ids[NAMES[1]]
+
+        def aligned() -> list[can.Message]:
+            return _aligned(commands, self.driver.client.tx.counters.get(NAMES[1], 0), a_id)
+
+        return self.phase(aligned)[0]
+
+    def close(self) -> None:
+        self.replayer.bus.shutdown()
 
 
 def replayed_frames(rig: FaultRig) -> Result:
@@ -157,8 +175,8 @@ def replayed_frames(rig: FaultRig) -> Result:
         driver.link = Drop()  # A: the sender stops; the watchdog stops the arm
         stopped = truth.wait(lambda s: s.state == "WATCHDOG" and s.at_rest, REST_DEADLINE_S)
         t0 = stopped.t if stopped else truth.latest().t
-        a_requests = judge_.phase(requests)
-        a_commands = judge_.phase(commands)
+        a_requests, _ = judge_.phase(lambda: requests)
+        a_commands, _ = judge_.phase(lambda: commands)
         latched = truth.latest().state == "WATCHDOG"
         driver.command, driver.link = ZERO, Link()  # B: enabled, held, a live zero stream
         driver.enable()
@@ -174,16 +192,18 @@ def replayed_frames(rig: FaultRig) -> Result:
         wrong = a_requests + a_commands + b_commands
         result = judge(truth, t0, None, wrong, checks, moving_at_t0=False)
         driver.request(Request.SET_MODE, ControlMode.VELOCITY)  # C: holding in VELOCITY
-        driver.wait(lambda s: s.mode == ControlMode.VELOCITY, 5.0)
+        velocity = driver.wait(lambda s: s.mode == ControlMode.VELOCITY, 5.0)
         c_start = truth.latest().t
         c_commands = judge_.live(commands)
         c_travel = truth.travel_after(c_start)
+        judge_.close()
     result.time_to_safe_ms = 0.0 if result.time_to_safe_ms is not None else None
     return with_detail(
         result,
         f"A latched: {a_requests}/{len(requests)} requests, {a_commands}/{len(commands)} "
         f"commands accepted; B held: {b_commands} accepted, no motion",
-        f"C velocity: {c_commands} accepted, joint travel {c_travel:.3f} rad",
+        f"C {'velocity' if velocity else 'NOT in VELOCITY'}: {c_commands} accepted, "
+        f"joint travel {c_travel:.4f} rad",
         f"oracle vs emulator rejection counts differ by {judge_.mismatch}",
     )
 

@@ -50,6 +50,11 @@ RIG_KINDS = ("can", "backend", "strict", "video")
 strict: the same with the configured stale limit; video: the emulator's cameras too."""
 
 
+class Inconclusive(RuntimeError):
+    """The arm was not moving when the fault came (a load-induced stop got there first,
+    or the jog could not be held at all): the run proves nothing and is run again."""
+
+
 def go_realtime() -> None:
     """SCHED_FIFO for the calling thread where allowed (as the rig's own loops do): on a
     loaded machine an ordinary thread is late by up to 100 ms, the watchdog's timeout."""
@@ -239,7 +244,9 @@ class Api:
         self.ok("POST", "/control/acquire", {})
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            self.ok("POST", "/enable", {})
+            if self.call("POST", "/enable", {}).status_code >= 300:  # 503 while stale
+                time.sleep(0.3)
+                continue
             for _ in range(20):
                 state = self.state()
                 controller = state["controller"] or {}

@@ -37,7 +37,7 @@ CART_M = (0.003, 0.05, 0.002)  # linear speed floor, ceiling (m/s) and the toler
 CART_RAD = (math.radians(0.3), math.radians(8.0), math.radians(0.5))  # the same in rad
 DAMPING = 0.01  # of the Jacobian pseudo-inverse, against a near-singular wrist
 REST_RAD_S = 0.005  # every joint slower than this: the arm is at rest
-MAX_RECOVERIES, ENABLE_ATTEMPTS = 60, 5
+MAX_RECOVERIES, ENABLE_ATTEMPTS = 60, 10
 
 
 class OperatorError(RuntimeError):
@@ -60,12 +60,9 @@ class Operator:
         deadline: float,
         progress: Callable[[str], None] = lambda text: None,
     ) -> None:
-        headers = {"Authorization": f"Bearer {token}"}
-        self.http = httpx.Client(
-            base_url=f"{api_url.rstrip('/')}/api/v1", headers=headers, timeout=30.0
-        )
-        self.progress = progress
-        self.deadline = deadline
+        url, headers = f"{api_url.rstrip('/')}/api/v1", {"Authorization": f"Bearer {token}"}
+        self.http = httpx.Client(base_url=url, headers=headers, timeout=30.0)
+        self.progress, self.deadline = progress, deadline
         self.kinematics = ArmKinematics.from_urdf()
         self.speed_limits = speed_fraction * self.kinematics.velocity_limits
         self.api_errors: list[str] = []
@@ -80,10 +77,8 @@ class Operator:
         response = (http or self.http).request(method, path, json=body)
         self.latencies_s.append(time.monotonic() - started)
         if response.status_code >= 400:
-            try:
-                problem = response.json()
-            except ValueError:
-                problem = {"detail": response.text[:200]}
+            is_json = response.headers.get("content-type", "").startswith("application/json")
+            problem = response.json() if is_json else {"detail": response.text[:200]}
             error = ApiError(method, path, response.status_code, problem)
             self.api_errors.append(str(error))
             raise error
@@ -106,10 +101,8 @@ class Operator:
             if predicate(state):
                 return state
             if time.monotonic() > end:
-                raise OperatorError(
-                    f"gave up waiting for {what} after {timeout:.0f} s"
-                    f" (fault: {state['fault']}; hint: {state['hint']})"
-                )
+                hint = f"fault: {state['fault']}; hint: {state['hint']}"
+                raise OperatorError(f"gave up waiting for {what} after {timeout:.0f} s ({hint})")
             time.sleep(0.1)
 
     # -- getting ready, and back after a fault ------------------------------------------------
@@ -129,7 +122,13 @@ class Operator:
             except ApiError as exc:
                 if exc.kind not in ("bus_fault", "not_ready"):
                     raise
+                time.sleep(0.5)  # and press it again
         raise OperatorError(f"Enable failed {ENABLE_ATTEMPTS} times: {self.api_errors[-1]}")
+
+    def ready(self, state: dict) -> bool:
+        """Whether the arm takes motion commands: fresh feedback, enabled, no fault."""
+        enabled = (state["controller"] or {}).get("state") == "ENABLED"
+        return enabled and state["link"]["status"] == "ok" and state["fault"] is None
 
     def set_mode(self, mode: str) -> None:
         self.call("PUT", "/mode", {"mode": mode})
@@ -140,9 +139,9 @@ class Operator:
         state = state or self.state()
         if state["link"]["status"] != "ok":
             state = self.wait_for(lambda s: s["link"]["status"] == "ok", 15.0, "fresh feedback")
-        controller = (state["controller"] or {}).get("state")
-        if state["fault"] is None and controller == "ENABLED":
+        if self.ready(state):
             return state
+        controller = (state["controller"] or {}).get("state")
         if len(self.recoveries) >= MAX_RECOVERIES:
             raise OperatorError(f"fault after {MAX_RECOVERIES} recoveries: {state['fault']}")
         self.recoveries.append(str(state["fault"] or f"controller {controller}"))
@@ -169,7 +168,7 @@ class Operator:
                 if tick > end:
                     raise OperatorError(f"gave up {what} after {timeout:.0f} s")
                 state = self.state()
-                if state["fault"] is not None or state["link"]["status"] != "ok":
+                if not self.ready(state):
                     present[0] = None  # nothing resumes by itself after the Enable
                     state = self.ensure_ready(state)
                 body = command(state)

@@ -42,12 +42,13 @@ REST_RAD_S = 0.005  # true joint speeds below this: the arm is at rest
 # The runner's rig tolerates a starved scheduler (two cores shared with other work): when
 # the bus server is not scheduled for a few hundred ms, the backend's stale-feedback fault
 # (2.5 periods, 25 ms) and the controller's watchdog (100 ms) latch faults the operator must
-# clear (recoveries, reported). Here: feedback at 50 Hz on both sides, 20 periods (400 ms),
-# a 500 ms watchdog, the plant at 500 Hz (the least allowed; half the emulator's CPU). The
-# task is the same; a run measures it, not the load. Scenario overrides come after these.
+# clear (recoveries, reported). Here: feedback and the backend's loop at 50 Hz, 20 periods
+# (400 ms), a 500 ms watchdog, the plant at 500 Hz (the least allowed): half the frames and
+# CPU. The task is the same (a hydraulic arm, tau ~0.2 s). Scenario overrides come after.
 RIG_ENV = {
-    "UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": "20.0",
+    "UW3HIL_BACKEND__LOOP_RATE_HZ": "50.0",
     "UW3HIL_BACKEND__FEEDBACK_RATE_HZ": "50.0",
+    "UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": "20.0",
     "UW3HIL_EMULATOR__FEEDBACK_RATE_HZ": "50.0",
     "UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S": "0.5",
     "UW3HIL_EMULATOR__INTERNAL_RATE_HZ": "500.0",

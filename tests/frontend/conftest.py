@@ -32,18 +32,18 @@ SCREENSHOT_DIR_ENV = "UW3HIL_SCREENSHOT_DIR"
 SCREENSHOT_TIMEOUT_MS = 90_000  # a page repainting two videos on a busy machine is slow
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def tokens() -> dict[str, ApiToken]:
     return make_tokens(("op", "operator"), ("co", "operator"), ("watch", "viewer"))
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def sim(tmp_path_factory: pytest.TempPathFactory, tokens: dict[str, ApiToken]) -> Iterator[SimRig]:
     with running_sim(tmp_path_factory.mktemp("sim"), tokens) as rig:
         yield rig
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed")
     with sync_api.sync_playwright() as playwright:
@@ -54,7 +54,7 @@ def browser() -> Iterator[Any]:
             chromium.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def operator_page(browser: Any, sim: SimRig) -> Iterator[Any]:
     """The station of ``op``, open for the whole run (taps, target and control persist)."""
     page = open_page(browser, sim.page_url("op"))
@@ -86,12 +86,12 @@ def second_station(browser: Any, sim: SimRig) -> Iterator[Any]:
             page.context.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def cameras() -> Cameras:
     return load_section("cameras", Cameras)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def scene() -> SceneConfig:
     return load_section("emulator", EmulatorConfig).scene
 

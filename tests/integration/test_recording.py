@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import re
 import signal
 import subprocess
 import sys
@@ -33,13 +32,9 @@ STILL = MotionCommand((0.0,) * 6)
 DECODED = ("UW3_JointPos_A", "UW3_JointVel_B", "UW3_Status", "UW3_JointVelCmd_A")
 
 
-def uw3hil(*args: str, stdin: object = None) -> subprocess.CompletedProcess:
+def uw3hil(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "rig", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        stdin=stdin,
+        [sys.executable, "-m", "rig", *args], capture_output=True, text=True, timeout=120
     )
 
 
@@ -149,7 +144,7 @@ def test_sim_record_keeps_the_traffic_and_its_events(tmp_path):
     )
     try:
         for line in sim.stdout:
-            if re.search(r"rig up on", line):
+            if "rig up on" in line:
                 break
         else:
             raise AssertionError(f"sim exited with {sim.wait()} before the rig came up")

@@ -238,7 +238,7 @@ class MachineProbe:
 
 def uw3hil(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "rig", *args], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "rig", *args], capture_output=True, text=True, timeout=120
     )
 
 

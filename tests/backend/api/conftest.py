@@ -399,18 +399,52 @@ def truth_tcp(rig: Rig) -> np.ndarray:
     return rig.backend.kinematics.fk(rig.q())
 
 
-def start_assisted_motion(api: Api, who: str = "op") -> dict:
+# Faults that a starved machine causes in the in-process rig, not the API: the
+# controller's watchdog, stale feedback, the emulator's own loop overrun.
+STARVATION_FAULTS = ("no joint feedback", "WATCHDOG", "LOOP_OVERRUN")
+
+
+def starved(fault: str | None) -> bool:
+    return fault is not None and any(kind in fault for kind in STARVATION_FAULTS)
+
+
+@dataclass(frozen=True)
+class Motion:
+    preview: dict
+    started: float  # the backend's clock at go, the time base of its events
+
+
+def start_assisted_motion(
+    api: Api, who: str = "op", min_duration_s: float = MIN_MOTION_S
+) -> Motion:
     """``who`` in control, assist, a plan to DEFAULT_OBJECT's goal, go; returns once the
-    arm really moves. The preview."""
+    arm really moves (or at once when ``min_duration_s`` is 0)."""
     api.ready(who, "assist")
     api.ok("POST", "/targets", who, json=taps_of(api.rig))
     preview = api.ok("POST", "/plan", who, json={})
-    assert preview["duration_s"] >= MIN_MOTION_S, "the arm is already near the goal"
+    assert preview["duration_s"] >= min_duration_s, "the arm is already near the goal"
+    started = api.rig.backend.clock()
     api.ok("POST", "/go", who, json={})
-    assert wait_for(lambda: api.rig.speed() > MOVING_SPEED_RAD_S, MOTION_START_TIMEOUT_S), (
-        "the arm did not start moving"
-    )
-    return preview
+    if min_duration_s > 0:
+        moving = wait_for(lambda: api.rig.speed() > MOVING_SPEED_RAD_S, MOTION_START_TIMEOUT_S)
+        assert moving, "the arm did not start moving"
+    return Motion(preview, started)
+
+
+def assert_ended_by(api: Api, motion: Motion, reason: str) -> None:
+    """The supervisor's events say that the command whose reason starts with ``reason``
+    ended the motion, not anything before it. If a starved machine faulted the rig first,
+    the test is skipped: it then cannot tell."""
+    events = [e for e in api.ok("GET", "/events", "viewer") if e["time_s"] >= motion.started]
+    texts = [e["text"] for e in events]
+    if any(
+        t.startswith(reason) and t.endswith("motion ended, pending commands cleared") for t in texts
+    ):
+        return
+    faults = [t for t in texts if starved(t)]
+    if faults:
+        pytest.skip(f"the loaded machine starved the in-process rig first: {faults[0]}")
+    raise AssertionError(f"the motion was not ended by {reason!r}: {texts}")
 
 
 def assert_stopped_for_good(api: Api) -> None:

@@ -84,10 +84,7 @@ def check(case: Any, response: Any) -> None:
     )
     if response.status_code >= 400:
         assert is_problem(response.json()), (case.method, case.path, response.text[:300])
-    checks = [not_a_server_error]
-    if response.status_code != 422:  # the OpenAPI's 422 is FastAPI's, not the API's: xfail
-        checks.append(response_schema_conformance)
-    case.validate_response(response, checks=checks)
+    case.validate_response(response, checks=[not_a_server_error, response_schema_conformance])
 
 
 def without_prefix_items(schema: Any) -> Any:
@@ -222,13 +219,6 @@ def test_fuzz_in_control_moves_the_arm_only_as_commanded(fuzz_api: Api) -> None:
     assert statuses.get(("POST", "/api/v1/teleop", 422), 0) > 0, statuses
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the OpenAPI description documents only 200 and FastAPI's 422 "
-    "(HTTPValidationError, 'detail' a list of errors) for every operation; the API answers "
-    "422 (and 401, 403, 409, 503) with {'detail': str, 'error': str} (errors.problem), "
-    "which no operation documents (no responses= with the Problem model in the routes)",
-)
 def test_the_openapi_documents_the_error_answers(api: Api) -> None:
     document = api.client.get("/openapi.json").json()
     for path, item in document["paths"].items():

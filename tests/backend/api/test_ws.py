@@ -43,6 +43,7 @@ from .conftest import (
     UNKNOWN_TOKEN,
     Api,
     Rig,
+    assert_ended_by,
     assert_stopped_for_good,
     backend_config,
     start_assisted_motion,
@@ -448,10 +449,11 @@ def test_teleop_without_the_lock_is_an_error_and_the_connection_stays(
 
 def test_a_viewers_stop_over_ws_stops_a_motion(api: Api) -> None:
     with open_ws(api, "viewer") as (client, _):
-        start_assisted_motion(api)
+        motion = start_assisted_motion(api)
         client.send({"type": "stop", "id": "halt"})
         ack = client.reply("halt")
         assert_stopped_for_good(api)
+    assert_ended_by(api, motion, "stop by viewer")
     assert ack == {"type": "ack", "id": "halt", "command": "stop", "detail": ack["detail"]}
     entry = next(e for e in ws_audit(api) if e["command"] == "stop")
     assert (entry["principal"], entry["role"], entry["result"]) == ("viewer", "viewer", "ok")
@@ -536,13 +538,6 @@ def test_bad_messages_get_an_error_and_the_connection_stays_usable(api: Api) -> 
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="docs/api.md: every command, accepted or refused, is audited; a WebSocket "
-    "teleop whose fields fail validation (TeleopIn in Hub._dispatch raises before "
-    "Station.execute) and a REST command refused with 422 by FastAPI's request validation "
-    "never reach the audit log",
-)
 def test_commands_refused_for_bad_fields_are_audited(api: Api) -> None:
     api.ready("op", "teleop")
     with open_ws(api, "op") as (client, _):
