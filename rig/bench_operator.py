@@ -202,7 +202,9 @@ class SimExited(RuntimeError):
     """The sim gave up while starting (it gives each child a fixed time to come up)."""
 
 
-def _start_sim(workdir: Path, tokens: dict[str, ApiToken], attempt: int) -> SimRig:
+def _start_sim(
+    workdir: Path, tokens: dict[str, ApiToken], attempt: int, settings: dict[str, str]
+) -> SimRig:
     bus_port, api_port, video_port, harness_port = (free_port() for _ in range(4))
     channel = f"ws://127.0.0.1:{bus_port}/"
     env = {
@@ -210,6 +212,7 @@ def _start_sim(workdir: Path, tokens: dict[str, ApiToken], attempt: int) -> SimR
         "UW3HIL_BACKEND__API__TOKENS": "[" + ", ".join(t.toml() for t in tokens.values()) + "]",
         "UW3HIL_BACKEND__API__AUDIT_DB": str(workdir / "audit.sqlite3"),
         **STARVED_MACHINE_ENV,
+        **settings,
     }
     command = [sys.executable, "-m", "rig", "-q", "sim", "-i", "remote", "-c", channel]
     command += ["--api-port", str(api_port), "--video-port", str(video_port)]
@@ -237,17 +240,21 @@ def _start_sim(workdir: Path, tokens: dict[str, ApiToken], attempt: int) -> SimR
 
 @contextlib.contextmanager
 def running_sim(
-    workdir: Path, tokens: dict[str, ApiToken], timeout: float = SIM_START_TIMEOUT_S
+    workdir: Path,
+    tokens: dict[str, ApiToken],
+    timeout: float = SIM_START_TIMEOUT_S,
+    settings: dict[str, str] | None = None,
 ) -> Iterator[SimRig]:
     """`uw3hil sim` with cameras on free loopback ports, ``tokens`` as its only tokens and
     its audit log in ``workdir``; it runs in ``workdir`` (nothing lands in the source
-    tree) and logs to ``workdir/sim-N.log``. Stopped with SIGTERM on exit.
+    tree) and logs to ``workdir/sim-N.log``. Stopped with SIGTERM on exit. ``settings``:
+    more configuration as environment overrides (``UW3HIL_SECTION__KEY``).
 
     A start the sim itself gives up on is tried `SIM_START_ATTEMPTS` times: on a loaded
     machine a cold emulator (OpenCV, the renderer) can take longer than the sim waits."""
     workdir.mkdir(parents=True, exist_ok=True)
     for attempt in range(1, SIM_START_ATTEMPTS + 1):
-        rig = _start_sim(workdir, tokens, attempt)
+        rig = _start_sim(workdir, tokens, attempt, settings or {})
         try:
             _wait_until_up(rig, timeout)
             break
@@ -604,4 +611,8 @@ def operator_figures(workdir: Path | None = None) -> dict:
         errors = [c.error for c in clients if c.error is not None]
         if errors:
             raise RuntimeError(f"a viewer failed during the bench: {errors[0]!r}")
+        from .bench_load import LOAD_VIEWERS, load_figures
+
+        _progress(f"under load: {LOAD_VIEWERS} viewers and GET /state at 10 Hz")
+        figures |= load_figures(rig, page, "bench-operator", "bench-viewer", clients)
     return figures

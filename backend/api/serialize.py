@@ -63,6 +63,8 @@ def target_out(target: Target, cameras: tuple[Camera, Camera]) -> dict:
 
 def preview_out(plan: Plan, cameras: tuple[Camera, Camera]) -> dict:
     samples = plan.path.samples(PREVIEW_STEP_S)
+    if len(samples) > 2 and round(samples[-2].t, 3) == round(samples[-1].t, 3):
+        del samples[-2]  # the grid's last sample would round onto the end's time
     points = np.array([s.pose[:3, 3] for s in samples])
     return {
         "duration_s": finite(plan.duration_s, 3),

@@ -28,6 +28,11 @@ from rig.bench_operator import (
     running_sim,
 )
 
+# Fewer camera frames than the rig's 20/s: on two shared cores the renderer, the relay and
+# a browser decoding up to three pages' streams would otherwise leave the page too little
+# CPU to answer taps promptly. Nothing here measures the frame rate (`uw3hil bench` does,
+# at the configured one).
+PAGE_TEST_SETTINGS = {"UW3HIL_EMULATOR__VIDEO__FPS": "8"}
 SCREENSHOT_DIR_ENV = "UW3HIL_SCREENSHOT_DIR"
 SCREENSHOT_TIMEOUT_MS = 90_000  # a page repainting two videos on a busy machine is slow
 
@@ -39,7 +44,7 @@ def tokens() -> dict[str, ApiToken]:
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory: pytest.TempPathFactory, tokens: dict[str, ApiToken]) -> Iterator[SimRig]:
-    with running_sim(tmp_path_factory.mktemp("sim"), tokens) as rig:
+    with running_sim(tmp_path_factory.mktemp("sim"), tokens, settings=PAGE_TEST_SETTINGS) as rig:
         yield rig
 
 

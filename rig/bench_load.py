@@ -1,0 +1,97 @@
+"""The figures under load for `uw3hil bench`: the rig of `bench_operator` (``uw3hil sim``,
+the page in Chromium as the operator) with 20 WebSocket viewers, each receiving the state
+and both cameras, and a REST client polling ``GET /state`` at 10 Hz, while the operator
+runs assisted motions and stops them from the page.
+
+- ``control_period_jitter_ms_p99_load``: the backend control loop's wake-up lateness, p99
+  over its own 1-s windows as ``GET /state`` reports it (``loop.jitter_ms_p99``), read
+  by the poller; the median window during the load, and the worst window as ``..._worst``.
+  ``control_period_jitter_ms_p99_quiet`` is the same reading in the same run before the
+  load starts (the page and `bench_operator`'s four viewers only): the baseline.
+- ``stop_latency_ms_p99_load``: Stop clicked on the page during an assisted motion -> the
+  first all-zero joint feedback on the bus, as `bench_operator.measure_stop_latency`
+  measures it, `LOAD_STOP_RUNS` times under the load.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from .bench_operator import SimRig, Viewer, measure_stop_latency, viewers
+
+LOAD_VIEWERS = 20
+POLL_HZ = 10.0
+QUIET_WINDOW_S = 5.0
+LOAD_STOP_RUNS = 10
+
+
+class StatePoller(threading.Thread):
+    """``GET /state`` at `POLL_HZ` (absolute deadlines), keeping each answer's loop
+    jitter with the time it was read."""
+
+    def __init__(self, rig: SimRig, name: str) -> None:
+        super().__init__(daemon=True)
+        self.rig, self.name = rig, name
+        self.samples: list[tuple[float, float]] = []  # (monotonic time, jitter ms p99)
+        self.errors = 0
+        self._stop = threading.Event()
+
+    def run(self) -> None:
+        period, deadline = 1.0 / POLL_HZ, time.monotonic()
+        with self.rig.rest(self.name) as rest:
+            while not self._stop.is_set():
+                try:
+                    response = rest.get("/state")
+                    response.raise_for_status()
+                    jitter = response.json()["loop"]["jitter_ms_p99"]
+                    self.samples.append((time.monotonic(), float(jitter)))
+                except Exception:  # counted and reported; the load must go on
+                    self.errors += 1
+                deadline += period
+                self._stop.wait(max(0.0, deadline - time.monotonic()))
+
+    def since(self, t: float) -> list[float]:
+        return [jitter for at, jitter in self.samples if at >= t]
+
+    def close(self) -> None:
+        self._stop.set()
+        self.join(timeout=5.0)
+
+
+def load_figures(rig: SimRig, page: Any, operator: str, viewer: str, present: list[Viewer]) -> dict:
+    """The load figures; ``present`` are viewers already connected (they count towards
+    the 20)."""
+    poller = StatePoller(rig, viewer)
+    poller.start()
+    try:
+        start = time.monotonic()
+        time.sleep(QUIET_WINDOW_S)
+        quiet = poller.since(start)
+        extra = max(0, LOAD_VIEWERS - len(present))
+        with viewers(rig, viewer, extra) as added:
+            start = time.monotonic()
+            stops = measure_stop_latency(rig, page, operator, LOAD_STOP_RUNS)
+            loaded = poller.since(start)
+            clients = [*present, *added]
+            errors = [c.error for c in clients if c.error is not None]
+            if errors:
+                raise RuntimeError(f"a viewer failed under load: {errors[0]!r}")
+    finally:
+        poller.close()
+    if not quiet or not loaded:
+        raise RuntimeError(f"the poller got no state ({poller.errors} failed requests)")
+    return {
+        "control_period_jitter_ms_p99_quiet": round(float(np.median(quiet)), 3),
+        "control_period_jitter_ms_p99_load": round(float(np.median(loaded)), 3),
+        "control_period_jitter_ms_p99_load_worst": round(max(loaded), 3),
+        "stop_latency_ms_p99_load": stops["stop_latency_ms_p99"],
+        "stop_latency_ms_p50_load": stops["stop_latency_ms_p50"],
+        "stop_runs_load": stops["stop_runs"],
+        "load_viewer_clients": len(clients),
+        "load_rest_poll_hz": POLL_HZ,
+        "load_rest_poll_errors": poller.errors,
+    }
