@@ -12,7 +12,8 @@ their own and drives the emulator over the `remote` bus, as a backend would:
   command stream; accepted = injected - rejections the emulator counted.
 
 Then the backend's figures (`bench_backend`), the cameras' (`bench_video`) and the
-operator station's (`bench_operator`: `uw3hil sim` with viewers and the page in Chromium).
+operator station's (`bench_operator`: `uw3hil sim` with viewers and the page in Chromium,
+then `bench_load` under load) and the scripted task's (`bench_task`).
 `--only SECTION` picks sections.
 """
 
@@ -46,7 +47,7 @@ log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
-SECTIONS = ("emulator", "backend", "video", "operator")
+SECTIONS = ("emulator", "backend", "video", "operator", "task")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -242,6 +243,10 @@ def run(args: argparse.Namespace) -> int:
         from .bench_operator import operator_figures
 
         figures |= operator_figures()
+    if "task" in sections:
+        from .bench_task import task_figures
+
+        figures |= task_figures()
     if args.json:
         print(json.dumps(figures))
     else:
