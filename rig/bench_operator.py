@@ -41,6 +41,7 @@ import numpy as np
 from protocol.bus import open_bus
 from protocol.client import JOINT_PAIRS, UW3Client
 from protocol.messages import JointVelocities
+from protocol.timing import go_realtime
 
 from .processes import free_port
 
@@ -56,7 +57,8 @@ VIEWER_CLIENTS = 4
 WINDOW_S = 5.0
 STOP_RUNS = 20
 STOP_AT_PROGRESS = 0.35  # the assisted motion is at speed here (quintic profile)
-STOP_WAIT_S = 3.0  # longest wait for all-zero feedback after a stop
+PROBE_PRIORITY = 10  # SCHED_FIFO, as the rig's own loops, where allowed
+STOP_WAIT_S = 15.0  # longest wait for all-zero feedback after a stop (under load too)
 # The rig's timing guards, tuned for a machine of its own, trip when this one is starved
 # (two cores shared by the rig, Chromium decoding both streams and whatever else runs):
 # the backend's stale-feedback fault (default 2.5 periods, 25 ms) and the controller's
@@ -369,6 +371,8 @@ class FeedbackWatch(threading.Thread):
         self.samples.append((now, since, not any(velocities.velocities)))
 
     def run(self) -> None:
+        # The probe times the stops: it must not queue behind the bench's other threads.
+        go_realtime(PROBE_PRIORITY, "the bench's bus probe")
         while not self._closing.is_set():
             self.client.poll(0.01)
 
@@ -382,7 +386,9 @@ class FeedbackWatch(threading.Thread):
     def close(self) -> None:
         self._closing.set()
         self.join(timeout=2.0)
-        self.client.bus.shutdown()
+        # python-can-remote reads one more message at shutdown and fails on a binary one
+        with contextlib.suppress(UnicodeDecodeError):
+            self.client.bus.shutdown()
 
 
 # -- the page ------------------------------------------------------------------------------

@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    # A line per HTTP request drowns what the command itself says (the bench and the
+    # runner poll the API many times a second); their failures still come through.
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
         return importlib.import_module(args.module).run(args)
     except KeyboardInterrupt:

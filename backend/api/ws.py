@@ -126,9 +126,7 @@ class Hub:
             try:
                 self.station.control.tick()
                 if self.clients:
-                    text = json.dumps(
-                        {"type": "state", **self.station.state()}
-                    )
+                    text = json.dumps({"type": "state", **self.station.state()})
                     for client in self.clients:
                         client.state = text
                         client.wake.set()

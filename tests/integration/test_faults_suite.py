@@ -21,10 +21,14 @@ from rig.faults import select
 
 pytestmark = [
     pytest.mark.processes,
-    # Parked until it has passed reliably on a quiet machine: opt in meanwhile.
+    pytest.mark.hil,
+    # Out of CI's gate until every quick case passes reliably (docs/fault-suite.md, "Open
+    # cases"): replayed-frames fails by design of the E2E profile, and on a machine with
+    # heavy steal time silence and ws-flood are at times inconclusive. Opt in meanwhile.
     pytest.mark.skipif(
-        not os.environ.get("UW3HIL_RUN_PARKED_TESTS"),
-        reason="parked until stable; set UW3HIL_RUN_PARKED_TESTS=1 to run it",
+        not os.environ.get("UW3HIL_RUN_OPEN_FAULT_CASES"),
+        reason="not yet reliable (docs/fault-suite.md, 'Open cases'); "
+        "set UW3HIL_RUN_OPEN_FAULT_CASES=1 to run it",
     ),
 ]
 

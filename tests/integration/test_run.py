@@ -8,7 +8,6 @@ pose puts them) lie on the cable's axis, the arm at rest."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,11 +21,7 @@ from protocol.config import load_section
 
 pytestmark = [
     pytest.mark.processes,
-    # Parked until it has passed reliably on a quiet machine: opt in meanwhile.
-    pytest.mark.skipif(
-        not os.environ.get("UW3HIL_RUN_PARKED_TESTS"),
-        reason="parked until stable; set UW3HIL_RUN_PARKED_TESTS=1 to run it",
-    ),
+    pytest.mark.hil,  # minutes long: CI's HIL stage runs it (`./uw3hil test -m hil`)
 ]
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
