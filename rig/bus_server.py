@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 import threading
 
 from can_remote.server import RemoteServer
@@ -39,12 +40,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# A client that goes away (a node stopped, or killed by a fault test) breaks its
+# connection's threads in the server with these: a line in the log, not a traceback.
+GONE = OSError  # a broken pipe, a reset, "transport endpoint is not connected"
+
+
+class BusServer(RemoteServer):
+    def handle_error(self, request: object, client_address: tuple) -> None:
+        exc = sys.exc_info()[1]
+        if isinstance(exc, GONE):
+            log.info("client %s:%d went away (%s)", *client_address[:2], exc)
+        else:
+            super().handle_error(request, client_address)
+
+
+def _quiet_gone_clients(hook: threading.ExceptHookArgs) -> None:
+    if isinstance(hook.exc_value, GONE):
+        log.info("a client's sender stopped: %s", hook.exc_value)
+    else:
+        threading.__excepthook__(hook)
+
+
 def run(args: argparse.Namespace) -> int:
     for name in ("can_remote", "can_remote.server", "can_remote.protocol"):
         logging.getLogger(name).setLevel(logging.WARNING)
     # Every client connection opens its own bus on this one channel; for `virtual`
     # that is what joins them into one bus.
-    server = RemoteServer(
+    threading.excepthook = _quiet_gone_clients
+    server = BusServer(
         args.host, args.port, interface=args.serve_interface, channel=args.serve_channel
     )
     go_realtime(args.realtime_priority, "the bus server")  # its client threads inherit it

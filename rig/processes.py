@@ -38,10 +38,12 @@ def spawn(*args: str, quiet: bool = False, env: dict[str, str] | None = None) ->
 
 
 def stop_all(children: list[subprocess.Popen], timeout: float = 5.0) -> None:
+    """SIGTERM each child in the reverse order of their start, waiting for each (SIGKILL
+    after ``timeout``): a node closes its bus connection before the bus server it
+    talks over goes away, so it shuts down cleanly instead of failing on a dead socket."""
     for child in reversed(children):
         if child.poll() is None:
             child.send_signal(signal.SIGTERM)
-    for child in reversed(children):
         try:
             child.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
