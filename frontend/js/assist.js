@@ -205,16 +205,24 @@ export class Assist {
 
   async fetchCurrent() {
     const generation = this.generation;
+    const shown = app.target;
     this.fetching = true;
     try {
       const target = await this.rest.get("/targets/current");
-      if (generation === this.generation) this.setTarget(target);
+      if (this.unchangedSince(generation, shown)) this.setTarget(target);
     } catch (err) {
-      if (generation === this.generation && err.status === 404) this.setTarget(null);
-      else if (err.status !== 401) showError("Reading the current target", err);
+      if (err.status === 404) {
+        if (this.unchangedSince(generation, shown)) this.setTarget(null);
+      } else if (err.status !== 401) showError("Reading the current target", err);
     } finally {
       this.fetching = false;
     }
+  }
+
+  // A fetched target is older news than an estimate started or shown since the fetch
+  // began: a "no target" answer must not wipe the estimate that landed meanwhile.
+  unchangedSince(generation, shown) {
+    return generation === this.generation && app.target === shown && !this.inflight;
   }
 
   refresh() {
