@@ -127,3 +127,4 @@ def test_a_refused_token_brings_up_the_token_form(served, chromium):
     page.fill("#token-input", TOKENS["op"][1])
     page.click("#token-submit")
     page.wait_for_selector("body[data-ready=true]", timeout=TIMEOUT_MS)
+    assert page.locator("#token-form").is_hidden(), "the form stayed up after a good token"

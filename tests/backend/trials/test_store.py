@@ -109,8 +109,11 @@ def test_inconsistent_records_are_refused_by_field(changes, field):
 
 
 def test_partial_and_aborted_records_are_fine():
-    validate_trial(GOOD | {"status": "aborted", "seizing_s": None, "displacing_s": None})
-    validate_trial(GOOD | {"status": "running", "displacing_s": None, "ended_at": None})
+    aborted = validate_trial(GOOD | {"status": "aborted", "seizing_s": None, "displacing_s": None})
+    assert (aborted.status, aborted.seizing_s, aborted.displacing_s) == ("aborted", None, None)
+    assert aborted.approaching_s == GOOD["approaching_s"]  # the finished step is kept
+    running = validate_trial(GOOD | {"status": "running", "displacing_s": None, "ended_at": None})
+    assert (running.status, running.displacing_s, running.ended_at) == ("running", None, None)
 
 
 def test_insert_list_get_update(store):
