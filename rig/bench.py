@@ -11,7 +11,8 @@ their own and drives the emulator over the `remote` bus, as a backend would:
 - E2E: 1-, 2- and 3-bit corruptions of genuine command frames injected into the live
   command stream; accepted = injected - rejections the emulator counted.
 
-Then the backend's figures (`bench_backend`), the cameras' (`bench_video`) and the
+Then the replay's timing on a log recorded off the rig (`bench_replay`), the backend's
+figures (`bench_backend`), the cameras' (`bench_video`) and the
 operator station's (`bench_operator`: `uw3hil sim` with viewers and the page in Chromium,
 then `bench_load` under load) and the scripted task's (`bench_task`).
 `--only SECTION` picks sections.
@@ -47,7 +48,7 @@ log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
-SECTIONS = ("emulator", "backend", "video", "operator", "task")
+SECTIONS = ("emulator", "replay", "backend", "video", "operator", "task")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -231,6 +232,10 @@ def run_bench(duration: float, corrupt: int) -> dict:
 def run(args: argparse.Namespace) -> int:
     sections = args.only or (["emulator"] if args.emulator_only else SECTIONS)
     figures = run_bench(args.duration, args.corrupt) if "emulator" in sections else {}
+    if "replay" in sections:
+        from .bench_replay import replay_figures
+
+        figures |= replay_figures()
     if "backend" in sections:
         from .bench_backend import backend_figures  # the backend pulls in OpenCV
 

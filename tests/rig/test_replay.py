@@ -1,33 +1,28 @@
 """`uw3hil replay`: what is sent, what is reported, and the timing acceptance figure.
 
-The timing is checked twice: exactly, with a fake clock whose every sleep oversleeps (no
-drift, lateness bounded), and for real on a python-can virtual bus, with a receive thread
-stamping arrivals on the monotonic clock (the acceptance figure: 1 ms per frame).
+The timing logic is checked exactly, with a fake clock whose every sleep oversleeps (no
+drift, lateness bounded); the delivery for real on a python-can virtual bus. The wall-clock
+figure (the acceptance: 1 ms per frame) is measured by `uw3hil bench --only replay`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import itertools
-import os
 import subprocess
 import sys
 import threading
-import time
 from collections import Counter
 from pathlib import Path
 
 import can
 import pytest
 
-from rig.replay import REALTIME_PRIORITY, SPIN_S, Player, read_log, schedule
+from rig.replay import SPIN_S, Player, read_log, schedule
 
 KNOWN = (0x200, 0x201, 0x210, 0x180)  # UW3_JointPos_A/B, UW3_JointVel_A, UW3_Status
 UNKNOWN = {0x123: 7, 0x7FF: 3}
 EXTENDED = 0x18FF0001  # a J1939-style ID: extended, so never a frame of the DBC
 STAMP_RESOLUTION_S = 2e-6  # both writers keep microseconds
-TIMING_TOLERANCE_S = 1e-3  # the issue's acceptance: within 1 ms per frame
-PROBE_PERIOD_S = 1e-3
 
 
 def synthetic_log() -> list[can.Message]:
@@ -162,78 +157,28 @@ def test_loop_starts_each_pass_one_typical_gap_after_the_last_frame():
     assert second_pass == pytest.approx(plan.span_s + typical_gap, abs=STAMP_RESOLUTION_S)
 
 
-def test_replay_on_a_virtual_bus_keeps_the_recorded_timing(log_file, virtual_pair):
-    """The acceptance figure: every known frame, in order, each within 1 ms (p99) of its
-    recorded offset from the first, stamped by a receive thread on the monotonic clock."""
+def test_replay_on_a_virtual_bus_delivers_every_known_frame_in_order(log_file, virtual_pair):
+    """Through a real bus and a receive thread: nothing lost, reordered or altered. The
+    wall-clock figure (arrival within 1 ms of the recorded offset) is `uw3hil bench --only
+    replay`'s, measured next to the machine's own 1 ms sleeps."""
     tx, rx = virtual_pair
     plan = schedule(read_log(log_file))
-    arrivals: list[float] = []
-    received: list[bytes] = []
+    received: list[can.Message] = []
 
     def receive() -> None:
-        realtime()  # the instrument: it must not be what is late
         while len(received) < len(plan.frames) and (msg := rx.recv(2.0)) is not None:
-            arrivals.append(time.monotonic())
-            received.append(bytes(msg.data))
+            received.append(msg)
 
     receiver = threading.Thread(target=receive)
-    with MachineProbe(plan.span_s + 1.0) as probe:
-        receiver.start()
-        result = Player(tx, plan, realtime_priority=REALTIME_PRIORITY).run()
-        receiver.join(timeout=10)
-    assert received == [bytes(m.data) for m in expected_frames()], "lost or reordered"
-    errors = sorted(
-        abs((a - arrivals[0]) - o) for a, o in zip(arrivals, plan.offsets_s, strict=True)
+    receiver.start()
+    result = Player(tx, plan).run()
+    receiver.join(timeout=10)
+    expected = expected_frames()
+    assert result.sent == len(expected) and result.send_errors == 0
+    assert [bytes(m.data) for m in received] == [bytes(m.data) for m in expected], (
+        "lost or reordered"
     )
-    p99, worst = errors[int(0.99 * len(errors)) - 1], errors[-1]
-    figures = (
-        f"arrival error p99 {p99 * 1e3:.3f} ms, max {worst * 1e3:.3f} ms over"
-        f" {len(errors)} frames (sender lateness p99 {result.percentile_ms(99):.3f} ms);"
-        f" this machine's own 1 ms sleeps meanwhile: {probe.describe()}"
-    )
-    if p99 > TIMING_TOLERANCE_S and probe.p99_s > TIMING_TOLERANCE_S:
-        pytest.skip(f"the machine could not keep 1 ms itself, so neither can a replay: {figures}")
-    assert p99 <= TIMING_TOLERANCE_S, figures
-
-
-def realtime() -> None:
-    """The calling thread at the replay's priority, where allowed, as `uw3hil replay` is."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
-
-
-class MachineProbe:
-    """Wake-up latency of 1 ms sleeps in a process of its own at the same priority, while
-    the replay runs: what any program here could get, without the replay's code or GIL."""
-
-    CODE = (
-        "import contextlib, os, sys, time\n"
-        "with contextlib.suppress(AttributeError, OSError):\n"
-        f"    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({REALTIME_PRIORITY}))\n"
-        "late, end = [], time.monotonic() + float(sys.argv[1])\n"
-        "print('ready', flush=True)\n"
-        "while time.monotonic() < end:\n"
-        "    t = time.monotonic(); time.sleep(float(sys.argv[2]))\n"
-        "    late.append(time.monotonic() - t - float(sys.argv[2]))\n"
-        "late.sort(); print(late[int(0.99 * len(late)) - 1], late[-1])\n"
-    )
-
-    def __init__(self, seconds: float) -> None:
-        self.seconds = seconds
-        self.p99_s = self.max_s = float("nan")
-
-    def __enter__(self) -> MachineProbe:
-        args = [sys.executable, "-c", self.CODE, str(self.seconds), str(PROBE_PERIOD_S)]
-        self.process = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
-        assert self.process.stdout.readline().strip() == "ready"
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        out, _ = self.process.communicate(timeout=60)
-        self.p99_s, self.max_s = (float(v) for v in out.split())
-
-    def describe(self) -> str:
-        return f"late by p99 {self.p99_s * 1e3:.3f} ms, max {self.max_s * 1e3:.3f} ms"
+    assert [m.arbitration_id for m in received] == [m.arbitration_id for m in expected]
 
 
 def uw3hil(*args: str) -> subprocess.CompletedProcess:
