@@ -99,6 +99,16 @@ class EmulatorConfig(Section):
     e2e_resync_s: float = Field(
         1.0, ge=0.1, le=60.0, description="silence after which a cyclic ID starts a new sequence, s"
     )
+    e2e_window: int = Field(
+        10, ge=2, le=100, description="frames of a command ID the stream supervision looks back on"
+    )
+    e2e_max_window_errors: int = Field(
+        2,
+        ge=1,
+        le=99,
+        description="repeated or out-of-sequence frames tolerated in that window while enabled;"
+        " one more latches FAULT (COMMAND_SEQUENCE)",
+    )
     limit_flag_margin_rad: float = Field(
         1e-3, ge=0.0, le=0.05, description="a joint this close to a hard stop is flagged, rad"
     )
@@ -118,3 +128,12 @@ class EmulatorConfig(Section):
     video: VideoConfig = VideoConfig()
     look: UnderwaterLook = UnderwaterLook()
     harness: HarnessConfig = HarnessConfig()
+
+    @model_validator(mode="after")
+    def _supervision_fits_its_window(self) -> EmulatorConfig:
+        if self.e2e_max_window_errors >= self.e2e_window:
+            raise ValueError(
+                f"e2e_max_window_errors ({self.e2e_max_window_errors}) must be below"
+                f" e2e_window ({self.e2e_window}), or the supervision could never trip"
+            )
+        return self

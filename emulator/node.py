@@ -31,6 +31,7 @@ from protocol.messages import (
     JointPositions,
     JointVelocities,
     Request,
+    RequestResult,
     RxErrorCounts,
     ValveCommand,
 )
@@ -68,7 +69,13 @@ class EmulatorNode:
         rng = rng or np.random.default_rng(self.config.resolver.seed)
         self.codec = Codec()
         consumed = self.codec.protected_messages(sender="Backend")
-        self.receiver = E2EReceiver(consumed, self.config.e2e_max_delta, self.config.e2e_resync_s)
+        self.receiver = E2EReceiver(
+            consumed,
+            self.config.e2e_max_delta,
+            self.config.e2e_resync_s,
+            self.config.e2e_window,
+            self.config.e2e_max_window_errors,
+        )
         self.range_errors = 0
         self.tx_errors = 0
         self.robot = robot or load_robot()
@@ -185,6 +192,13 @@ class EmulatorNode:
         # counter is out of step (two stop buttons share the ID); it is still counted.
         if name == "UW3_EStop" and verdict in (Verdict.REPEATED, Verdict.SEQUENCE):
             self.controller.estop(now)
+        # A command stream that keeps breaking sequence has a second sender (a replay, a
+        # duplicating gateway): none of it can be trusted, so the arm stops, latched.
+        enabled = self.controller.state == ControllerState.ENABLED
+        if enabled and self.receiver.stream_broken(msg.arbitration_id):
+            log.warning("%s keeps breaking sequence: two senders? latching FAULT", name)
+            self.controller.fault(FaultCode.COMMAND_SEQUENCE, now)
+            return verdict
         if not verdict.accepted:
             return verdict
         frame = self.codec.decode(msg)
@@ -200,7 +214,10 @@ class EmulatorNode:
             self.controller.estop(now)
         elif frame.name == "UW3_ControlRequest":
             self.echo["request"] = frame.counter
-            self.controller.request(Request(int(s["Request"])), ControlMode(int(s["Mode"])), now)
+            request = Request(int(s["Request"]))
+            result = self.controller.request(request, ControlMode(int(s["Mode"])), now)
+            if request == Request.ENABLE and result == RequestResult.ACCEPTED:
+                self.receiver.restart_streams()  # the new session's streams start afresh
         elif frame.name == "UW3_JointVelCmd_A":
             self.echo["A"] = frame.counter
             self.controller.command("A", (s["J1_VelCmd"], s["J2_VelCmd"], s["J3_VelCmd"]), now)

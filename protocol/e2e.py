@@ -10,19 +10,29 @@ the last *accepted* frame of its ID (a gap counts as lost frames); a counter tha
 not advance is a repeat, any other step is out of sequence. Both are rejected and leave
 the reference where it was, so no replayed frame can move it. The first valid frame of
 an ID starts its sequence; so does the next frame of a *cyclic* ID after ``resync_s`` of
-silence (a command stream that stopped that long has tripped the watchdog anyway). A
-sender that restarts within that time is accepted again once its counter comes round
-into the window (at most 16 frames). Event frames never resync by time: a sender reads
-the controller's echo of its last accepted counter and continues from there.
+silence (a command stream that stopped that long has tripped the watchdog anyway) and
+after `restart_streams` (the controller calls it on an accepted ENABLE). A sender that
+restarts within that time is accepted again once its counter comes round into the
+window (at most 16 frames). Event frames never resync by time: a sender reads the
+controller's echo of its last accepted counter and continues from there.
+
+Supervision (as AUTOSAR's E2E state machine does it): a single rejected frame is a
+glitch, a stream that keeps breaking sequence is not. Two senders on one cyclic ID (a
+replay, a gateway that duplicates or re-orders) interleave their counters, so every other
+frame is a repeat or out of sequence while the rest pass. `stream_broken` tells when more
+than ``max_window_errors`` of the last ``window`` frames of a cyclic ID with a good CRC
+broke sequence; the controller then stops trusting the stream.
 
 A 4-bit counter cannot tell a frame 13 .. 15 frames old from one 1 .. 3 ahead: this
-scheme detects repeated, lost and stale frames of a faulty sender or gateway; it is not
-a defence against a deliberate attacker on the bus.
+scheme detects repeated, lost and stale frames of a faulty sender or gateway, and a
+second sender on a live stream within a few frames; it is not a defence against a
+deliberate attacker on the bus.
 """
 
 from __future__ import annotations
 
 import enum
+from collections import deque
 from dataclasses import dataclass, field
 
 from cantools.autosar.end_to_end import compute_profile2_crc
@@ -81,6 +91,8 @@ class ProtectedMessage:
 class _Sequence:
     last_counter: int | None = None
     last_time: float = float("-inf")
+    broke: deque[bool] = field(default_factory=deque)
+    """Whether each of the last frames (good CRC) broke sequence, newest last."""
 
 
 @dataclass
@@ -90,13 +102,28 @@ class E2EReceiver:
     messages: dict[int, ProtectedMessage]
     max_delta: int = 3
     resync_s: float = 1.0
+    window: int = 10
+    max_window_errors: int = 2
     counts: dict[Verdict, int] = field(default_factory=lambda: dict.fromkeys(Verdict, 0))
     _sequences: dict[int, _Sequence] = field(default_factory=dict)
 
     def check(self, frame_id: int, data: bytes | bytearray, now: float) -> Verdict:
         verdict = self._verdict(frame_id, data, now)
         self.counts[verdict] += 1
+        seq = self._sequences.get(frame_id)
+        if seq is not None and verdict not in (Verdict.CRC, Verdict.LENGTH):
+            seq.broke.append(verdict in (Verdict.REPEATED, Verdict.SEQUENCE))
+            if len(seq.broke) > self.window:
+                seq.broke.popleft()
         return verdict
+
+    def stream_broken(self, frame_id: int) -> bool:
+        """More than ``max_window_errors`` of the last ``window`` frames of this cyclic ID
+        were repeats or out of sequence."""
+        spec, seq = self.messages.get(frame_id), self._sequences.get(frame_id)
+        if spec is None or not spec.cyclic or seq is None:
+            return False
+        return sum(seq.broke) > self.max_window_errors
 
     def _verdict(self, frame_id: int, data: bytes | bytearray, now: float) -> Verdict:
         spec = self.messages.get(frame_id)
@@ -116,6 +143,13 @@ class E2EReceiver:
             return Verdict.SEQUENCE
         seq.last_counter, seq.last_time = counter, now
         return Verdict.OK if delta == 1 else Verdict.LOST
+
+    def restart_streams(self) -> None:
+        """Forget the cyclic IDs' sequences and supervision windows (a new session, after
+        ENABLE): the next frame of each command stream starts it afresh. Event IDs keep
+        theirs, so a replayed old request is still refused."""
+        for frame_id in [i for i in self._sequences if self.messages[i].cyclic]:
+            del self._sequences[frame_id]
 
     def reset(self) -> None:
         """Forget every sequence: the next frame of each ID starts a new one."""

@@ -54,6 +54,7 @@ class FaultCode(enum.IntEnum):
     ENCODER_FAILURE = 1
     LOOP_OVERRUN = 2
     INTERNAL = 3
+    COMMAND_SEQUENCE = 4
 
 
 class ValveCommand(enum.IntEnum):

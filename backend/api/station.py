@@ -241,6 +241,11 @@ def hint(state: dict) -> str | None:
     controller = state["controller"]
     if state["link"]["status"] == "down" or controller is None:
         return "no feedback from the arm's controller: check the CAN link and the controller"
+    if controller.get("fault_code") == "COMMAND_SEQUENCE":
+        return (
+            "the controller saw a second sender on its command frames (a replay, a faulty"
+            " gateway): find and stop it, then press Enable / reset"
+        )
     if state["fault"]:
         return "make the cause safe, then press Enable / reset to clear the fault"
     if controller["state"] in ("ESTOP", "WATCHDOG", "FAULT"):

@@ -141,8 +141,10 @@ def delayed_commands(rig: FaultRig) -> Result:
     with truth, driver:
         retries = jog_over_can(driver, truth)
         before = driver.fresh_counts()
-        # Phase 1: every third frame 45 ms late, behind 4 newer ones of its ID.
-        late = driver.link = Delay(until=time.monotonic() + 1.0, delay_s=0.045, every=3)
+        # Phase 1: now and then a frame 45 ms late, behind 4 newer ones of its ID: one in
+        # 15 of each ID, fewer than the stream supervision tolerates (which would latch
+        # FAULT on persistent re-ordering).
+        late = driver.link = Delay(until=time.monotonic() + 1.0, delay_s=0.045, every=15)
         time.sleep(1.2)
         wrong = late.count - (driver.fresh_counts() - before)
         moving = abs(truth.latest().v[0]) > 0.5 * SPEED_RAD_S  # the good frames keep it up
@@ -184,8 +186,9 @@ CAN_CASES = [
     ),
     Case(
         "delayed-commands",
-        "1 s of every third frame 45 ms late (out of order), then all frames 300 ms late",
-        "late frames rejected; a gap over the watchdog stops the arm; latched",
+        "1 s of one frame in 15 45 ms late (out of order), then all frames 300 ms late",
+        "late frames rejected, the stream runs on; a gap over the watchdog stops the arm;"
+        " latched",
         "can",
         delayed_commands,
     ),

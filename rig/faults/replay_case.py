@@ -7,16 +7,20 @@ Three situations after the recording:
   (RESET, ENABLE) and then the commands are replayed;
 - B, held: enabled again, a live sender streaming zero commands and the controller in
   HOLD (what the backend's Stop asks for); the commands replayed into the live stream;
-- C, velocity: as B but in VELOCITY mode (what the backend uses to hold an assisted
-  motion's goal): the same replay.
+- C, velocity: reset and enabled again, in VELOCITY mode (what the backend uses to hold
+  an assisted motion's goal): the same replay.
 
 In B and C the replay starts with the recorded frame whose counter runs two ahead of
-the live sender's: the worst of the 16 alignments a replay can happen to have.
+the live sender's: the worst of the 16 alignments a replay can happen to have, since
+every one of its frames passes the counter check until the live sender's are rejected.
+The counters of the two senders interleave, so the stream supervision must latch FAULT
+(COMMAND_SEQUENCE) within a few frames and stop the arm (protocol/README.md).
 
-Which frames the emulator accepted is worked out by an oracle of our own (the alive
+Which frames passed the counter check is worked out by an oracle of our own (the alive
 counter rule of the protocol, applied to the frames in the order the tap saw them) and
 checked against the emulator's own rejection counts; in A, with nothing else on the
-bus, the emulator's counts give it exactly.
+bus, the emulator's counts give it exactly. The fault and the motion come from the
+emulator's truth.
 """
 
 from __future__ import annotations
@@ -30,9 +34,18 @@ import can
 from protocol.bus import open_bus
 from protocol.messages import ControlMode, MotionCommand, Request
 
-from .cases import EMULATOR, OBSERVE_S, REST_DEADLINE_S, Case, Result, judge, with_detail
+from .cases import (
+    EMULATOR,
+    MOTION_TOLERANCE_RAD,
+    OBSERVE_S,
+    REST_DEADLINE_S,
+    Case,
+    Result,
+    judge,
+    with_detail,
+)
 from .drive import PERIOD_S, SPEED_RAD_S, ZERO, CanDriver, Drop, Link, go_realtime, jog_over_can
-from .rig import FaultRig, TruthRecorder
+from .rig import FaultRig, Sample, TruthRecorder
 
 NAMES = ("UW3_ControlRequest", "UW3_JointVelCmd_A", "UW3_JointVelCmd_B")
 LEAD = 2  # the replay's counters run this far ahead of the live sender's
@@ -182,36 +195,76 @@ def replayed_frames(rig: FaultRig) -> Result:
         driver.enable()
         driver.request(Request.SET_MODE, ControlMode.HOLD)
         held = driver.wait(lambda s: s.mode == ControlMode.HOLD, 5.0)
+        b_start = truth.latest().t
         b_commands = judge_.live(commands)
+        b_detected = _sequence_fault(truth, b_start)
         time.sleep(OBSERVE_S / 2)
         checks = {
             "replayed requests all refused": a_requests == 0,
             "controller stayed latched": latched,
             "held in HOLD": held,
+            "B: FAULT (COMMAND_SEQUENCE) latched": b_detected is not None,
         }
-        wrong = a_requests + a_commands + b_commands
-        result = judge(truth, t0, None, wrong, checks, moving_at_t0=False)
-        driver.request(Request.SET_MODE, ControlMode.VELOCITY)  # C: holding in VELOCITY
+        result = judge(truth, t0, None, a_requests, checks, moving_at_t0=False)
+        driver.enable()  # C: enabled again in VELOCITY (what holds an assisted goal)
         velocity = driver.wait(lambda s: s.mode == ControlMode.VELOCITY, 5.0)
         c_start = truth.latest().t
         c_commands = judge_.live(commands)
+        c_detected = _sequence_fault(truth, c_start)
+        time.sleep(OBSERVE_S / 2)
+        c_rest = truth.first_rest_after(c_detected.t) if c_detected else None
         c_travel = truth.travel_after(c_start)
         judge_.close()
-    result.time_to_safe_ms = 0.0 if result.time_to_safe_ms is not None else None
+    c_checks = {
+        "C in VELOCITY": velocity,
+        "C: FAULT (COMMAND_SEQUENCE) latched": c_detected is not None,
+        "C: the arm stopped and stayed": c_rest is not None
+        and truth.travel_after(c_rest.t) <= MOTION_TOLERANCE_RAD,
+    }
+    failed = [name for name, ok in c_checks.items() if not ok]
+    result.passed = result.passed and not failed
+    result.detail = "; ".join([result.detail, *failed]).strip("; ")
+    result.time_to_safe_ms = None if c_rest is None else (c_rest.t - c_start) * 1000
+    result.budget_ms = (EMULATOR.e2e_window * PERIOD_S + EMULATOR.stop_ramp_s) * 1000
+    result.motion_after_stop_rad = max(
+        result.motion_after_stop_rad or 0.0,
+        truth.travel_after(c_rest.t) if c_rest else float("nan"),
+    )
     return with_detail(
         result,
-        f"A latched: {a_requests}/{len(requests)} requests, {a_commands}/{len(commands)} "
-        f"commands accepted; B held: {b_commands} accepted, no motion",
-        f"C {'velocity' if velocity else 'NOT in VELOCITY'}: {c_commands} accepted, "
-        f"joint travel {c_travel:.4f} rad",
+        f"A latched: {a_requests}/{len(requests)} requests accepted, {a_commands}/"
+        f"{len(commands)} commands passed the counter check, none applied",
+        f"B held: FAULT {_after(b_detected)}; {b_commands} replayed frames passed the counter"
+        " check, no motion",
+        f"C velocity: FAULT {_after(c_detected)}; {c_commands} passed the counter check;"
+        f" joint travel {c_travel:.4f} rad from the replay's start to rest",
         f"oracle vs emulator rejection counts differ by {judge_.mismatch}",
     )
+
+
+def _sequence_fault(truth: TruthRecorder, since: float) -> Sample | None:
+    """The first sample from ``since`` (emulator time) showing FAULT (COMMAND_SEQUENCE),
+    waiting up to a second for it."""
+    deadline = time.monotonic() + 1.0
+    while True:
+        found = next(
+            (s for s in truth.samples if s.t >= since and s.fault_code == "COMMAND_SEQUENCE"),
+            None,
+        )
+        if found is not None or time.monotonic() > deadline:
+            return found
+        time.sleep(0.02)
+
+
+def _after(sample: Sample | None) -> str:
+    return "latched" if sample is not None else "NOT latched"
 
 
 REPLAY_CASE = Case(
     "replayed-frames",
     "requests and 1 s of commands recorded off the bus, re-sent unchanged after a stop",
-    "no replayed frame accepted; the arm does not move",
+    "replayed requests refused; a latched arm does not move; a replay into the live stream"
+    " latches FAULT (COMMAND_SEQUENCE) within a few frames and the arm stops and stays",
     "can",
     replayed_frames,
     quick=True,

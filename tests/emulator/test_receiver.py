@@ -64,7 +64,10 @@ def test_replayed_and_out_of_sequence_frames_are_never_applied(plan):
     and the genuine stream carries on unharmed after them."""
     bus = can.Bus(interface="virtual", channel="replay-property")
     try:
-        h = Harness(bus, bus, EmulatorConfig())
+        # The counter rule alone: the stream supervision, which would latch FAULT on so
+        # many rejections, is test_stream_supervision's subject.
+        config = EmulatorConfig(e2e_window=100, e2e_max_window_errors=99)
+        h = Harness(bus, bus, config)
         h.enable()
         genuine: list[tuple[list, float]] = []
         for step, (kind, pick) in enumerate(plan):

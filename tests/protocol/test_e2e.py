@@ -422,3 +422,61 @@ def test_counts_match_the_verdicts_returned(events, gaps):
             assert verdict is Verdict.UNKNOWN_ID
         tally[verdict] += 1
     assert rx.counts == tally
+
+
+# -- supervision of the cyclic streams -------------------------------------------------------
+
+WINDOW, MAX_WINDOW_ERRORS = 10, 2
+
+
+def supervised():
+    return E2EReceiver(CODEC.protected_messages(), MAX_DELTA, RESYNC_S, WINDOW, MAX_WINDOW_ERRORS)
+
+
+def test_a_single_repeat_or_late_frame_does_not_break_the_stream():
+    rx = supervised()
+    frame_id = MESSAGES[CYCLIC_CMD].frame_id
+    for k in range(40):
+        assert rx.check(*vel_cmd(CYCLIC_CMD, k), k * TICK_S).accepted
+        if k % WINDOW == 5:  # one repeat in every window's worth of frames
+            assert rx.check(*vel_cmd(CYCLIC_CMD, k), k * TICK_S) is Verdict.REPEATED
+        assert not rx.stream_broken(frame_id)
+
+
+@pytest.mark.parametrize("lead", [0, 1, 2, 3, 8, 14])
+def test_a_second_sender_breaks_the_stream_once_the_window_holds_too_many_errors(lead):
+    """Live frames and a second sender's, interleaved; the second sender's counters run
+    ``lead`` ahead of the live ones. Broken exactly when more than MAX_WINDOW_ERRORS of
+    the last WINDOW verdicts were rejections."""
+    rx = supervised()
+    frame_id = MESSAGES[CYCLIC_CMD].frame_id
+    verdicts = []
+    for k in range(30):
+        for counter in (k, k + 1 + lead):
+            verdicts.append(rx.check(*vel_cmd(CYCLIC_CMD, counter), k * TICK_S))
+            recent_errors = sum(not v.accepted for v in verdicts[-WINDOW:])
+            assert rx.stream_broken(frame_id) == (recent_errors > MAX_WINDOW_ERRORS)
+    assert rx.stream_broken(frame_id), verdicts
+
+
+def test_event_ids_are_not_supervised():
+    rx = supervised()
+    frame_id = MESSAGES[EVENT_CMD].frame_id
+    for k in range(WINDOW):
+        rx.check(*frame(EVENT_CMD, 0), k * TICK_S)  # all repeats after the first
+    assert rx.counts[Verdict.REPEATED] == WINDOW - 1
+    assert not rx.stream_broken(frame_id)
+
+
+def test_restarting_the_streams_clears_their_windows_and_sequences_not_the_events():
+    rx = supervised()
+    frame_id = MESSAGES[CYCLIC_CMD].frame_id
+    assert rx.check(*vel_cmd(CYCLIC_CMD, 0), 0.0).accepted
+    assert rx.check(*frame(EVENT_CMD, 3), 0.0).accepted
+    for _ in range(MAX_WINDOW_ERRORS + 1):
+        assert rx.check(*vel_cmd(CYCLIC_CMD, 0), TICK_S) is Verdict.REPEATED
+    assert rx.stream_broken(frame_id)
+    rx.restart_streams()
+    assert not rx.stream_broken(frame_id)
+    assert rx.check(*vel_cmd(CYCLIC_CMD, 9), 2 * TICK_S) is Verdict.OK  # starts afresh
+    assert rx.check(*frame(EVENT_CMD, 3), 2 * TICK_S) is Verdict.REPEATED
