@@ -187,8 +187,7 @@ CAN_CASES = [
     Case(
         "delayed-commands",
         "1 s of one frame in 15 45 ms late (out of order), then all frames 300 ms late",
-        "late frames rejected, the stream runs on; a gap over the watchdog stops the arm;"
-        " latched",
+        "late frames rejected, the stream runs on; a gap over the watchdog stops the arm; latched",
         "can",
         delayed_commands,
     ),
