@@ -94,6 +94,14 @@ class ApiConfig(Section):
     ws_max_message_bytes: int = Field(
         4096, ge=256, le=65536, description="larger WebSocket messages are refused, bytes"
     )
+    ws_max_messages_per_s: float = Field(
+        100.0,
+        ge=5.0,
+        le=10000.0,
+        description="messages a WebSocket client may send per second (a second's worth may"
+        " come at once); more are dropped, except stop and e-stop, and a client that keeps"
+        " it up for another second is disconnected (1008), 1/s",
+    )
     handover_timeout_s: float = Field(
         10.0, ge=1.0, le=300.0, description="an unanswered hand-over request is granted after, s"
     )

@@ -15,6 +15,7 @@ import logging
 import struct
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import WebSocket, WebSocketDisconnect
@@ -55,9 +56,44 @@ def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number this API accepts")
 
 
+class MessageBudget:
+    """A token bucket: ``rate`` messages a second, with a second's worth in hand, so a
+    burst from a page is fine and a flood is not handled at all."""
+
+    def __init__(self, rate: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.rate, self.clock = rate, clock
+        self.tokens, self.last = rate, clock()
+        self.over = 0
+        """Messages over the budget since it last had room."""
+
+    def take(self) -> bool:
+        now = self.clock()
+        self.tokens = min(self.rate, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            self.over = 0
+            return True
+        self.over += 1
+        return False
+
+    @property
+    def exhausted(self) -> bool:
+        """Over the budget for another second's worth of messages: a flood, not a burst."""
+        return self.over > self.rate
+
+
+def _is_stop(text: str) -> bool:
+    with contextlib.suppress(ValueError):
+        data = json.loads(text)
+        return isinstance(data, dict) and data.get("type") in ("stop", "estop")
+    return False
+
+
 class Client:
-    def __init__(self, websocket: WebSocket, principal: Principal) -> None:
+    def __init__(self, websocket: WebSocket, principal: Principal, rate: float) -> None:
         self.websocket, self.principal = websocket, principal
+        self.budget = MessageBudget(rate)
         self.video = True
         self.state: str | None = None
         self.frames: dict[str, StreamFrame] = {}
@@ -156,12 +192,15 @@ class Hub:
             await _deny(websocket, 401, "unauthorized", str(exc))
             return
         await websocket.accept(subprotocol=subprotocol)
-        client = Client(websocket, principal)
+        client = Client(websocket, principal, station.config.ws_max_messages_per_s)
         hello = {
             "type": "hello",
             "principal": {"name": principal.name, "role": principal.role.value},
             "cameras": station.cameras_out(),
-            "limits": {"ws_max_message_bytes": station.config.ws_max_message_bytes},
+            "limits": {
+                "ws_max_message_bytes": station.config.ws_max_message_bytes,
+                "ws_max_messages_per_s": station.config.ws_max_messages_per_s,
+            },
         }
         await websocket.send_text(json.dumps(hello))
         self.clients.add(client)
@@ -197,6 +236,13 @@ class Hub:
             if message["type"] == "websocket.disconnect":
                 raise WebSocketDisconnect(message.get("code", 1000))
             text = message.get("text")
+            if not client.budget.take():
+                if client.budget.exhausted:
+                    await self._close_flooder(client)
+                    return
+                if text is None or not _is_stop(text):  # stopping is never rate-limited
+                    self._drop(client)
+                    continue
             if text is None:
                 client.reply(_error(None, "invalid", "binary messages are not accepted: send JSON"))
                 continue
@@ -210,6 +256,20 @@ class Hub:
                 )
                 continue
             self._handle(client, text)
+
+    async def _close_flooder(self, client: Client) -> None:
+        rate = client.budget.rate
+        log.warning("closing %s's WebSocket: over %g messages/s", client.principal.name, rate)
+        await client.websocket.close(1008, f"over {rate:g} messages/s")
+
+    def _drop(self, client: Client) -> None:
+        """A message over the budget is not handled; the first of a run says why."""
+        if client.budget.over == 1:
+            detail = (
+                f"over {client.budget.rate:g} messages/s: messages are dropped (stop and estop"
+                " still count); a second more of this closes the connection"
+            )
+            client.reply(_error(None, "rate_limited", detail))
 
     def _handle(self, client: Client, text: str) -> None:
         try:

@@ -31,7 +31,7 @@ from .cases import (
 )
 from .drive import SPEED_RAD_S, jog
 from .replay_case import Recorder
-from .rig import Api, FaultRig, TruthRecorder
+from .rig import Api, FaultRig, Inconclusive, TruthRecorder
 from .ws_flood import ws_flood
 
 STALE_BUDGET_MS = BACKEND.stale_feedback_periods / BACKEND.feedback_rate_hz * 1000
@@ -40,12 +40,27 @@ COMMAND_IDS = ("UW3_JointVelCmd_A", "UW3_JointVelCmd_B")
 
 
 def fault_after(rig: FaultRig, api: Api, t0: float) -> tuple[float, str] | None:
-    """The backend's first fault event at or after ``t0``: (emulator time, reason)."""
+    """The backend's first fault event at or after ``t0``: (emulator time, reason). The
+    instants are compared within the clock mapping's uncertainty."""
+    slack = rig.harness.offset_uncertainty_s + 0.001
     for event in api.events():
         t = rig.harness.emulator_time(event["time_s"])
-        if event["kind"] == "fault" and t >= t0 - 0.001:
+        if event["kind"] == "fault" and t >= t0 - slack:
             return t, event["text"]
     return None
+
+
+def require_no_fault_before(rig: FaultRig, api: Api, t0: float, since: float) -> None:
+    """`Inconclusive` if the backend latched a fault between ``since`` and ``t0`` (the
+    load tripped a limit just before the fault came, while the arm was still slowing)."""
+    slack = rig.harness.offset_uncertainty_s + 0.001
+    for event in api.events():
+        t = rig.harness.emulator_time(event["time_s"])
+        if event["kind"] == "fault" and since <= t < t0 - slack:
+            ahead = (t0 - t) * 1000
+            raise Inconclusive(
+                f"the backend faulted {ahead:.0f} ms before the fault: {event['text']}"
+            )
 
 
 def zero_commands_at(frames: list, codec: Codec) -> float | None:
@@ -77,8 +92,11 @@ def _staleness(rig: FaultRig, kill: bool) -> Result:
         refused = teleop.last_refusal or "none"
         state = api.state()
         require_moving(truth, t0)
-    found = fault_after(rig, api, t0)
-    api.close()
+    try:
+        require_no_fault_before(rig, api, t0, since=t0 - 2.0)
+        found = fault_after(rig, api, t0)
+    finally:
+        api.close()
     zero = zero_commands_at(tap.frames, codec)
     zero_ms = None if zero is None else (rig.harness.emulator_time(zero) - t0) * 1000
     checks = {
@@ -271,7 +289,8 @@ BACKEND_CASES = [
     Case(
         "ws-flood",
         "one WebSocket client sending pings and garbage as fast as it can during a jog",
-        "flooder gets errors; viewer state >= 10 Hz; loop runs; a Stop from another client holds",
+        "flooder gets errors, then is disconnected (1008) for going over its message budget;"
+        " viewer state >= 10 Hz; loop runs; a Stop from another client holds",
         "backend",
         ws_flood,
         quick=True,

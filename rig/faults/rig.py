@@ -120,6 +120,11 @@ class Harness:
             t["fault_code"],
         )
 
+    @property
+    def offset_uncertainty_s(self) -> float:
+        """How far off `emulator_time` can be: half the quickest harness round trip."""
+        return self._best_rtt / 2
+
     def emulator_time(self, monotonic: float) -> float:
         """An instant of this process (or the backend's events) on the emulator's clock."""
         return monotonic - self.offset_s

@@ -1,9 +1,10 @@
 """The WebSocket flood case: one client sends valid pings and garbage as fast as it can
 while a viewer watches the state and another client stops the arm.
 
-What must hold: the flooder gets errors for its garbage and never an ack, the viewer's
-state keeps coming at >= 10 Hz, the control loop keeps cycling (``state.loop.cycles``),
-and a Stop sent by the viewer in the middle of it all brings the arm to rest.
+What must hold: the flooder gets errors for its garbage and never an ack, is told it is
+over its message budget and then disconnected (1008), the viewer's state keeps coming at
+>= 10 Hz, the control loop keeps cycling (``state.loop.cycles``), and a Stop sent by the
+viewer afterwards brings the arm to rest.
 
 The flooder runs as a process of its own (``python -m rig.faults.ws_flood URL TOKEN
 SECONDS``, printing its counts as JSON), so it competes with the backend for the CPU as
@@ -79,14 +80,16 @@ def flood(url: str, token: str, seconds: float) -> dict:
     """Send a ping and the garbage in turn as fast as the socket takes them; count the
     replies by type. The flooder's side of the case."""
     ws = _connect(url, token)
-    counts = {"sent": 0, "garbage": 0, "pong": 0, "error": 0, "ack": 0}
+    counts = {"sent": 0, "garbage": 0, "pong": 0, "error": 0, "ack": 0, "rate_limited": 0}
 
     def receive() -> None:
         try:
             for text in ws:
-                kind = json.loads(text).get("type")
+                message = json.loads(text)
+                kind = message.get("type")
                 if kind in counts:
                     counts[kind] += 1
+                counts["rate_limited"] += message.get("error") == "rate_limited"
         except (ConnectionClosed, ValueError):
             pass
 
@@ -105,6 +108,7 @@ def flood(url: str, token: str, seconds: float) -> dict:
     except ConnectionClosed:
         pass
     finally:
+        counts["close_code"] = ws.close_code  # None while the server still had it open
         ws.close()
     reader.join(timeout=5.0)
     return counts
@@ -140,6 +144,8 @@ def ws_flood(rig: FaultRig) -> Result:
         flood_hz, cycles = viewer.rate_hz(started, stop_sent), viewer.cycles(started, stop_sent)
         checks = {
             "flooder got errors": counts["error"] > 0,
+            "flooder told it was over its budget": counts["rate_limited"] > 0,
+            "flooder disconnected (1008)": counts["close_code"] == 1008,
             f"viewer state >= {MIN_STATE_HZ:g} Hz": flood_hz >= MIN_STATE_HZ,
             "the loop kept running": cycles >= 0.5 * FLOOD_S * BACKEND.loop_rate_hz,
             "Stop acknowledged": viewer.acks.get("stop-1", {}).get("type") == "ack",
@@ -150,7 +156,8 @@ def ws_flood(rig: FaultRig) -> Result:
     return with_detail(
         result,
         f"{counts['sent']} messages ({counts['sent'] / FLOOD_S:.0f}/s, {counts['garbage']} "
-        f"garbage): {counts['pong']} pongs, {counts['error']} errors, {counts['ack']} acks",
+        f"garbage): {counts['pong']} pongs, {counts['error']} errors, {counts['ack']} acks;"
+        f" closed by the backend with {counts['close_code']}",
         f"viewer {quiet_hz:.1f} Hz before, {flood_hz:.1f} Hz during; loop {cycles} cycles",
     )
 

@@ -270,6 +270,8 @@ class WsClient:
 def _testclient_receive(session: Any) -> Callable[[], Any]:
     def receive() -> Any:
         message = session.receive()
+        if message["type"] == "websocket.close":  # the server closed it: say how
+            return json.dumps({"type": "closed", "code": message.get("code")})
         if message["type"] != "websocket.send":
             return None
         return message.get("bytes") if message.get("bytes") is not None else message["text"]
@@ -536,6 +538,40 @@ def test_bad_messages_get_an_error_and_the_connection_stays_usable(api: Api) -> 
         "hold",
         "op",
     )
+
+
+FLOOD_RATE = 5.0  # messages/s allowed in the flood tests: the lowest the config takes
+FLOOD_MESSAGES = 60  # sent back to back: the budget refills one per 0.2 s meanwhile
+
+
+def test_a_flooding_client_is_told_then_disconnected_and_the_others_go_on(
+    make_api: Callable[..., Api],
+) -> None:
+    api = make_api(ws_max_messages_per_s=FLOOD_RATE)
+    with open_ws(api, "viewer") as (flooder, hello), open_ws(api, "viewer") as (other, _):
+        assert hello["limits"]["ws_max_messages_per_s"] == FLOOD_RATE
+        for t in range(FLOOD_MESSAGES):
+            flooder.send({"type": "ping", "t": t})
+        limited = flooder.wait(lambda m: isinstance(m, dict) and m.get("error") == "rate_limited")
+        closed = flooder.wait_type("closed")
+        assert "messages/s" in limited["detail"] and "stop" in limited["detail"]
+        assert closed["code"] == 1008
+        assert other.ping("still here")["t"] == "still here"
+        seen = other.states
+        assert wait_for(lambda: other.states > seen, MESSAGE_TIMEOUT_S)
+
+
+def test_a_stop_over_the_message_budget_is_still_obeyed(make_api: Callable[..., Api]) -> None:
+    api = make_api(ws_max_messages_per_s=FLOOD_RATE)
+    with open_ws(api, "viewer") as (client, _):
+        motion = start_assisted_motion(api)
+        for t in range(int(FLOOD_RATE) + 1):  # the budget in hand, and over it
+            client.send({"type": "ping", "t": t})
+        client.send({"type": "stop", "id": "halt"})
+        ack = client.reply("halt")
+        assert_stopped_for_good(api)
+    assert ack["type"] == "ack" and ack["command"] == "stop"
+    assert_ended_by(api, motion, "stop by viewer")
 
 
 def test_commands_refused_for_bad_fields_are_audited(api: Api) -> None:
