@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -22,14 +21,6 @@ from rig.faults import select
 pytestmark = [
     pytest.mark.processes,
     pytest.mark.hil,
-    # Out of CI's gate until every quick case passes reliably (docs/fault-suite.md, "Open
-    # cases"): replayed-frames fails by design of the E2E profile, and on a machine with
-    # heavy steal time silence and ws-flood are at times inconclusive. Opt in meanwhile.
-    pytest.mark.skipif(
-        not os.environ.get("UW3HIL_RUN_OPEN_FAULT_CASES"),
-        reason="not yet reliable (docs/fault-suite.md, 'Open cases'); "
-        "set UW3HIL_RUN_OPEN_FAULT_CASES=1 to run it",
-    ),
 ]
 
 STILL_RAD = 1e-3  # 0.06 deg: a stopped arm's truth moves by exactly zero; this is slack
