@@ -13,7 +13,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -31,18 +31,39 @@ def go_normal() -> None:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
-def go_realtime(priority: int, what: str) -> bool:
+def go_realtime(priority: int, what: str, reset_on_fork: bool = False) -> bool:
     """SCHED_FIFO at ``priority`` for the calling thread (and the threads it starts
     later, which inherit it), where the OS allows it (root, CAP_SYS_NICE or an rtprio
-    limit); else it carries on at normal priority and says so. 0 = normal."""
+    limit); else it carries on at normal priority and says so, once per ``what``. With
+    ``reset_on_fork`` the processes it starts begin at normal priority. 0 = normal."""
     if priority <= 0 or not hasattr(os, "sched_setscheduler"):
         return False
+    policy = os.SCHED_FIFO | (os.SCHED_RESET_ON_FORK if reset_on_fork else 0)
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
     except (PermissionError, OSError) as exc:
-        log.warning("no real-time priority for %s (%s); timing may jitter", what, exc)
+        if what not in _refused:
+            _refused.add(what)
+            log.warning("no real-time priority for %s (%s); timing may jitter", what, exc)
         return False
     return True
+
+
+_refused: set[str] = set()
+
+
+@contextlib.contextmanager
+def realtime(priority: int, what: str) -> Iterator[None]:
+    """`go_realtime` for the calling thread inside the block; its own policy after it."""
+    before = None
+    if hasattr(os, "sched_getscheduler"):
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+    raised = go_realtime(priority, what)
+    try:
+        yield
+    finally:
+        if raised and before is not None:
+            os.sched_setscheduler(0, *before)
 
 
 class LatenessStats:

@@ -26,10 +26,11 @@ import can
 import numpy as np
 
 from protocol.bus import open_bus
+from protocol.timing import realtime
 
 from .processes import remote_rig
 from .recording import Recorder
-from .replay import REALTIME_PRIORITY, Player, _realtime, read_log, schedule
+from .replay import REALTIME_PRIORITY, Player, read_log, schedule
 
 RECORD_S = 4.0
 FORMATS = (".log", ".asc")
@@ -98,7 +99,7 @@ def arrival_errors(path: Path) -> tuple[list[float], list[float]]:
     arrivals: list[float] = []
 
     def receive() -> None:
-        with _realtime(REALTIME_PRIORITY):  # the instrument must not be what is late
+        with realtime(REALTIME_PRIORITY, "the replay's receiver"):  # it must not be late
             while len(arrivals) < len(plan.frames) and rx.recv(2.0) is not None:
                 arrivals.append(time.monotonic())
 

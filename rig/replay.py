@@ -14,13 +14,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import os
 import sys
 import threading
 import time
 from array import array
 from collections import Counter
-from collections.abc import Callable, Collection, Iterable, Iterator
+from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
@@ -30,6 +29,7 @@ import can
 from protocol import DBC_PATH
 from protocol.cli_args import add_bus_arguments, bus_from_args
 from protocol.codec import load_database
+from protocol.timing import realtime
 
 log = logging.getLogger("uw3hil.replay")
 SPIN_S = 0.0002
@@ -165,7 +165,7 @@ class Player:
     def run(self, stop: threading.Event | None = None) -> Result:
         """Sends the schedule from the calling thread, at ``realtime_priority`` for the
         time it takes where the OS allows it."""
-        with _realtime(self.realtime_priority):
+        with realtime(self.realtime_priority, "the replay"):
             return self._send(stop)
 
     def _send(self, stop: threading.Event | None) -> Result:
@@ -198,25 +198,6 @@ class Player:
                     return result
             result.passes += 1
         return result
-
-
-@contextlib.contextmanager
-def _realtime(priority: int) -> Iterator[None]:
-    """SCHED_FIFO for the calling thread inside the block, where allowed (root,
-    CAP_SYS_NICE or an rtprio limit); the thread's own policy again after it."""
-    before = None
-    if priority > 0 and hasattr(os, "sched_setscheduler"):
-        try:
-            before = os.sched_getscheduler(0), os.sched_getparam(0)
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except OSError as exc:
-            before = None
-            log.warning("no real-time priority for the replay (%s); timing may jitter", exc)
-    try:
-        yield
-    finally:
-        if before is not None:
-            os.sched_setscheduler(0, *before)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

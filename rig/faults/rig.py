@@ -27,6 +27,8 @@ from pathlib import Path
 
 import httpx
 
+from protocol import timing
+
 from ..processes import (
     Rig,
     free_port,
@@ -57,12 +59,9 @@ class Inconclusive(RuntimeError):
 
 def go_realtime() -> None:
     """SCHED_FIFO for the calling thread where allowed (as the rig's own loops do): on a
-    loaded machine an ordinary thread is late by up to 100 ms, the watchdog's timeout."""
-    # Reset on fork: threads and processes started from here begin as ordinary ones
-    # (the rig's processes run as they would without the suite).
-    with contextlib.suppress(AttributeError, PermissionError, OSError):
-        policy = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
-        os.sched_setscheduler(0, policy, os.sched_param(REALTIME_PRIORITY))
+    loaded machine an ordinary thread is late by up to 100 ms, the watchdog's timeout.
+    The processes it starts begin as ordinary ones (as they would run without the suite)."""
+    timing.go_realtime(REALTIME_PRIORITY, "the fault suite", reset_on_fork=True)
 
 
 @dataclass(frozen=True)
