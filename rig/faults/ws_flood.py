@@ -81,6 +81,7 @@ def flood(url: str, token: str, seconds: float) -> dict:
     replies by type. The flooder's side of the case."""
     ws = _connect(url, token)
     counts = {"sent": 0, "garbage": 0, "pong": 0, "error": 0, "ack": 0, "rate_limited": 0}
+    counts["seconds"] = 1e-9
 
     def receive() -> None:
         try:
@@ -96,7 +97,8 @@ def flood(url: str, token: str, seconds: float) -> dict:
     reader = threading.Thread(target=receive, daemon=True)
     reader.start()
     print("ready", flush=True)
-    end = time.monotonic() + seconds
+    start = time.monotonic()
+    end = start + seconds
     try:
         for text in itertools.cycle([PING, *GARBAGE]):
             if time.monotonic() > end:
@@ -104,6 +106,7 @@ def flood(url: str, token: str, seconds: float) -> dict:
             ws.send(text)
             counts["sent"] += 1
             counts["garbage"] += text is not PING
+            counts["seconds"] = time.monotonic() - start  # sending, until done or closed
         time.sleep(0.5)  # the last replies
     except ConnectionClosed:
         pass
@@ -155,7 +158,8 @@ def ws_flood(rig: FaultRig) -> Result:
     api.close()
     return with_detail(
         result,
-        f"{counts['sent']} messages ({counts['sent'] / FLOOD_S:.0f}/s, {counts['garbage']} "
+        f"{counts['sent']} messages in {counts['seconds']:.1f} s"
+        f" ({counts['sent'] / counts['seconds']:.0f}/s, {counts['garbage']} "
         f"garbage): {counts['pong']} pongs, {counts['error']} errors, {counts['ack']} acks;"
         f" closed by the backend with {counts['close_code']}",
         f"viewer {quiet_hz:.1f} Hz before, {flood_hz:.1f} Hz during; loop {cycles} cycles",
