@@ -19,7 +19,7 @@ from backend.vision.bench import bench_estimate
 from protocol.bus import open_bus
 from protocol.cameras import Cameras
 from protocol.config import load_section
-from protocol.timing import FixedRateRunner
+from protocol.timing import FixedRateRunner, realtime
 
 from .processes import remote_rig
 from .scenes import DEFAULT_OBJECT, as_taps, ideal_taps
@@ -109,10 +109,14 @@ def assist_figures() -> dict:
 
 def backend_figures(jitter_seconds: float = 5.0) -> dict:
     figures = numeric_figures()
-    for rate in (100, 500):
-        _progress(f"control loop at {rate} Hz with the emulator running")
-        figures[f"control_period_jitter_ms_p99_{rate}hz"] = round(
-            control_jitter_ms_p99(rate, jitter_seconds), 3
-        )
-    figures |= assist_figures()
+    # The backend runs in this process here, so the process runs as `uw3hil backend`
+    # does: wholly at real-time priority, or an ordinary thread holding the GIL holds
+    # the loop back. Ordinary again after it, before the page's Chromium is started.
+    with realtime(BackendConfig().realtime_priority, "the bench's backend"):
+        for rate in (100, 500):
+            _progress(f"control loop at {rate} Hz with the emulator running")
+            figures[f"control_period_jitter_ms_p99_{rate}hz"] = round(
+                control_jitter_ms_p99(rate, jitter_seconds), 3
+            )
+        figures |= assist_figures()
     return figures

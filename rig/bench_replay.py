@@ -5,7 +5,9 @@ few seconds while a `Recorder` writes the traffic as candump `.log` and Vector `
 Each file is then read back and played by `Player` (from a thread at the command's
 real-time priority) onto a python-can `virtual` bus, where a receive thread at the same
 priority stamps every arrival with the monotonic clock. The figure is the error of each
-arrival against its recorded offset from the first frame (the acceptance: within 1 ms).
+arrival against its recorded offset from the first frame (the acceptance: within 1 ms);
+the player's own lateness at each send is reported next to it (the arrival error adds
+the bus and the receiver's wake-up to it).
 
 A replay cannot be more punctual than the machine lets any program be, so the same run
 also measures the baseline: how late a process of its own at the same priority wakes
@@ -30,7 +32,7 @@ from protocol.timing import realtime
 
 from .processes import remote_rig
 from .recording import Recorder
-from .replay import REALTIME_PRIORITY, Player, read_log, schedule
+from .replay import REALTIME_PRIORITY, Player, Result, read_log, schedule
 
 RECORD_S = 4.0
 FORMATS = (".log", ".asc")
@@ -90,8 +92,9 @@ def record(directory: Path) -> list[Path]:
     return paths
 
 
-def arrival_errors(path: Path) -> tuple[list[float], list[float]]:
-    """(|arrival - first arrival - recorded offset| per frame, the probe's lateness)."""
+def arrival_errors(path: Path) -> tuple[list[float], Result, list[float]]:
+    """(|arrival - first arrival - recorded offset| per frame, what the player measured
+    itself, the probe's lateness)."""
     plan = schedule(read_log(path))
     channel = f"bench-replay-{next(_channels)}"
     tx = can.Bus(interface="virtual", channel=channel)
@@ -107,7 +110,7 @@ def arrival_errors(path: Path) -> tuple[list[float], list[float]]:
         receiver = threading.Thread(target=receive)
         with SleepProbe(plan.span_s + 0.5) as probe:
             receiver.start()
-            Player(tx, plan, realtime_priority=REALTIME_PRIORITY).run()
+            played = Player(tx, plan, realtime_priority=REALTIME_PRIORITY).run()
             receiver.join(timeout=10)
     finally:
         tx.shutdown()
@@ -115,7 +118,7 @@ def arrival_errors(path: Path) -> tuple[list[float], list[float]]:
     if len(arrivals) != len(plan.frames):
         raise RuntimeError(f"{len(plan.frames) - len(arrivals)} replayed frames did not arrive")
     errors = [abs((a - arrivals[0]) - o) for a, o in zip(arrivals, plan.offsets_s, strict=True)]
-    return errors, probe.late_s
+    return errors, played, probe.late_s
 
 
 def replay_figures() -> dict:
@@ -123,7 +126,7 @@ def replay_figures() -> dict:
     figures: dict = {}
     with tempfile.TemporaryDirectory(prefix="uw3hil-bench-replay-") as directory:
         for path in record(Path(directory)):
-            errors, late = arrival_errors(path)
+            errors, played, late = arrival_errors(path)
             name = path.suffix.lstrip(".")
             figures |= {
                 f"replay_{name}_frames": len(errors),
@@ -131,6 +134,7 @@ def replay_figures() -> dict:
                     float(np.percentile(errors, 99)) * ms, 3
                 ),
                 f"replay_{name}_arrival_error_ms_max": round(max(errors) * ms, 3),
+                f"replay_{name}_send_lateness_ms_p99": round(played.percentile_ms(99), 3),
                 f"replay_{name}_machine_sleep_late_ms_p99": round(
                     float(np.percentile(late, 99)) * ms, 3
                 ),
