@@ -207,8 +207,10 @@ def replayed_frames(rig: FaultRig) -> Result:
         }
         result = judge(truth, t0, None, a_requests, checks, moving_at_t0=False)
         driver.enable()  # C: enabled again in VELOCITY (what holds an assisted goal)
-        velocity = driver.wait(lambda s: s.mode == ControlMode.VELOCITY, 5.0)
-        c_start = truth.latest().t
+        # From the first truth sample after the reset, so B's fault is not taken for C's.
+        enabled = truth.wait(lambda s: s.state == "ENABLED" and s.mode == "VELOCITY", 5.0)
+        velocity = enabled is not None
+        c_start = enabled.t if enabled else truth.latest().t
         c_commands = judge_.live(commands)
         c_detected = _sequence_fault(truth, c_start)
         time.sleep(OBSERVE_S / 2)
