@@ -584,7 +584,8 @@ def test_interrupting_a_motion_stops_the_arm_for_good(
     assert response.json()["ok"] is True
     if path == "/estop":
         assert wait_for(lambda: api.rig.controller_state() == ControllerState.ESTOP, 3.0)
-        assert api.state()["controller"]["state"] == "ESTOP"
+        # The backend reports it from the next status frame it reads: wait for that too.
+        assert wait_for(lambda: api.state()["controller"]["state"] == "ESTOP", 3.0)
     assert_stopped_for_good(api)
     assert_ended_by(api, motion, reason)
     assert_problem(api.post("/go", "op", json={}), 409, "not_ready")  # the plan is gone
@@ -594,6 +595,7 @@ def test_an_estop_latches_until_enable(api: Api) -> None:
     api.ready("op", "teleop")
     assert api.ok("POST", "/estop", "viewer", json={})["ok"] is True
     assert wait_for(lambda: api.rig.controller_state() == ControllerState.ESTOP, 3.0)
+    assert wait_for(lambda: api.state()["controller"]["state"] == "ESTOP", 3.0)
     with api.rig.watch() as watch:
         assert api.teleop([TELEOP_SPEED_RAD_S, 0, 0, 0, 0, 0]).status_code == 409
         time.sleep(0.3)
