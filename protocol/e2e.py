@@ -91,8 +91,9 @@ class ProtectedMessage:
 class _Sequence:
     last_counter: int | None = None
     last_time: float = float("-inf")
-    broke: deque[bool] = field(default_factory=deque)
-    """Whether each of the last frames (good CRC) broke sequence, newest last."""
+    broke: deque[bool] | None = None
+    """Cyclic IDs only: whether each of the last ``window`` frames with a good CRC broke
+    sequence, newest last."""
 
 
 @dataclass
@@ -111,19 +112,17 @@ class E2EReceiver:
         verdict = self._verdict(frame_id, data, now)
         self.counts[verdict] += 1
         seq = self._sequences.get(frame_id)
-        if seq is not None and verdict not in (Verdict.CRC, Verdict.LENGTH):
+        supervised = seq is not None and seq.broke is not None
+        if supervised and verdict not in (Verdict.CRC, Verdict.LENGTH):
             seq.broke.append(verdict in (Verdict.REPEATED, Verdict.SEQUENCE))
-            if len(seq.broke) > self.window:
-                seq.broke.popleft()
         return verdict
 
     def stream_broken(self, frame_id: int) -> bool:
         """More than ``max_window_errors`` of the last ``window`` frames of this cyclic ID
         were repeats or out of sequence."""
-        spec, seq = self.messages.get(frame_id), self._sequences.get(frame_id)
-        if spec is None or not spec.cyclic or seq is None:
-            return False
-        return sum(seq.broke) > self.max_window_errors
+        seq = self._sequences.get(frame_id)
+        broke = seq.broke if seq is not None else None
+        return broke is not None and sum(broke) > self.max_window_errors
 
     def _verdict(self, frame_id: int, data: bytes | bytearray, now: float) -> Verdict:
         spec = self.messages.get(frame_id)
@@ -133,7 +132,10 @@ class E2EReceiver:
             return Verdict.LENGTH
         if crc8(data, spec.data_id) != data[0]:
             return Verdict.CRC
-        seq = self._sequences.setdefault(frame_id, _Sequence())
+        seq = self._sequences.get(frame_id)
+        if seq is None:
+            window = deque(maxlen=self.window) if spec.cyclic else None
+            seq = self._sequences[frame_id] = _Sequence(broke=window)
         counter = counter_of(data)
         fresh = seq.last_counter is None or (spec.cyclic and now - seq.last_time > self.resync_s)
         delta = 1 if fresh else (counter - seq.last_counter) % COUNTER_MODULO

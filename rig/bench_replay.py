@@ -30,6 +30,7 @@ import numpy as np
 from protocol.bus import open_bus
 from protocol.timing import realtime
 
+from .bench import CommandStream
 from .processes import remote_rig
 from .recording import Recorder
 from .replay import REALTIME_PRIORITY, Player, Result, read_log, schedule
@@ -75,8 +76,6 @@ class SleepProbe:
 def record(directory: Path) -> list[Path]:
     """The rig's traffic while a client streams zero commands at 100 Hz to an enabled
     emulator, written in every format of ``FORMATS``."""
-    from .bench import CommandStream  # the bench's 100 Hz sender, as a backend would send
-
     paths = [directory / f"rig{suffix}" for suffix in FORMATS]
     with remote_rig() as rig:
         tap = open_bus("remote", rig.channel)

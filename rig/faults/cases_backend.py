@@ -39,28 +39,36 @@ LOOP_MS = 1000 / BACKEND.loop_rate_hz
 COMMAND_IDS = ("UW3_JointVelCmd_A", "UW3_JointVelCmd_B")
 
 
-def fault_after(rig: FaultRig, api: Api, t0: float) -> tuple[float, str] | None:
-    """The backend's first fault event at or after ``t0``: (emulator time, reason). The
-    instants are compared within the clock mapping's uncertainty."""
-    slack = rig.harness.offset_uncertainty_s + 0.001
-    for event in api.events():
-        t = rig.harness.emulator_time(event["time_s"])
-        if event["kind"] == "fault" and t >= t0 - slack:
-            return t, event["text"]
-    return None
+def fault_events(rig: FaultRig, api: Api) -> list[tuple[float, str]]:
+    """The backend's fault events, oldest first: (emulator time, reason)."""
+    to_emulator = rig.harness.emulator_time
+    return [(to_emulator(e["time_s"]), e["text"]) for e in api.events() if e["kind"] == "fault"]
 
 
-def require_no_fault_before(rig: FaultRig, api: Api, t0: float, since: float) -> None:
+def _slack(rig: FaultRig) -> float:
+    """How far apart two instants may be and still be the same: the clock mapping's
+    uncertainty, and a millisecond."""
+    return rig.harness.offset_uncertainty_s + 0.001
+
+
+def fault_after(
+    rig: FaultRig, api: Api, t0: float, events: list[tuple[float, str]] | None = None
+) -> tuple[float, str] | None:
+    """The backend's first fault event at or after ``t0``: (emulator time, reason), from
+    ``events`` if given (as `fault_events` reads them), else read now."""
+    events = fault_events(rig, api) if events is None else events
+    return next(((t, text) for t, text in events if t >= t0 - _slack(rig)), None)
+
+
+def require_no_fault_before(
+    rig: FaultRig, events: list[tuple[float, str]], t0: float, since: float
+) -> None:
     """`Inconclusive` if the backend latched a fault between ``since`` and ``t0`` (the
     load tripped a limit just before the fault came, while the arm was still slowing)."""
-    slack = rig.harness.offset_uncertainty_s + 0.001
-    for event in api.events():
-        t = rig.harness.emulator_time(event["time_s"])
-        if event["kind"] == "fault" and since <= t < t0 - slack:
-            ahead = (t0 - t) * 1000
-            raise Inconclusive(
-                f"the backend faulted {ahead:.0f} ms before the fault: {event['text']}"
-            )
+    for t, text in events:
+        if since <= t < t0 - _slack(rig):
+            ahead_ms = (t0 - t) * 1000
+            raise Inconclusive(f"the backend faulted {ahead_ms:.0f} ms before the fault: {text}")
 
 
 def zero_commands_at(frames: list, codec: Codec) -> float | None:
@@ -93,8 +101,9 @@ def _staleness(rig: FaultRig, kill: bool) -> Result:
         state = api.state()
         require_moving(truth, t0)
     try:
-        require_no_fault_before(rig, api, t0, since=t0 - 2.0)
-        found = fault_after(rig, api, t0)
+        events = fault_events(rig, api)
+        require_no_fault_before(rig, events, t0, since=t0 - 2.0)
+        found = fault_after(rig, api, t0, events)
     finally:
         api.close()
     zero = zero_commands_at(tap.frames, codec)

@@ -215,25 +215,23 @@ def replayed_frames(rig: FaultRig) -> Result:
         c_detected = _sequence_fault(truth, c_start)
         time.sleep(OBSERVE_S / 2)
         c_rest = truth.first_rest_after(c_detected.t) if c_detected else None
+        c_after = truth.travel_after(c_rest.t) if c_rest else None
         c_travel = truth.travel_after(c_start)
         judge_.close()
     c_checks = {
         "C in VELOCITY": velocity,
         "C: FAULT (COMMAND_SEQUENCE) latched": c_detected is not None,
-        "C: the arm stopped and stayed": c_rest is not None
-        and truth.travel_after(c_rest.t) <= MOTION_TOLERANCE_RAD,
+        "C: the arm stopped and stayed": c_after is not None and c_after <= MOTION_TOLERANCE_RAD,
     }
     failed = [name for name, ok in c_checks.items() if not ok]
     result.passed = result.passed and not failed
-    result.detail = "; ".join([result.detail, *failed]).strip("; ")
     result.time_to_safe_ms = None if c_rest is None else (c_rest.t - c_start) * 1000
     result.budget_ms = (EMULATOR.e2e_window * PERIOD_S + EMULATOR.stop_ramp_s) * 1000
-    result.motion_after_stop_rad = max(
-        result.motion_after_stop_rad or 0.0,
-        truth.travel_after(c_rest.t) if c_rest else float("nan"),
-    )
+    if c_after is not None:
+        result.motion_after_stop_rad = max(result.motion_after_stop_rad or 0.0, c_after)
     return with_detail(
         result,
+        *failed,
         f"A latched: {a_requests}/{len(requests)} requests accepted, {a_commands}/"
         f"{len(commands)} commands passed the counter check, none applied",
         f"B held: FAULT {_after(b_detected)}; {b_commands} replayed frames passed the counter"
@@ -247,15 +245,7 @@ def replayed_frames(rig: FaultRig) -> Result:
 def _sequence_fault(truth: TruthRecorder, since: float) -> Sample | None:
     """The first sample from ``since`` (emulator time) showing FAULT (COMMAND_SEQUENCE),
     waiting up to a second for it."""
-    deadline = time.monotonic() + 1.0
-    while True:
-        found = next(
-            (s for s in truth.samples if s.t >= since and s.fault_code == "COMMAND_SEQUENCE"),
-            None,
-        )
-        if found is not None or time.monotonic() > deadline:
-            return found
-        time.sleep(0.02)
+    return truth.wait(lambda s: s.fault_code == "COMMAND_SEQUENCE", 1.0, since=since)
 
 
 def _after(sample: Sample | None) -> str:

@@ -175,9 +175,14 @@ class TruthRecorder:
     def latest(self) -> Sample | None:
         return self.samples[-1] if self.samples else None
 
-    def wait(self, predicate: Callable[[Sample], bool], timeout: float) -> Sample | None:
-        """The first sample from now on that satisfies ``predicate``, or None."""
+    def wait(
+        self, predicate: Callable[[Sample], bool], timeout: float, since: float | None = None
+    ) -> Sample | None:
+        """The first sample from now on (with ``since``: from that emulator time on, taken
+        already or not) that satisfies ``predicate``, or None after ``timeout``."""
         start = len(self.samples)
+        if since is not None:
+            start = next((k for k, s in enumerate(self.samples) if s.t >= since), start)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for sample in self.samples[start:]:

@@ -81,7 +81,7 @@ def flood(url: str, token: str, seconds: float) -> dict:
     replies by type. The flooder's side of the case."""
     ws = _connect(url, token)
     counts = {"sent": 0, "garbage": 0, "pong": 0, "error": 0, "ack": 0, "rate_limited": 0}
-    counts["seconds"] = 1e-9
+    counts["seconds"] = 0.0
 
     def receive() -> None:
         try:
@@ -159,7 +159,7 @@ def ws_flood(rig: FaultRig) -> Result:
     return with_detail(
         result,
         f"{counts['sent']} messages in {counts['seconds']:.1f} s"
-        f" ({counts['sent'] / counts['seconds']:.0f}/s, {counts['garbage']} "
+        f" ({counts['sent'] / max(counts['seconds'], 1e-3):.0f}/s, {counts['garbage']} "
         f"garbage): {counts['pong']} pongs, {counts['error']} errors, {counts['ack']} acks;"
         f" closed by the backend with {counts['close_code']}",
         f"viewer {quiet_hz:.1f} Hz before, {flood_hz:.1f} Hz during; loop {cycles} cycles",
