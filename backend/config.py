@@ -118,13 +118,52 @@ class TrialsConfig(Section):
     )
 
 
+class LoopConfig(Section):
+    """The control loop as a process of its own and the station's link to it
+    (docs/control-loop.md)."""
+
+    socket: str | None = Field(
+        None,
+        description="Unix-domain socket of the loop's IPC; none = a fresh private directory"
+        " per `uw3hil backend` run",
+    )
+    publish_rate_hz: float = Field(
+        50.0, ge=5.0, le=200.0, description="state snapshots the loop sends the station, Hz"
+    )
+    loop_timeout_s: float = Field(
+        0.25,
+        ge=0.05,
+        le=5.0,
+        description="no snapshot from a connected loop this long: the station calls it gone"
+        " (a dead one is noticed at once by its closed socket), s",
+    )
+    station_timeout_s: float = Field(
+        1.0,
+        ge=0.1,
+        le=10.0,
+        description="no heartbeat from the station this long: the loop stops any motion and"
+        " holds (a dead station is noticed at once by its closed socket), s",
+    )
+    stop_confirm_timeout_s: float = Field(
+        0.1,
+        ge=0.01,
+        le=1.0,
+        description="a stop the loop has not confirmed within this escalates to an e-stop"
+        " the station sends on the bus itself, s",
+    )
+    command_timeout_s: float = Field(
+        1.0, ge=0.1, le=10.0, description="other commands without the loop's answer fail, s"
+    )
+
+
 class BackendConfig(Section):
     loop_rate_hz: float = Field(100.0, ge=10.0, le=500.0, description="control loop rate, Hz")
-    feedback_rate_hz: float = Field(
-        100.0, ge=10.0, le=200.0, description="the controller's feedback rate, Hz"
-    )
-    stale_feedback_periods: float = Field(
-        2.5, ge=1.5, le=20.0, description="no joint feedback for this many periods is a fault"
+    feedback_jitter_budget_s: float = Field(
+        0.03,
+        ge=0.005,
+        le=2.0,
+        description="how late joint feedback may be beyond its DBC cycle time before it is "
+        "a fault, s (docs/control-loop.md: the budget)",
     )
     deadman_s: float = Field(
         0.3, ge=0.05, le=2.0, description="a tele-operation command is valid this long, s"
@@ -158,6 +197,7 @@ class BackendConfig(Section):
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()
     trials: TrialsConfig = TrialsConfig()
+    loop: LoopConfig = LoopConfig()
     cameras: Cameras | None = Field(
         None, description="the calibration the backend believes; none = the rig's [cameras]"
     )

@@ -113,6 +113,15 @@ def cycle_time_of(message: Message) -> int | None:
     return message.cycle_time if message.send_type != "Event" and message.cycle_time else None
 
 
+def feedback_period_s(database: Database | None = None) -> float:
+    """The controller's joint feedback period, s: the DBC's cycle time of UW3_JointPos_A,
+    the frame every joint-state reader waits for."""
+    cycle = cycle_time_of((database or load_database()).get_message_by_name("UW3_JointPos_A"))
+    if cycle is None:
+        raise ValueError("the DBC gives UW3_JointPos_A no cycle time (GenMsgCycleTime)")
+    return cycle / 1000.0
+
+
 def _within(signal, value: float) -> bool:
     # Half a scale step of slack: the DBC writes limits rounded to a few digits.
     slack = abs(signal.scale) / 2

@@ -65,7 +65,7 @@ STOP_WAIT_S = 15.0  # longest wait for all-zero feedback after a stop (under loa
 # command watchdog (100 ms). Nothing measured here depends on them, so the rig started
 # here tolerates the most its configuration allows for the one and 0.5 s for the other.
 STARVED_MACHINE_ENV = {
-    "UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": "20.0",
+    "UW3HIL_BACKEND__FEEDBACK_JITTER_BUDGET_S": "0.2",
     "UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S": "0.5",
 }
 

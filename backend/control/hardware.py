@@ -2,8 +2,8 @@
 
 `read` drains the bus through the E2E-checking client; only frames that passed the CRC
 and alive-counter checks count as feedback, so a sender repeating a stale frame looks
-exactly like a silent one. Joint feedback older than ``stale_feedback_periods`` feedback
-periods (by receive time) is a fault. The continuous wrist roll, wrapped to [-pi, pi)
+exactly like a silent one. Joint feedback older (by receive time) than its DBC cycle
+time plus ``feedback_jitter_budget_s`` is a fault. The continuous wrist roll, wrapped to [-pi, pi)
 on the wire, is unwrapped here.
 """
 
@@ -18,6 +18,7 @@ import can
 import numpy as np
 
 from protocol.client import UW3Client
+from protocol.codec import feedback_period_s
 from protocol.messages import (
     ControllerStatus,
     ControlMode,
@@ -61,7 +62,8 @@ class CanHardware:
     ) -> None:
         self.client = UW3Client(bus, clock=clock)
         self.clock = clock
-        self.stale_after_s = config.stale_feedback_periods / config.feedback_rate_hz
+        self.stale_after_s = feedback_period_s() + config.feedback_jitter_budget_s
+        """Feedback older than this is a fault: one DBC cycle time plus the jitter budget."""
         self._roll_turns = 0
         self._last_roll: float | None = None
         self.started = clock()

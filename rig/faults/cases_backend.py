@@ -14,7 +14,7 @@ import signal
 import time
 
 from protocol.cameras import Cameras
-from protocol.codec import Codec
+from protocol.codec import Codec, feedback_period_s
 from protocol.config import load_section
 
 from .cases import (
@@ -34,7 +34,7 @@ from .replay_case import Recorder
 from .rig import Api, FaultRig, Inconclusive, TruthRecorder
 from .ws_flood import ws_flood
 
-STALE_BUDGET_MS = BACKEND.stale_feedback_periods / BACKEND.feedback_rate_hz * 1000
+STALE_BUDGET_MS = (feedback_period_s() + BACKEND.feedback_jitter_budget_s) * 1000
 LOOP_MS = 1000 / BACKEND.loop_rate_hz
 COMMAND_IDS = ("UW3_JointVelCmd_A", "UW3_JointVelCmd_B")
 

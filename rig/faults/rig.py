@@ -43,7 +43,7 @@ AT_REST_RAD_S = 1e-6
 TRUTH_PERIOD_S = 0.01  # the truth is polled at up to 100 Hz (>= 50 Hz asked for)
 STARTUP_TIMEOUT_S = 120.0  # a loaded two-core machine imports OpenCV slowly
 STARTUP_ATTEMPTS = 2
-TOLERANT_STALE_PERIODS = "10"
+TOLERANT_JITTER_BUDGET_S = "0.1"
 """The backend's stale-feedback limit (feedback periods) where staleness is not under
 test, so a starved process on a shared machine does not latch a false alarm."""
 REALTIME_PRIORITY = 10
@@ -316,7 +316,7 @@ def _backend_env(kind: str, rig: Rig, tokens: dict[str, Token], workdir: str) ->
         "UW3HIL_BACKEND__STREAMS__ENABLED": "true" if kind == "video" else "false",
     }
     if kind != "strict":
-        env["UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS"] = TOLERANT_STALE_PERIODS
+        env["UW3HIL_BACKEND__FEEDBACK_JITTER_BUDGET_S"] = TOLERANT_JITTER_BUDGET_S
     if rig.video_url:
         env["UW3HIL_BACKEND__STREAMS__LEFT"] = json.dumps(f"{rig.video_url}/cameras/left.mjpg")
         env["UW3HIL_BACKEND__STREAMS__RIGHT"] = json.dumps(f"{rig.video_url}/cameras/right.mjpg")

@@ -37,9 +37,9 @@ def cameras() -> Cameras:
     return load_section("cameras", Cameras)
 
 
-# The motion tests tolerate a starved process for longer than the default (2.5 feedback
-# periods), so a loaded CI machine cannot fault them; the kill test keeps the default.
-TOLERANT = BackendConfig(stale_feedback_periods=10.0)
+# The motion tests tolerate a starved process for longer than the default jitter budget,
+# so a loaded CI machine cannot fault them; the kill test keeps the default.
+TOLERANT = BackendConfig(feedback_jitter_budget_s=0.1)
 
 
 @pytest.fixture
@@ -121,7 +121,7 @@ def run_assist_cli(rig, taps: dict, tmp_path) -> tuple[int, dict]:
     taps_file = tmp_path / "taps.json"
     taps_file.write_text(json.dumps(taps))
     command = [sys.executable, "-m", "rig", "-q", "assist", str(taps_file)]
-    tolerant = {"UW3HIL_BACKEND__STALE_FEEDBACK_PERIODS": str(TOLERANT.stale_feedback_periods)}
+    tolerant = {"UW3HIL_BACKEND__FEEDBACK_JITTER_BUDGET_S": str(TOLERANT.feedback_jitter_budget_s)}
     result = subprocess.run(
         [*command, "-i", rig.interface, "-c", rig.channel],
         capture_output=True,

@@ -76,13 +76,11 @@ SAMPLE_PERIOD_S = 0.005
 # The emulator, the backend's loop, the app and the test share one interpreter (one GIL)
 # on a small machine, where a thread holding the GIL may be descheduled for a good part
 # of a second. So the rig is configured to tolerate stalls that a real deployment (two
-# processes, two machines) never sees: the backend calls feedback stale after 1 s
-# (stale_feedback_periods / feedback_rate_hz; only the threshold uses the rate, the
-# emulator still sends at 100 Hz), and the emulator's watchdog and overrun fault wait
+# processes, two machines) never sees: the backend calls feedback stale about 1 s late
+# (feedback_jitter_budget_s), and the emulator's watchdog and overrun fault wait
 # as long as their bounds allow. It integrates at 500 Hz, its lowest allowed rate, which
 # halves what it takes from the interpreter. The API's behaviour depends on none of this.
-STALE_FEEDBACK_PERIODS = 10.0
-STALE_FEEDBACK_RATE_HZ = 10.0
+FEEDBACK_JITTER_BUDGET_S = 1.0
 TOLERANT_EMULATOR = EmulatorConfig(
     watchdog_timeout_s=1.0, overrun_fault_s=5.0, internal_rate_hz=500.0
 )
@@ -210,8 +208,7 @@ class Watch:
 
 def backend_config(streams: StreamsConfig | None = None, **overrides: Any) -> BackendConfig:
     return BackendConfig(
-        stale_feedback_periods=STALE_FEEDBACK_PERIODS,
-        feedback_rate_hz=STALE_FEEDBACK_RATE_HZ,
+        feedback_jitter_budget_s=FEEDBACK_JITTER_BUDGET_S,
         streams=streams or StreamsConfig(enabled=False),
         **overrides,
     )

@@ -11,6 +11,7 @@ from backend.config import BackendConfig
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, WrongMode
 from emulator.config import EmulatorConfig
+from protocol.codec import load_database
 from protocol.messages import ControllerState, ValveCommand
 
 STILL_RAD = 1e-4  # the arm's truth moves less than this while "still"
@@ -76,13 +77,18 @@ def test_stop_ends_teleop_at_once_and_nothing_resumes(loop):
     assert loop.backend.activity == Activity.HOLD
 
 
-def test_stale_feedback_faults_within_three_feedback_periods(loop):
+def test_stale_feedback_faults_one_loop_period_after_the_derived_limit(loop):
     loop.enable()
     loop.emulator_running = False  # the controller falls silent (its own watchdog acts)
     silent_at = loop.clock.now
     assert loop.run(1.0, lambda lp: lp.backend.fault is not None)
-    periods = (loop.clock.now - silent_at) * loop.backend.config.feedback_rate_hz
-    assert periods <= 3.0 + 1e-6
+    # The limit: the DBC's feedback cycle time (read here with cantools directly) plus the
+    # configured jitter budget; the loop notices it at its next cycle at the latest.
+    cycle_s = load_database().get_message_by_name("UW3_JointPos_A").cycle_time / 1000
+    limit_s = cycle_s + loop.backend.config.feedback_jitter_budget_s
+    silent_for, loop_period_s = loop.clock.now - silent_at, 1 / loop.backend.config.loop_rate_hz
+    assert silent_for >= limit_s - cycle_s - loop_period_s  # not before the limit
+    assert silent_for <= limit_s + loop_period_s + 1e-6  # and at the first cycle after it
     assert "no joint feedback" in loop.backend.fault
     with pytest.raises(NotReady, match="faulted"):
         loop.backend.teleop(J1)
