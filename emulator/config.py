@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from protocol.config import Section
@@ -71,7 +73,23 @@ class HarnessConfig(Section):
 
 class EmulatorConfig(Section):
     internal_rate_hz: float = Field(
-        1000.0, ge=500.0, le=5000.0, description="plant integration and control rate, Hz"
+        1000.0,
+        ge=500.0,
+        le=5000.0,
+        description="physics rate: the plant is integrated in steps of 1 / this, Hz",
+    )
+    loop: Literal["scheduled", "per_cycle"] = Field(
+        "scheduled",
+        description="scheduled: wake at the feedback rate and at once for what must not"
+        " wait, integrating the physics up to each wake-up; per_cycle: wake for every"
+        " physics step (costs a core's half; for comparison)",
+    )
+    lateness_tolerance_s: float = Field(
+        0.002,
+        ge=0.0001,
+        le=0.05,
+        description="a wake-up later than its deadline by more than this counts in"
+        " UW3_Heartbeat.LoopOverruns (scheduled loop), s",
     )
     feedback_rate_hz: float = Field(
         100.0, ge=10.0, le=200.0, description="rate of the feedback and status frames, Hz"

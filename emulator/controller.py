@@ -86,8 +86,8 @@ class Controller:
         booting = self.state == ControllerState.BOOT
         if self.encoder_failed.any() and self.state != ControllerState.FAULT and not booting:
             self.fault(FaultCode.ENCODER_FAILURE, now)
-        expired_at = self._watchdog_expiry() if self.moving_allowed else None
-        if expired_at is not None and now > expired_at:
+        expired_at = self.watchdog_expiry()
+        if expired_at is not None and now >= expired_at:
             # The ramp starts when the watchdog expired, not when this cycle noticed.
             self._enter(ControllerState.WATCHDOG, expired_at, self.config.stop_ramp_s)
 
@@ -95,7 +95,11 @@ class Controller:
         self.fault_code = code
         self._enter(ControllerState.FAULT, now, self.config.stop_ramp_s)
 
-    def _watchdog_expiry(self) -> float:
+    def watchdog_expiry(self) -> float | None:
+        """When the watchdog expires if no further command comes (monotonic s), or None
+        when it is not watching (only while motion is allowed)."""
+        if not self.moving_allowed:
+            return None
         oldest = min(self._last_command.get(g, -math.inf) for g in JOINT_GROUPS)
         return oldest + self.config.watchdog_timeout_s
 

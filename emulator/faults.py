@@ -20,6 +20,7 @@ from __future__ import annotations
 import heapq
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
@@ -93,14 +94,38 @@ class Faults:
 
     rng: np.random.Generator
     specs: list[FaultSpec] = field(default_factory=list)
+    on_change: Callable[[], None] | None = None
+    """Called after every `inject` and `clear` (the node wakes its loop on it)."""
     _delayed: list[tuple[float, int, can.Message]] = field(default_factory=list)
     _sequence: int = 0
 
     def inject(self, spec: FaultSpec) -> None:
         self.specs.append(spec)
+        self._changed()
 
     def clear(self, kind: str | None = None) -> None:
         self.specs = [s for s in self.specs if kind is not None and s.kind != kind]
+        self._changed()
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change()
+
+    def boundaries(self, kinds: tuple[str, ...], after: float) -> float:
+        """The first start or end of a fault of one of ``kinds`` later than ``after``
+        (elapsed s), or inf: when the joint masks next change."""
+        times = (
+            t
+            for s in self.specs
+            if s.kind in kinds
+            for t in (s.start_s, s.start_s + s.duration_s)
+            if t > after
+        )
+        return min(times, default=math.inf)
+
+    def next_due(self) -> float:
+        """When the earliest held-back frame is due (monotonic s), or inf."""
+        return self._delayed[0][0] if self._delayed else math.inf
 
     def active(self, kind: str, elapsed: float) -> list[FaultSpec]:
         return [s for s in self.specs if s.kind == kind and s.active(elapsed)]

@@ -1,10 +1,19 @@
-"""The emulated UW3 controller as a CAN node: read -> update -> write, at a fixed rate.
+"""The emulated UW3 controller as a CAN node: read -> update -> write, on a schedule.
 
-`read` drains the frames the receive thread queued and passes each through the E2E
-receiver: a rejected frame is counted and never applied. `update` runs the state machine
-and integrates the plant. `write` sends feedback at the feedback rate, status at once on
-a state change, and the slow frames. Nothing raises out of a cycle: an error latches
-FAULT (INTERNAL) and stops the arm.
+The physics runs at `internal_rate_hz` (1 ms steps on the grid start + k ms), but the
+loop does not wake for every step. It wakes for the next feedback frame (10 ms), the slow
+frames, and for what must not wait: an event frame (UW3_EStop, UW3_ControlRequest; the
+receive thread wakes the loop), the watchdog's expiry, the end of BOOT, an encoder
+fault's start or end, a held-back (delayed) frame's due time and a stopping arm coming
+to rest. Each wake-up integrates the physics up to its time: every received frame takes
+effect at its receive time (integrate to it, apply it, go on), and every internal event
+at its own time, so the trajectory does not depend on when the loop woke.
+
+`read` passes each frame through the E2E receiver (stamped with its receive time): a
+rejected frame is counted and never applied. `write` sends feedback on its grid, status
+at once on a change, and the slow frames. Nothing raises out of a cycle: an error
+latches FAULT (INTERNAL) and stops the arm. ``loop = "per_cycle"`` wakes for every
+physics step instead (the same work, a thousand wake-ups a second).
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ from protocol.messages import (
     RxErrorCounts,
     ValveCommand,
 )
-from protocol.timing import FixedRateRunner
+from protocol.timing import FixedRateRunner, ScheduledRunner
 from protocol.urdf import Robot, load_robot
 
 from .config import EmulatorConfig
@@ -49,8 +58,10 @@ from .world.world import World
 log = logging.getLogger(__name__)
 
 PROTOCOL_VERSION = 1
-MAX_STEP_S = 0.002  # a stalled loop catches up in steps no longer than this
 WORLD_PERIOD_S = 0.01  # grasps are judged at 100 Hz: the jaw moves 0.5 mm per step
+WAKE_FRAMES = ("UW3_EStop", "UW3_ControlRequest")  # event frames: answered at once
+SAME_INSTANT_S = 1e-9  # event times this close to a physics tick are that tick
+FAULT_MASKS = ("stuck", "encoder")
 FEEDBACK_FRAMES = (JointPositions, JointVelocities, GripperState, ControllerStatus)
 
 
@@ -76,6 +87,7 @@ class EmulatorNode:
             self.config.e2e_window,
             self.config.e2e_max_window_errors,
         )
+        self._wake_ids = frozenset(i for i, m in consumed.items() if m.name in WAKE_FRAMES)
         self.range_errors = 0
         self.tx_errors = 0
         self.robot = robot or load_robot()
@@ -85,11 +97,9 @@ class EmulatorNode:
         self.tool = Actuator(gripper.tool_initial_opening, 1.0, 1.0 / gripper.tool_stroke_s)
         self.controller = Controller(self.config, self.plant, self.jaw, self.tool)
         self.faults = Faults(rng, [FaultSpec.parse(s) for s in self.config.faults])
-        self.runner = FixedRateRunner(
-            self.config.internal_rate_hz,
-            clock=clock,
-            realtime_priority=self.config.realtime_priority,
-        )
+        self.faults.on_change = self._faults_changed
+        self.physics_dt = 1.0 / self.config.internal_rate_hz
+        self.runner: ScheduledRunner | FixedRateRunner = self._make_runner(clock)
 
         self.inbox: deque[tuple[can.Message, float]] = deque()
         self.lock = threading.Lock()
@@ -104,6 +114,16 @@ class EmulatorNode:
         self._rx_thread: threading.Thread | None = None
         self._loop_thread: threading.Thread | None = None
 
+    def _make_runner(self, clock: Callable[[], float]) -> ScheduledRunner | FixedRateRunner:
+        config = self.config
+        if config.loop == "per_cycle":
+            return FixedRateRunner(
+                config.internal_rate_hz, clock=clock, realtime_priority=config.realtime_priority
+            )
+        return ScheduledRunner(
+            config.lateness_tolerance_s, clock=clock, realtime_priority=config.realtime_priority
+        )
+
     # -- lifecycle ------------------------------------------------------------------------
     def start(self) -> None:
         """Run the receive thread and the control loop in the background; time (boot,
@@ -115,7 +135,8 @@ class EmulatorNode:
         self._loop_thread.start()
 
     def _restart_clock(self, now: float) -> None:
-        self.start_time = self._last_cycle = now
+        self.start_time = self._t = self._planned = now
+        self._tick = 0  # the physics has run to start + tick * dt (or just past it)
         self._next_feedback = self._next_slow = self._next_world = now
         self.controller.boot_until = now + self.config.boot_time_s + self.faults.boot_delay()
 
@@ -134,7 +155,20 @@ class EmulatorNode:
                 time.sleep(0.1)
                 continue
             if msg is not None:
-                self.inbox.append((msg, self.clock()))
+                self.receive(msg, self.clock())
+
+    def receive(self, msg: can.Message, received: float) -> None:
+        """Queue one frame with its receive time; an event frame wakes the loop."""
+        self.inbox.append((msg, received))
+        if msg.arbitration_id in self._wake_ids:
+            self._wake(received)
+
+    def _wake(self, since: float) -> None:
+        if isinstance(self.runner, ScheduledRunner):
+            self.runner.wake(since)
+
+    def _faults_changed(self) -> None:
+        self._wake(self.clock())  # a fault injected now may start now
 
     def elapsed(self, now: float) -> float:
         return now - self.start_time
@@ -142,9 +176,10 @@ class EmulatorNode:
     # -- truth, for the test harness only -------------------------------------------------
     def truth(self) -> dict:
         with self.lock:
+            now = self._catch_up(self.clock())
             c = self.controller
             return {
-                "time_s": self.elapsed(self.clock()),
+                "time_s": self.elapsed(now),
                 "joints_rad": self.plant.q.tolist(),
                 "joint_speeds_rad_s": self.plant.v.tolist(),
                 "jaw_opening_m": self.jaw.opening,
@@ -155,7 +190,18 @@ class EmulatorNode:
                 "mode": c.mode.name,
                 "fault_code": c.fault_code.name,
                 "world": self.world.truth(),
+                "loop": self.loop_figures(),
             }
+
+    def loop_figures(self) -> dict:
+        """The loop's own counters: wake-ups and overruns since start, lateness p99 (s)."""
+        stats = self.runner.stats
+        return {
+            "mode": self.config.loop,
+            "wakeups": stats.cycles,
+            "overruns": stats.overruns,
+            "lateness_p99_s": stats.percentile(99),
+        }
 
     def world_events(self, since: int = 0) -> list:
         with self.lock:
@@ -170,20 +216,39 @@ class EmulatorNode:
             self.world.place(name, pose)
 
     # -- the cycle --------------------------------------------------------------------------
-    def cycle(self, now: float, period: float) -> None:
+    def cycle(self, now: float, period: float = 0.0) -> float:
+        """Everything up to ``now``; returns when the loop must next wake (monotonic s).
+        ``period``: the fixed-rate runner's, whose next wake-up that is."""
         with self.lock:
             try:
-                self.read(now)
-                self.update(now)
+                self._catch_up(now)
+                self._check_stall(now)
                 self.write(now)
             except Exception:
                 log.exception("emulator cycle failed; latching FAULT")
+                self._jump_to(now)
                 self.controller.fault(FaultCode.INTERNAL, now)
+            self._planned = now + period if period else self._next_wake()
+            return self._planned
 
-    def read(self, now: float) -> None:
-        while self.inbox:
+    def _check_stall(self, now: float) -> None:
+        """A wake-up this late against the schedule means the loop stalled."""
+        late = now - self._planned
+        if late > self.config.overrun_fault_s and self.controller.state != ControllerState.FAULT:
+            self.controller.fault(FaultCode.LOOP_OVERRUN, now)
+
+    def _catch_up(self, now: float) -> float:
+        """Apply every queued frame at its receive time and integrate up to ``now``
+        (never backwards: another thread may have caught up further)."""
+        now = max(now, self._t)
+        self._events(self._t)
+        while self.inbox and self.inbox[0][1] <= now:
             msg, received = self.inbox.popleft()
+            self._run_until(received)
             self.handle(msg, received)
+            self._events(self._t)
+        self._run_until(now)
+        return now
 
     def handle(self, msg: can.Message, now: float) -> Verdict:
         verdict = self.receiver.check(msg.arbitration_id, msg.data, now)
@@ -231,36 +296,86 @@ class EmulatorNode:
                 tool=ValveCommand(int(s["ToolCmd"])),
             )
 
-    def update(self, now: float) -> None:
-        gap = now - self._last_cycle
-        self._last_cycle = now
-        elapsed = self.elapsed(now)
-        if gap > self.config.overrun_fault_s and self.controller.state != ControllerState.FAULT:
-            self.controller.fault(FaultCode.LOOP_OVERRUN, now)
+    # -- the physics ------------------------------------------------------------------------
+    def _run_until(self, t: float) -> None:
+        """Integrate in steps that end on the physics grid, at ``t`` and at every internal
+        event before it, each handled at its own time."""
+        while self._t < t:
+            grid = self.start_time + (self._tick + 1) * self.physics_dt
+            due = self._next_event()
+            if abs(due - grid) < SAME_INSTANT_S:
+                due = grid
+            end = min(t, grid, due)
+            self._step(end)
+            if end >= grid - SAME_INSTANT_S:
+                self._tick += 1
+            if end >= due:
+                self._events(end)
+
+    def _jump_to(self, t: float) -> None:
+        """Skip the physics to ``t`` (after a failed cycle: its state is not trusted)."""
+        if t > self._t:
+            self._t = t
+            self._tick = math.floor((t - self.start_time) / self.physics_dt + SAME_INSTANT_S)
+
+    def _step(self, end: float) -> None:
+        dt = end - self._t
+        self._t = end
+        if dt > 0:
+            self.plant.step(end, dt)
+            self.jaw.step(dt)
+            self.tool.step(dt)
+
+    def _next_event(self, world: bool = True) -> float:
+        """The next time after the integrated one at which the controller (or, with
+        ``world``, the world) must act: boot's end, the watchdog's expiry, a fault mask's
+        change, a stopping arm reaching rest, the world's next step."""
+        c = self.controller
+        after = self._t
+        times = [self._mask_change(after), self._rest_time()]
+        if world:
+            times.append(self._next_world)
+        if c.state == ControllerState.BOOT:
+            times.append(c.boot_until)
+        expiry = c.watchdog_expiry()
+        if expiry is not None:
+            times.append(expiry)
+        return min((x for x in times if x > after), default=math.inf)
+
+    def _mask_change(self, after: float) -> float:
+        return self.start_time + self.faults.boundaries(FAULT_MASKS, self.elapsed(after))
+
+    def _rest_time(self) -> float:
+        rest = self.plant.rest_time()
+        return rest if rest is not None and not self.plant.at_rest else math.inf
+
+    def _events(self, t: float) -> None:
+        """What happens at ``t`` besides integration: fault masks, the state machine (its
+        watchdog ramps from the expiry itself), the world's 100 Hz step."""
+        elapsed = self.elapsed(t)
         self.plant.stuck = self.faults.joints("stuck", elapsed)
         failed = self.faults.joints("encoder", elapsed)
         self._frozen = np.where(
             failed & ~self.controller.encoder_failed, self.plant.q, self._frozen
         )
         self.controller.encoder_failed = failed
-        self.controller.update(now)
-        if now >= self._next_world:
-            self._next_world = _next(self._next_world, now, WORLD_PERIOD_S)
+        self.controller.update(t)
+        if t >= self._next_world - SAME_INSTANT_S:
+            self._next_world = _next(self._next_world, t, WORLD_PERIOD_S)
             self._step_world(elapsed)
-        steps = max(1, math.ceil(gap / MAX_STEP_S))
-        for k in range(steps):
-            dt = gap / steps
-            self.plant.step(now - gap + (k + 1) * dt, dt)
-            self.jaw.step(dt)
-            self.tool.step(dt)
+
+    def _next_wake(self) -> float:
+        """The earliest of the next frame due out and the next internal event (the
+        world's step only where it falls on a wake-up anyway)."""
+        internal = self._next_event(world=False)
+        return min(self._next_feedback, self._next_slow, self.faults.next_due(), internal)
 
     def _step_world(self, elapsed: float) -> None:
         """The world sees the true arm; what lies between the fingers blocks them."""
         world = self.world
-        frames = world.link_frames(self.plant.q, self.jaw.opening / 2)
         world.step(
             elapsed,
-            frames,
+            {"tcp": world.tcp_frame(self.plant.q, self.jaw.opening / 2)},
             self.jaw.opening,
             self.jaw.command == ValveCommand.CLOSE,
             self.tool.opening,
@@ -272,8 +387,9 @@ class EmulatorNode:
     def scene_state(self) -> SceneState:
         """The true state the cameras draw, sampled under the loop's lock."""
         with self.lock:
+            now = self._catch_up(self.clock())
             return SceneState(
-                time_s=self.elapsed(self.clock()),
+                time_s=self.elapsed(now),
                 joint_positions=tuple(self.plant.q.tolist()),
                 jaw_m=self.jaw.opening / 2,
                 tool_opening=self.tool.opening,

@@ -19,6 +19,9 @@ from protocol.urdf import Robot
 
 from .config import EmulatorConfig
 
+REST_EPS_RAD_S = 1e-12
+"""A ramp's speed cap below this is zero (rounding would leave a joint creeping)."""
+
 
 class Plant:
     def __init__(self, robot: Robot, config: EmulatorConfig, rng: np.random.Generator) -> None:
@@ -72,22 +75,40 @@ class Plant:
 
     # -- dynamics -------------------------------------------------------------------
     def step(self, now: float, dt: float) -> None:
+        """Advance ``dt`` seconds to ``now``. The lag is integrated in closed form
+        (saturated: constant acceleration; else exponential), so a step of any length
+        gives the same trajectory: a command applied part-way between two 1 ms ticks
+        acts from that instant, not from a tick."""
+        if not (self.demand.any() or self.v.any()):
+            return  # at rest and told nothing: nothing can change
         magnitude = np.maximum(np.abs(self.demand) - self.deadband, 0.0)
         target = np.sign(self.demand) * magnitude * self.v_max / (self.v_max - self.deadband)
-        accel = np.clip((target - self.v) / self.tau, -self.a_max, self.a_max)
-        v = np.clip(self.v + accel * dt, -self.v_max, self.v_max)
+        v, q = _lag(self.v, self.q, target, self.tau, self.a_max, dt)
+        v = np.clip(v, -self.v_max, self.v_max)
         if self._ramp is not None:
             start, v0, decel = self._ramp
             cap = np.maximum(v0 - decel * max(now - start, 0.0), 0.0)
+            cap[cap < REST_EPS_RAD_S] = 0.0  # the ramp ends at exactly zero
+            capped = np.abs(v) > cap
             v = np.clip(v, -cap, cap)
+            # Under the cap the speed falls linearly: the trapezoid is exact for it.
+            q = np.where(capped, self.q + 0.5 * (self.v + v) * dt, q)
         v[self.stuck] = 0.0
-        q = self.q + v * dt
+        q = np.where(self.stuck, self.q, q)
         # Hard stops: the joint lands on the stop and loses its velocity into it.
         below = ~self.continuous & (q <= self.lower)
         above = ~self.continuous & (q >= self.upper)
         q = np.where(below, self.lower, np.where(above, self.upper, q))
         v = np.where((below & (v < 0)) | (above & (v > 0)), 0.0, v)
         self.q, self.v = q, v
+
+    def rest_time(self) -> float | None:
+        """When a stop ramp under way has every joint at exactly zero (the ramp's end
+        for the fastest joint), or None when no stop is under way."""
+        if self._ramp is None:
+            return None
+        start, v0, decel = self._ramp
+        return start + float(np.max(v0 / decel))
 
     # -- sensing --------------------------------------------------------------------
     @property
@@ -111,3 +132,24 @@ class Plant:
 
     def measured_velocities(self) -> np.ndarray:
         return self.v.copy()
+
+
+def _lag(
+    v: np.ndarray,
+    q: np.ndarray,
+    target: np.ndarray,
+    tau: np.ndarray,
+    a_max: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact solution over ``dt`` of dv/dt = clip((target - v) / tau, +-a_max), dq/dt = v:
+    constant acceleration while the error exceeds a_max * tau, exponential after."""
+    error = target - v
+    direction = np.sign(error)
+    t_sat = np.clip((np.abs(error) - a_max * tau) / a_max, 0.0, dt)
+    v1 = v + direction * a_max * t_sat
+    q1 = q + v * t_sat + 0.5 * direction * a_max * t_sat**2
+    t_exp = dt - t_sat
+    decay = np.exp(-t_exp / tau)
+    error1 = target - v1
+    return target - error1 * decay, q1 + target * t_exp - error1 * tau * (1.0 - decay)

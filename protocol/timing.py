@@ -1,14 +1,21 @@
-"""The fixed-rate runner shared by both CAN nodes: it only keeps time.
+"""The loop runners of the CAN nodes: they only keep time.
 
-Deadlines are absolute (start + k * period on the monotonic clock), so lateness does not
+`FixedRateRunner` (the backend's control loop, and the emulator's per-millisecond mode):
+deadlines are absolute (start + k * period on the monotonic clock), so lateness does not
 accumulate; a cycle that starts more than one period late counts as an overrun and the
 missed deadlines are skipped rather than run back to back.
+
+`ScheduledRunner` (the emulator): the cycle itself returns the absolute time it next
+needs to run, and any thread may ask for an earlier wake-up (`wake`). Lateness is the
+wake-up time minus the earliest of the two that was due; a wake-up later than that by
+more than the stated tolerance is an overrun.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import threading
 import time
@@ -86,6 +93,98 @@ class LatenessStats:
 
     def samples(self) -> list[float]:
         return list(self._samples)
+
+
+class TimedLatenessStats(LatenessStats):
+    """Lateness samples of the last ``window_s`` seconds (by the runner's clock), for a
+    loop whose wake-ups per second vary; overruns, cycles and worst since the start."""
+
+    def __init__(self, window_s: float) -> None:
+        super().__init__(window=1)
+        self.window_s = window_s
+        self._timed: deque[tuple[float, float]] = deque()
+
+    def add_at(self, now: float, lateness_s: float, overrun: bool) -> None:
+        self.add(lateness_s, overrun)
+        self._timed.append((now, lateness_s))
+        while self._timed and self._timed[0][0] < now - self.window_s:
+            self._timed.popleft()
+
+    def percentile(self, q: float) -> float:
+        if not self._timed:
+            return 0.0
+        return float(np.percentile([lateness for _, lateness in self._timed], q))
+
+    def samples(self) -> list[float]:
+        return [lateness for _, lateness in self._timed]
+
+
+Scheduled = Callable[[float], float]
+"""One wake-up: ``cycle(now)`` returns the absolute time (monotonic) it next must run."""
+
+
+class ScheduledRunner:
+    """Runs ``cycle`` at the deadline it returned last, or earlier when `wake` is called
+    (from any thread) with the time the reason for it arose. A wake-up later than the
+    earliest due of the two by more than ``tolerance_s`` counts as an overrun; the
+    lateness of every wake-up goes into `stats` (a ``window_s`` sliding window)."""
+
+    def __init__(
+        self,
+        tolerance_s: float,
+        clock: Callable[[], float] = time.monotonic,
+        window_s: float = 1.0,
+        realtime_priority: int = 0,
+        wait: Callable[[float], bool] | None = None,
+    ) -> None:
+        self.tolerance_s = tolerance_s
+        self.clock = clock
+        self.realtime_priority = realtime_priority
+        self.stats = TimedLatenessStats(window_s)
+        self.wakeups = 0
+        self._stop = threading.Event()
+        self._event = threading.Event()
+        self._wait = wait or self._event.wait
+        self._requested = math.inf
+        self._lock = threading.Lock()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._event.set()
+
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
+    def wake(self, since: float) -> None:
+        """Run the cycle as soon as possible; ``since``: when the cause arose (the
+        lateness of that wake-up is measured from it)."""
+        with self._lock:
+            self._requested = min(self._requested, since)
+        self._event.set()
+
+    def run(self, cycle: Scheduled) -> None:
+        go_realtime(self.realtime_priority, "the control loop")
+        deadline = self.clock()
+        while not self._stop.is_set():
+            remaining = deadline - self.clock()
+            if remaining > 0 and not self._event.is_set():
+                self._wait(remaining)
+            self._event.clear()
+            with self._lock:
+                requested, self._requested = self._requested, math.inf
+            now = self.clock()
+            due = min(deadline, requested)
+            if now < due:
+                continue  # woken early by nothing due (a timer's rounding): wait again
+            self.record(now, due)
+            deadline = cycle(now)
+
+    def record(self, now: float, due: float) -> None:
+        """One wake-up at ``now`` for something due at ``due``."""
+        lateness = max(now - due, 0.0)
+        self.wakeups += 1
+        self.stats.add_at(now, lateness, lateness > self.tolerance_s)
 
 
 class FixedRateRunner:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from protocol.urdf import Origin, Robot, link_poses, origin_matrix
+from protocol.urdf import Joint, Origin, Robot, joint_motion, link_poses, origin_matrix
 
 if TYPE_CHECKING:
     from .config import BucketConfig, CableConfig, SceneConfig, ToolConfig
@@ -122,6 +122,40 @@ def arm_link_frames(
     names = [j.name for j in robot.arm_joints]
     positions = dict(zip(names, (float(q) for q in joint_positions), strict=True))
     return link_poses(robot, {**positions, "jaw": float(jaw_m)})
+
+
+class LinkPose:
+    """One link's 4x4 pose in the root frame, along its chain only and with the fixed
+    origins multiplied once: what the world's 100 Hz step needs (the TCP), without
+    every other link's pose that `arm_link_frames` computes."""
+
+    def __init__(self, robot: Robot, link: str) -> None:
+        children = {j.child: j for j in robot.joints}
+        chain: list[Joint] = []
+        while link in children:
+            chain.append(children[link])
+            link = children[link].parent
+        self._names = [j.name for j in robot.arm_joints]
+        self._steps: list[tuple[np.ndarray, Joint | None]] = []
+        for joint in reversed(chain):
+            origin = origin_matrix(joint.origin)
+            if self._steps and self._steps[-1][1] is None:  # fold fixed joints together
+                origin = self._steps.pop()[0] @ origin
+            self._steps.append((origin, None if joint.type == "fixed" else joint))
+
+    def __call__(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
+        """The pose for the six arm joint angles (rad) and the finger travel (m)."""
+        positions = dict(zip(self._names, (float(q) for q in joint_positions), strict=True))
+        positions["jaw"] = float(jaw_m)
+        pose = np.eye(4)
+        for origin, joint in self._steps:
+            pose = pose @ origin
+            if joint is not None:
+                value = positions.get(joint.mimic or joint.name, 0.0)
+                if joint.mimic is not None:
+                    value *= joint.mimic_multiplier
+                pose = pose @ joint_motion(joint, value)
+        return pose
 
 
 # -- the tool -------------------------------------------------------------------------------

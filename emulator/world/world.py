@@ -97,6 +97,7 @@ class World:
         self.scene = scene
         self.robot = robot if robot is not None else load_robot()
         self._faces = finger_faces(self.robot)
+        self._tcp = geo.LinkPose(self.robot, "tcp")
         self._lock = threading.RLock()
         self._initial = geo.initial_tool_pose(scene)
         tool = scene.tool
@@ -133,6 +134,11 @@ class World:
         """Every link's 4x4 pose for six arm joint angles (rad) and finger travel (m)."""
         return geo.arm_link_frames(self.robot, joint_positions, jaw_m)
 
+    def tcp_frame(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
+        """The TCP's 4x4 pose (base frame), as ``link_frames(...)["tcp"]``, cheaper: the
+        only link pose `step` uses."""
+        return self._tcp(joint_positions, jaw_m)
+
     # -- the step ----------------------------------------------------------------------------
     def step(
         self,
@@ -144,8 +150,8 @@ class World:
         tool_closing: bool,
     ) -> None:
         """Advance to ``now_s`` (emulator elapsed, s) with the true arm link frames (4x4,
-        base), the jaw's opening (m, = 2 x finger travel), the tool's opening (0..1), and
-        whether each is commanded to close."""
+        base; only "tcp" is used), the jaw's opening (m, = 2 x finger travel), the tool's
+        opening (0..1), and whether each is commanded to close."""
         with self._lock:
             self._now_s = now_s
             tcp = np.asarray(link_frames["tcp"], dtype=float)
