@@ -62,6 +62,12 @@ class StreamsConfig(Section):
     stall_timeout_s: float = Field(
         1.0, ge=0.2, le=10.0, description="no new frame this long: the stream is stalled, s"
     )
+    max_frame_age_s: float = Field(
+        0.5,
+        gt=0.0,
+        le=10.0,
+        description="a frame older than this since capture is neither relayed nor shown, s",
+    )
 
 
 class ApiToken(Section):

@@ -6,6 +6,11 @@ cameras: plain HTTP, ``multipart/x-mixed-replace`` split on the boundary its
 camera sends them (the emulator does); otherwise frames are counted and stamped on
 receipt. The JPEG bytes are never decoded or re-encoded here: the backend relays them.
 
+No backlog on the way in: the socket's receive buffer is kept to a few frames
+(``receive_buffer_bytes``, set before connecting so that it bounds the TCP window), and
+whatever has arrived is read before anything is handed on, so that of the parts it
+completes only the newest reaches the listeners (the others count in `frames_skipped`).
+
 Status, as an operator would read it:
 
 - ``connecting``: no frame yet (first attempt); ``reconnecting``: the connection failed
@@ -21,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import http.client
 import logging
+import select
 import socket
 import threading
 import time
@@ -36,15 +42,22 @@ log = logging.getLogger("uw3hil.backend.camera")
 
 Listener = Callable[["StreamFrame"], None]
 _READ_SIZE = 64 * 1024
+# Reads of what has already arrived before the newest complete part is handed on: enough
+# to empty a receive buffer of a few frames, bounded so that a camera faster than this
+# reader still gets its frames delivered.
+_CATCH_UP_READS = 8
+RECEIVE_BUFFER_BYTES = 64 * 1024  # Linux doubles it: two or three VGA frames
 
 
 @dataclass(frozen=True)
 class StreamFrame:
     """One frame as received: ``jpeg`` is byte for byte what the camera sent.
 
-    ``capture_time`` (the camera's ``X-Timestamp``) and ``received_time`` (`time.time()`
-    on receipt) are wall-clock seconds since the epoch; their difference is the latency
-    when camera and backend share a clock. ``sequence`` restarts if the camera restarts.
+    ``capture_time`` (the camera's ``X-Timestamp``), ``received_time`` (`time.time()`
+    on receipt) and ``served_time`` (the camera server's ``X-Served-Timestamp``, when it
+    began writing the frame; None when it does not say) are wall-clock seconds since the
+    epoch; their differences are latencies when camera and backend share a clock.
+    ``sequence`` restarts if the camera restarts.
     """
 
     camera: str
@@ -52,18 +65,53 @@ class StreamFrame:
     sequence: int
     capture_time: float
     received_time: float
+    served_time: float | None = None
 
 
 class _Stalled(Exception):
     pass
 
 
-def _number(headers: dict[str, str], key: str, kind: type, default: float) -> float:
+def _number(headers: dict[str, str], key: str, kind: type, default: float | None) -> float | None:
     """A numeric header, or ``default`` when it is absent or garbled (plain IP cameras)."""
     try:
         return kind(headers[key])
     except (KeyError, ValueError):
         return default
+
+
+def _connect(receive_buffer_bytes: int | None) -> Callable[..., socket.socket]:
+    """`socket.create_connection` that bounds the receive buffer before connecting (after
+    it, the TCP window has already been offered)."""
+
+    def create(
+        address: tuple[str, int], timeout: float | None = None, source: object = None
+    ) -> socket.socket:
+        host, port = address
+        error: OSError | None = None
+        for family, kind, proto, _, where in socket.getaddrinfo(host, port, 0, socket.SOCK_STREAM):
+            sock = socket.socket(family, kind, proto)
+            try:
+                if receive_buffer_bytes:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+                sock.settimeout(timeout)
+                sock.connect(where)
+                return sock
+            except OSError as exc:
+                sock.close()
+                error = exc
+        raise error or OSError(f"cannot resolve {host}")
+
+    return create
+
+
+def _readable(sock: socket.socket | None) -> bool:
+    """Data waits in the socket now (no waiting)."""
+    if sock is None:
+        return False
+    with contextlib.suppress(OSError, ValueError):
+        return bool(select.select([sock], [], [], 0.0)[0])
+    return False
 
 
 class CameraStream:
@@ -84,6 +132,7 @@ class CameraStream:
         *,
         max_backoff_s: float = 5.0,
         listeners: Iterable[Listener] = (),
+        receive_buffer_bytes: int | None = RECEIVE_BUFFER_BYTES,
     ) -> None:
         parts = urlsplit(url)
         if parts.scheme not in ("http", "https") or not parts.hostname:
@@ -94,7 +143,9 @@ class CameraStream:
         self.stall_timeout_s, self.reconnect_s = stall_timeout_s, reconnect_s
         self.max_backoff_s = max_backoff_s
         self.listeners: list[Listener] = list(listeners)
+        self.receive_buffer_bytes = receive_buffer_bytes
         self.frames_received = 0
+        self.frames_skipped = 0  # complete frames passed over for a newer one
         self.reconnects = 0  # connection attempts after the first
         self.listener_errors = 0
         self.last_error: str | None = None
@@ -188,6 +239,7 @@ class CameraStream:
         kind = http.client.HTTPSConnection if https else http.client.HTTPConnection
         # The socket timeout is the stall timeout: a read that waits longer is a stall.
         connection = kind(parts.hostname, parts.port, timeout=self.stall_timeout_s)
+        connection._create_connection = _connect(self.receive_buffer_bytes)  # type: ignore[attr-defined]
         connection.connect()
         with self._condition:
             # Kept apart: http.client drops connection.sock once the response owns it.
@@ -204,24 +256,42 @@ class CameraStream:
         self._set_phase("streaming")
         connected_at = self.clock()
         while not self._closed.is_set():
-            try:
-                data = response.read1(_READ_SIZE)
-            except TimeoutError:
-                raise _Stalled() from None
-            if not data:
+            complete, ended = self._read_available(response, parser)
+            if complete:
+                self.frames_skipped += len(complete) - 1
+                self._deliver(*complete[-1])
+            if ended:
                 return
-            for headers, body in parser.feed(data):
-                self._deliver(headers, body)
             # Bytes that trickle in without completing a frame are a stall too.
             since = max(connected_at, self._latest_at or connected_at)
             if self.clock() - since > self.stall_timeout_s:
                 raise _Stalled()
 
+    def _read_available(
+        self, response: http.client.HTTPResponse, parser: MultipartParser
+    ) -> tuple[list[tuple[dict[str, str], bytes]], bool]:
+        """One read (waiting up to the stall timeout), then whatever else has already
+        arrived: the parts completed, and whether the stream ended."""
+        complete: list[tuple[dict[str, str], bytes]] = []
+        for attempt in range(_CATCH_UP_READS):
+            if attempt and not _readable(self._socket):
+                break
+            try:
+                data = response.read1(_READ_SIZE)
+            except TimeoutError:
+                raise _Stalled() from None
+            if not data:
+                return complete, True
+            complete += parser.feed(data)
+        return complete, False
+
     def _deliver(self, headers: dict[str, str], jpeg: bytes) -> None:
         received = time.time()
-        sequence = _number(headers, "x-sequence", int, self.frames_received + 1)
-        capture = _number(headers, "x-timestamp", float, received)
-        frame = StreamFrame(self.name, jpeg, sequence, capture, received)
+        counted = self.frames_received + self.frames_skipped + 1  # skipped ones count too
+        sequence = int(_number(headers, "x-sequence", int, counted))
+        capture = float(_number(headers, "x-timestamp", float, received))
+        served = _number(headers, "x-served-timestamp", float, None)
+        frame = StreamFrame(self.name, jpeg, sequence, capture, received, served)
         if self.frames_received and self.status != "live":
             log.info("camera %s: live again", self.name)
         with self._condition:

@@ -42,6 +42,7 @@ import numpy as np
 
 from protocol.timing import go_normal
 
+from .config import DEFAULT_MAX_FRAME_AGE_S
 from .frames import LatestFrame
 from .server import MjpegServer
 
@@ -144,8 +145,12 @@ class CameraProcess:
         jpeg_quality: int,
         host: str = "127.0.0.1",
         port: int = 0,
+        max_frame_age_s: float | None = DEFAULT_MAX_FRAME_AGE_S,
     ) -> CameraProcess:
-        """Spawn the child and wait until it serves; `port` and `cameras` are then set."""
+        """Spawn the child and wait until it serves; `port` and `cameras` are then set.
+
+        ``max_frame_age_s``: the server does not stream a frame older than this (None: any).
+        """
         if self._process is not None:
             raise RuntimeError("CameraProcess already started")
         if not 0 < fps <= 1000 or not 1 <= jpeg_quality <= 100:
@@ -155,7 +160,7 @@ class CameraProcess:
         args = (self._slot, theirs, os.getpid(), render_factory_path, config)
         self._process = self._ctx.Process(
             target=_child_main,
-            args=(*args, float(fps), int(jpeg_quality), host, port),
+            args=(*args, float(fps), int(jpeg_quality), host, port, max_frame_age_s),
             name="uw3hil-cameras",
             daemon=True,
         )
@@ -257,6 +262,7 @@ def _child_main(
     quality: int,
     host: str,
     port: int,
+    max_frame_age_s: float | None,
 ) -> None:
     """The child: build the renderer, serve, render at ``fps`` until told or orphaned."""
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
@@ -268,7 +274,7 @@ def _child_main(
     try:
         names, render = build_renderer(factory_path, config)
         sources = {name: LatestFrame() for name in names}
-        server = MjpegServer(host, port, cameras=sources).start()
+        server = MjpegServer(host, port, cameras=sources, max_frame_age_s=max_frame_age_s).start()
     except Exception as exc:
         control.send(("error", f"{type(exc).__name__}: {exc}"))
         return

@@ -5,10 +5,16 @@
     GET /cameras/N.jpg      the newest frame as one image/jpeg
 
 Every frame (stream part or snapshot) carries ``X-Timestamp`` (capture time, seconds
-since the epoch, 6 decimals) and ``X-Sequence`` (the camera's frame counter). Each client
-has its own thread that waits for the newest frame and writes it; a client that reads
-slowly only ever blocks its own thread and skips frames, one that vanishes ends its
-thread quietly, and the producer never waits for anyone.
+since the epoch, 6 decimals), ``X-Sequence`` (the camera's frame counter) and
+``X-Served-Timestamp`` (when this server began writing it, same clock). Each client has
+its own thread that waits for the newest frame and writes it; a client that reads slowly
+only ever blocks its own thread and skips frames, one that vanishes ends its thread
+quietly, and the producer never waits for anyone.
+
+No queue on the way out: the kernel's send buffer is bounded (``send_buffer_bytes``) and
+a part is written only once the previous one has left it for the client
+(``TCP_NOTSENT_LOWAT``), so what is written next is always the newest frame, never one
+that waited behind another. A frame older than ``max_frame_age_s`` is not streamed.
 """
 
 from __future__ import annotations
@@ -17,9 +23,11 @@ import contextlib
 import json
 import logging
 import re
+import select
 import socket
 import sys
 import threading
+import time
 from collections.abc import Mapping
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
@@ -37,20 +45,36 @@ _IDLE_CHECK_S = 0.2
 _SNAPSHOT_WAIT_S = 1.0
 
 
-def frame_headers(frame: Frame) -> dict[str, str]:
-    """The per-frame headers of a stream part and of a snapshot."""
+def frame_headers(frame: Frame, served_time: float | None = None) -> dict[str, str]:
+    """The per-frame headers of a stream part and of a snapshot; ``served_time`` (epoch s)
+    defaults to now."""
+    served = time.time() if served_time is None else served_time
     return {
         "Content-Type": "image/jpeg",
         "Content-Length": str(len(frame.jpeg)),
         "X-Timestamp": f"{frame.capture_time:.6f}",
         "X-Sequence": str(frame.sequence),
+        "X-Served-Timestamp": f"{served:.6f}",
     }
 
 
-def encode_part(frame: Frame) -> bytes:
+def encode_part(frame: Frame, served_time: float | None = None) -> bytes:
     """One multipart part: delimiter line, headers, blank line, the JPEG, CRLF."""
-    head = "".join(f"{k}: {v}\r\n" for k, v in frame_headers(frame).items())
+    head = "".join(f"{k}: {v}\r\n" for k, v in frame_headers(frame, served_time).items())
     return f"--{BOUNDARY}\r\n{head}\r\n".encode("ascii") + frame.jpeg + b"\r\n"
+
+
+def wait_drained(conn: socket.socket, timeout: float) -> bool:
+    """Until every byte written to ``conn`` has left its send buffer for the peer (with
+    ``TCP_NOTSENT_LOWAT`` of 1, "writable" means exactly that); False after ``timeout`` s."""
+    poller = select.poll()
+    poller.register(conn.fileno(), select.POLLOUT)
+    events = poller.poll(timeout * 1000.0)
+    return any(mask & (select.POLLOUT | select.POLLERR | select.POLLHUP) for _, mask in events)
+
+
+def _fresh(frame: Frame, max_age_s: float | None) -> bool:
+    return max_age_s is None or time.time() - frame.capture_time <= max_age_s
 
 
 class MjpegServer:
@@ -60,8 +84,10 @@ class MjpegServer:
     the streams are unauthenticated. At most ``max_clients_per_camera`` streams per
     camera (503 beyond), because each one costs a thread and a copy of the bandwidth.
     ``send_buffer_bytes`` bounds the kernel's send buffer per stream (Linux doubles it):
-    the frames queued there are the only stale ones a slow client can get, so it is kept
-    to a couple of VGA frames; plenty for loopback and LAN rates.
+    about one VGA frame, so a write never commits more than the frame at hand; the next
+    part waits until this one has left it. ``max_frame_age_s``: a frame whose capture is
+    older than this when its turn comes is skipped (counted in `stale_skipped`); None
+    streams every newest frame however old (a snapshot always gets the newest).
     """
 
     def __init__(
@@ -73,6 +99,7 @@ class MjpegServer:
         max_clients_per_camera: int = 8,
         send_buffer_bytes: int | None = 32 * 1024,
         write_timeout_s: float = 10.0,
+        max_frame_age_s: float | None = None,
     ) -> None:
         for name in cameras:
             if not _NAME.match(name):
@@ -85,6 +112,8 @@ class MjpegServer:
         self.max_clients_per_camera = max_clients_per_camera
         self.send_buffer_bytes = send_buffer_bytes
         self.write_timeout_s = write_timeout_s
+        self.max_frame_age_s = max_frame_age_s
+        self.stale_skipped = 0  # frames not streamed because they were too old
         self.stopping = threading.Event()
         self._lock = threading.Lock()
         self._clients: dict[str, int] = dict.fromkeys(self.cameras, 0)
@@ -238,28 +267,35 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             if owner.send_buffer_bytes:
                 conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, owner.send_buffer_bytes)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NOTSENT_LOWAT, 1)
             self.send_response(200)
             self.send_header("Content-Type", STREAM_CONTENT_TYPE)
             self.send_header("Cache-Control", "no-store")
             self.send_header("Connection", "close")
             self.end_headers()
             self.wfile.flush()
-            self._pump(owner.cameras[name], owner.stopping)
+            self._pump(owner.cameras[name], owner)
         finally:
             owner._leave(name, conn)
 
-    def _pump(self, source: LatestFrame, stopping: threading.Event) -> None:
-        """Write the newest frame whenever there is one newer than the last one written."""
+    def _pump(self, source: LatestFrame, owner: MjpegServer) -> None:
+        """Write the newest frame whenever there is one newer than the last one written and
+        the last one has drained; frames published meanwhile are skipped, never queued."""
         sent = 0
-        while not stopping.is_set():
+        while not owner.stopping.is_set():
             frame = source.wait_newer(sent, _IDLE_CHECK_S)
             if frame is None:
                 if source.closed:
                     return
                 continue
-            self.wfile.write(encode_part(frame))
-            self.wfile.flush()
             sent = frame.sequence
+            if not _fresh(frame, owner.max_frame_age_s):
+                with owner._lock:
+                    owner.stale_skipped += 1
+                continue
+            self.connection.sendall(encode_part(frame))
+            if not wait_drained(self.connection, owner.write_timeout_s):
+                raise TimeoutError(f"the client took no data for {owner.write_timeout_s:g} s")
 
     def _send_text(self, status: int, text: str) -> None:
         self._send_body(status, "text/plain; charset=utf-8", (text + "\n").encode())

@@ -54,6 +54,9 @@ def test_frames_arrive_with_the_exact_bytes_and_headers(server, producer) -> Non
         assert frame.camera == "left"
         assert frame.jpeg == published.jpeg  # untouched bytes
         assert frame.capture_time == pytest.approx(published.capture_time, abs=1e-6)
+        # The server's X-Served-Timestamp: after capture, before receipt (one clock).
+        assert frame.served_time is not None
+        assert frame.capture_time - 1e-6 <= frame.served_time <= frame.received_time
     sequences = [f.sequence for f in got]
     assert sequences == sorted(set(sequences))
     assert latest is not None and latest.sequence >= got[19].sequence
@@ -105,6 +108,42 @@ def test_a_silent_open_connection_is_a_stall_and_is_reconnected(server, source, 
     finally:
         producer.stop()
         stream.close()
+
+
+def test_a_reader_held_up_hands_on_the_newest_frame_not_a_backlog(server, source, jpegs) -> None:
+    """While a listener holds the reader up, frames pile up only in bounded buffers (the
+    server's one part in flight, this reader's small receive buffer); when it is free it
+    reads all that has arrived and hands on only the newest complete frame, then the
+    newest the camera has. A reader that handled each buffered frame in turn would hand
+    on several old ones."""
+    count = 60
+    held, release = threading.Event(), threading.Event()
+    got: list[StreamFrame] = []
+
+    def listener(frame: StreamFrame) -> None:
+        got.append(frame)
+        if len(got) == 1:
+            held.set()
+            release.wait(30.0)
+
+    first = Producer(source, jpegs, period=0.01).start(limit=1)
+    # A stall timeout longer than the hold: the hold is not an outage.
+    with CameraStream(server.url("left"), "left", 30.0, listeners=[listener]) as stream:
+        assert held.wait(10.0), "no first frame"
+        assert first.join(5.0)
+        producer = Producer(source, jpegs, period=0.01).start(limit=count)
+        try:
+            assert producer.join(timeout=20.0)
+        finally:
+            producer.stop()
+        newest = source.sequence
+        release.set()
+        assert wait_until(lambda: got[-1].sequence == newest, timeout=10.0), got[-1].sequence
+        after = got[1:]
+        skipped = stream.frames_skipped
+    # What was in the buffers comes as one frame, then the newest: two at most.
+    assert len(after) <= 2, [f.sequence for f in after]
+    assert skipped >= 1, "the reader handed on every buffered frame"
 
 
 def test_a_failing_listener_never_stops_the_reader(server, producer) -> None:
@@ -177,7 +216,12 @@ def test_a_chunked_stream_without_x_headers(jpegs) -> None:
     finally:
         httpd.shutdown()
         httpd.server_close()
-    first = got[: len(jpegs)]
-    assert [f.jpeg for f in first] == jpegs
-    assert [f.sequence for f in first] == list(range(1, len(jpegs) + 1))  # counted locally
+    # The whole stream comes at once: the reader may pass over frames for newer ones, but
+    # it hands on the last, and numbers each frame by its place in the stream.
+    last = next(k for k, f in enumerate(got) if f.jpeg == jpegs[-1])
+    first = got[: last + 1]
+    assert [f.jpeg for f in first] == [jpegs[f.sequence - 1] for f in first]
+    assert [f.sequence for f in first] == sorted({f.sequence for f in first})
+    assert first[-1].sequence == len(jpegs)  # counted locally, the skipped ones too
     assert all(f.capture_time == f.received_time for f in first)  # stamped on receipt
+    assert all(f.served_time is None for f in first)  # no X-Served-Timestamp either

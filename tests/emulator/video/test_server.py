@@ -47,6 +47,10 @@ def test_stream_parts_carry_headers_and_the_exact_published_bytes(server, produc
             published = producer.published[sequence]
             assert body == published.jpeg
             assert headers["x-timestamp"] == f"{published.capture_time:.6f}"
+            # Served after capture, before it reached this reader: one host, one clock.
+            assert TIMESTAMP.match(headers["x-served-timestamp"]), headers["x-served-timestamp"]
+            served = float(headers["x-served-timestamp"])
+            assert published.capture_time <= served <= time.time()
             image = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
             assert image is not None and image.shape == (*VGA, 3)
             sequences.append(sequence)
@@ -188,3 +192,54 @@ def test_stop_ends_open_streams_and_frees_the_port(source, producer) -> None:
 def test_camera_names_must_be_url_safe() -> None:
     with pytest.raises(ValueError, match="camera name"):
         MjpegServer(cameras={"left cam": LatestFrame()})
+
+
+def test_a_reader_that_pauses_gets_at_most_the_frame_in_flight_then_the_newest(
+    source, jpegs
+) -> None:
+    """The writer waits until a part has left its send buffer before it takes the next
+    frame, so a paused reader holds up one frame at most, however large the buffers: with
+    this server's send buffer of ~15 frames a writer that only waited for buffer space
+    would hand it a dozen old frames when it reads again."""
+    count = 60
+    srv = MjpegServer(cameras={"left": source}, send_buffer_bytes=256 * 1024).start()
+    reader = PartReader(srv.port, "/cameras/left.mjpg", receive_buffer=16 * 1024)
+    producer = Producer(source, jpegs, period=0.01)
+    try:
+        producer.start(limit=1)
+        reader.next_part()  # streaming; now the reader stops reading
+        producer = Producer(source, jpegs, period=0.01).start(limit=count)
+        assert producer.join(timeout=20.0)
+        newest = source.sequence
+        assert newest == count + 1
+        seen = [int(reader.next_part()[0]["x-sequence"])]
+        while seen[-1] != newest:
+            seen.append(int(reader.next_part()[0]["x-sequence"]))
+    finally:
+        producer.stop()
+        reader.close()
+        srv.stop()
+    # What the reader had partly taken in when it paused (the part in flight), then the
+    # newest: nothing that waited in a buffer behind it.
+    assert len(seen) <= 2, seen
+
+
+def test_a_frame_older_than_the_age_limit_is_not_streamed(source, jpegs) -> None:
+    srv = MjpegServer(cameras={"left": source}, max_frame_age_s=0.5).start()
+    reader: PartReader | None = None
+    try:
+        source.publish(jpegs[0], time.time() - 5.0)  # captured 5 s ago: too old to show
+        reader = PartReader(srv.port, "/cameras/left.mjpg")
+        assert wait_until(lambda: srv.stale_skipped == 1), "the stale frame was not skipped"
+        fresh = source.publish(jpegs[1])
+        headers, body = reader.next_part()
+        assert int(headers["x-sequence"]) == fresh.sequence == 2
+        assert body == jpegs[1]
+        # A snapshot is "the newest frame" on request, however old: it says how old.
+        source.publish(jpegs[2], time.time() - 5.0)
+        status, snap_headers, snap = get(srv.port, "/cameras/left.jpg")
+        assert status == 200 and snap == jpegs[2] and snap_headers["x-sequence"] == "3"
+    finally:
+        if reader is not None:
+            reader.close()
+        srv.stop()
