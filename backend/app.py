@@ -40,6 +40,71 @@ def load_cameras(config: BackendConfig, path: str | None = None) -> Cameras:
     return config.cameras or load_section("cameras", Cameras, path)
 
 
+def open_streams(config: BackendConfig) -> dict[str, CameraStream]:
+    """The camera streams the configuration asks for (none when they are off)."""
+    streams = config.streams
+    if not streams.enabled:
+        return {}
+    return {
+        name: CameraStream(getattr(streams, name), name, streams.stall_timeout_s)
+        for name in ("left", "right")
+    }
+
+
+def checked_teleop(velocities: tuple[float, ...], kinematics: ArmKinematics) -> np.ndarray:
+    """Six finite joint velocities within the URDF's limits (rad/s), else ValueError."""
+    v = np.asarray(velocities, dtype=float)
+    if v.shape != (6,) or not np.all(np.isfinite(v)):
+        raise ValueError("tele-operation needs 6 finite joint velocities in rad/s")
+    over = np.abs(v) > kinematics.velocity_limits
+    if over.any():
+        i = int(np.flatnonzero(over)[0])
+        raise ValueError(
+            f"joint {i + 1} ({kinematics.names[i]}): {v[i]:.3f} rad/s exceeds its "
+            f"limit {kinematics.velocity_limits[i]:.3f} rad/s"
+        )
+    return v
+
+
+def make_limits(config: BackendConfig, kin: ArmKinematics) -> JointLimits:
+    margin = math.radians(config.soft_limit_margin_deg)
+    return JointLimits(
+        soft_lower=kin.lower + margin,
+        soft_upper=kin.upper - margin,
+        velocity=kin.velocity_limits,
+        acceleration=np.array(config.accel_limit_rad_s2),
+        deadband=config.deadband_compensation * kin.velocity_limits,
+        soft_limit_gain=config.soft_limit_gain,
+    )
+
+
+def plan_from_state(
+    target: Target,
+    state: ArmState | None,
+    mode: Mode,
+    kinematics: ArmKinematics,
+    solver: WdlsSolver,
+    limits: JointLimits,
+    config: BackendConfig,
+) -> Plan:
+    """A checked plan from the arm's state ``state``; refused without fresh feedback or
+    outside mode assist. Pure: the caller stores it where the loop will find it."""
+    if state is None or not state.valid:
+        raise NotReady("no joint feedback from the controller")
+    if mode != Mode.ASSIST:
+        raise WrongMode(f"planning needs mode 'assist'; the mode is {mode.value!r}")
+    return make_plan(
+        target,
+        state.q,
+        kinematics,
+        solver,
+        limits.soft_lower,
+        limits.soft_upper,
+        config.planner,
+        limit_margin_rad=math.radians(config.soft_limit_margin_deg),
+    )
+
+
 class Backend:
     def __init__(
         self,
@@ -55,17 +120,8 @@ class Backend:
         """The loop's solver. Solvers reuse work buffers, so planning (on the caller's
         thread) has one of its own."""
         self.planning_solver = WdlsSolver(self.kinematics)
-        margin = math.radians(config.soft_limit_margin_deg)
-        self.limit_margin_rad = margin
-        kin = self.kinematics
-        self.limits = JointLimits(
-            soft_lower=kin.lower + margin,
-            soft_upper=kin.upper - margin,
-            velocity=kin.velocity_limits,
-            acceleration=np.array(config.accel_limit_rad_s2),
-            deadband=config.deadband_compensation * kin.velocity_limits,
-            soft_limit_gain=config.soft_limit_gain,
-        )
+        self.limit_margin_rad = math.radians(config.soft_limit_margin_deg)
+        self.limits = make_limits(config, self.kinematics)
         gain = np.array(config.position_gain)
         self.supervisor = Supervisor(
             HoldController(gain), TeleopController(config.deadman_s), assist_config=config.assist
@@ -81,17 +137,15 @@ class Backend:
         self.streams: dict[str, CameraStream] = {}
 
     # -- lifecycle ----------------------------------------------------------------------------
-    def start(self) -> None:
+    def start(self, streams: bool = True) -> None:
+        """The loop's thread, and the camera streams unless ``streams`` is False (the
+        loop process leaves them to the station)."""
         # Other threads of this process must hand the GIL to the loop within its period.
         sys.setswitchinterval(min(sys.getswitchinterval(), self.runner.period))
         self._thread = threading.Thread(target=self.runner.run, args=(self.manager.cycle,))
         self._thread.start()
-        streams = self.config.streams
-        if streams.enabled:
-            self.streams = {
-                name: CameraStream(getattr(streams, name), name, streams.stall_timeout_s)
-                for name in ("left", "right")
-            }
+        if streams:
+            self.streams = open_streams(self.config)
 
     def close(self) -> None:
         self.runner.stop()
@@ -112,6 +166,15 @@ class Backend:
     @property
     def activity(self) -> Activity:
         return self.supervisor.activity
+
+    def view(self) -> Backend:
+        """What a state snapshot is read from: in one process, the backend itself, live."""
+        return self
+
+    def loop_health(self) -> tuple[str, str | None]:
+        """Whether the control loop runs ("running", "gone") and why not; in one process
+        it runs as long as this object does."""
+        return "running", None
 
     def tcp_pose(self) -> np.ndarray | None:
         state = self.state
@@ -157,16 +220,7 @@ class Backend:
         jaw: ValveCommand = ValveCommand.STOP,
         tool: ValveCommand = ValveCommand.STOP,
     ) -> None:
-        v = np.asarray(velocities, dtype=float)
-        if v.shape != (6,) or not np.all(np.isfinite(v)):
-            raise ValueError("tele-operation needs 6 finite joint velocities in rad/s")
-        over = np.abs(v) > self.kinematics.velocity_limits
-        if over.any():
-            i = int(np.flatnonzero(over)[0])
-            raise ValueError(
-                f"joint {i + 1} ({self.kinematics.names[i]}): {v[i]:.3f} rad/s exceeds its "
-                f"limit {self.kinematics.velocity_limits[i]:.3f} rad/s"
-            )
+        v = checked_teleop(velocities, self.kinematics)
         with self.manager.lock:
             self.supervisor.command_teleop(Demand(v, jaw, tool))
 
@@ -181,22 +235,14 @@ class Backend:
 
     def plan(self, target: Target) -> Plan:
         """A checked plan from where the arm is now; stored as the pending plan."""
-        state = self.state
-        if state is None or not state.valid:
-            raise NotReady("no joint feedback from the controller")
-        if self.supervisor.mode != Mode.ASSIST:
-            raise WrongMode(
-                f"planning needs mode 'assist'; the mode is {self.supervisor.mode.value!r}"
-            )
-        plan = make_plan(
+        plan = plan_from_state(
             target,
-            state.q,
+            self.state,
+            self.supervisor.mode,
             self.kinematics,
             self.planning_solver,
-            self.limits.soft_lower,
-            self.limits.soft_upper,
-            self.config.planner,
-            limit_margin_rad=self.limit_margin_rad,
+            self.limits,
+            self.config,
         )
         with self.manager.lock:
             self.supervisor.store_plan(plan)

@@ -1,7 +1,10 @@
 """`uw3hil backend` and `uw3hil assist`: the backend's loop on a bus, from the command line.
 
-`backend` runs the control loop and serves the operator station (REST, WebSocket and the
-page, docs/api.md) until Ctrl-C; `--no-api` runs the loop alone and logs its events.
+`backend` starts the backend as two processes until Ctrl-C (docs/control-loop.md): the
+control loop (`uw3hil backend-loop`) and the operator station serving REST, WebSocket
+and the page (`uw3hil backend-station`, docs/api.md), linked by a Unix-domain socket. It
+restarts neither: if one ends, it stops the other and exits non-zero. `--no-api` runs
+the loop alone, in this process, and logs its events.
 `assist TAPS.json` is the whole assistance chain once: enable, estimate the
 object pose from six taps, plan to the eq. 6 goal, check, go, and report as JSON.
 """
@@ -12,8 +15,14 @@ import argparse
 import json
 import logging
 import math
+import os
+import shutil
 import signal
+import subprocess
+import sys
+import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +35,7 @@ from .app import Backend, load_cameras
 from .config import BackendConfig
 from .control.supervisor import Activity, Mode
 from .errors import BackendError
+from .loop.messages import AUTHKEY_ENV, PARENT_ENV, new_authkey
 from .vision import ImageTaps, Taps
 
 log = logging.getLogger("uw3hil.backend")
@@ -58,28 +68,69 @@ def open_backend(args: argparse.Namespace, config: BackendConfig | None = None) 
 
 def run(args: argparse.Namespace) -> int:
     config = load_section("backend", BackendConfig, args.config)
-    # The whole process, before any thread starts (they inherit it): the API's threads
-    # share the GIL with the control loop, and one preempted while holding it at normal
-    # priority would hold the real-time loop back with it.
-    go_realtime(config.realtime_priority, "the backend")
     if args.no_api or not config.api.enabled:
+        # One process, no station: all of it at real-time priority, before any thread.
+        go_realtime(config.realtime_priority, "the backend")
         return run_loop(open_backend(args, config), args)
-    overrides = {"host": args.api_host, "port": args.api_port}
-    api = config.api.model_copy(update={k: v for k, v in overrides.items() if v is not None})
-    config = config.model_copy(update={"api": api})
-    from .api.server import build_station, serve  # FastAPI only where it is served
+    return run_processes(args, config)
 
-    backend = open_backend(args, config)
-    station = build_station(backend, api)  # refuses a configuration without tokens
-    backend.start()
-    log.info("backend loop running at %.0f Hz on %s", config.loop_rate_hz, describe_bus(args))
+
+def _child(args: argparse.Namespace, command: str, *extra: str, env: dict) -> subprocess.Popen:
+    """``python -m rig COMMAND`` with this one's bus and config, in its own session (a
+    Ctrl-C reaches only this process, which stops the children in order)."""
+    common = [f"--{k}={v}" for k in ("interface", "channel", "config") if (v := getattr(args, k))]
+    quiet = ["-q"] if getattr(args, "quiet", False) else []
+    return subprocess.Popen(
+        [sys.executable, "-m", "rig", *quiet, command, *common, *extra],
+        start_new_session=True,
+        env=os.environ | env,
+    )
+
+
+def run_processes(args: argparse.Namespace, config: BackendConfig) -> int:
+    """The loop process and the station process until Ctrl-C/SIGTERM (0), or until one
+    of them ends by itself (1: the other is stopped, neither is restarted)."""
+    private = None if config.loop.socket else tempfile.mkdtemp(prefix="uw3hil-backend-")
+    socket = config.loop.socket or os.path.join(private, "loop.sock")
+    env = {AUTHKEY_ENV: new_authkey(), PARENT_ENV: str(os.getpid())}  # never on disk
+    api = [f"--api-{k}={v}" for k in ("host", "port") if (v := getattr(args, f"api_{k}"))]
+    stopping = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.set())
+    children: dict[str, subprocess.Popen] = {}
     try:
-        serve(station)
+        children["control loop"] = _child(args, "backend-loop", "--loop-socket", socket, env=env)
+        children["station"] = _child(
+            args, "backend-station", "--loop-socket", socket, *api, env=env
+        )
+        log.info(
+            "backend: control loop pid %d, station pid %d",
+            children["control loop"].pid,
+            children["station"].pid,
+        )
+        while not stopping.wait(0.1):
+            for name, child in children.items():
+                if child.poll() is not None:
+                    log.error("the %s (pid %d) exited with %s", name, child.pid, child.returncode)
+                    return 1
+        return 0
     finally:
-        backend.close()
-        station.audit.close()
-        backend.hardware.client.bus.shutdown()
-    return 0
+        _stop_children(list(children.values()))
+        if private is not None:
+            shutil.rmtree(private, ignore_errors=True)
+
+
+def _stop_children(children: list[subprocess.Popen], timeout: float = 5.0) -> None:
+    """The station first (its last stop still reaches a running loop), then the loop."""
+    for child in reversed(children):
+        if child.poll() is None:
+            child.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        try:
+            child.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
 
 
 def run_loop(backend: Backend, args: argparse.Namespace) -> int:

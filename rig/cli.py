@@ -25,6 +25,11 @@ COMMANDS = {
     "trials": ("rig.trials_cli", "trial records: Table 3 and box plots of step times by mode"),
     "faults": ("rig.faults_cli", "run the fault suite: each fault, its safe reaction, measured"),
 }
+# Started by `uw3hil backend`, not listed: the backend's two processes on their own.
+HIDDEN = {
+    "backend-loop": ("backend.loop.process", "the backend's control loop process"),
+    "backend-station": ("backend.loop.station_process", "the backend's operator station"),
+}
 
 
 class Parser(argparse.ArgumentParser):
@@ -44,8 +49,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     parser.add_argument("-q", "--quiet", action="store_true", help="log warnings only")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, (module, help_text) in COMMANDS.items():
-        command = sub.add_parser(name, help=help_text, description=help_text)
+    for name, (module, help_text) in (COMMANDS | HIDDEN).items():
+        listed = {"help": help_text} if name in COMMANDS else {}
+        command = sub.add_parser(name, description=help_text, **listed)
         command.set_defaults(module=module)
         if only in (None, name):
             importlib.import_module(module).add_arguments(command)
@@ -55,7 +61,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     command = next((a for a in argv if not a.startswith("-")), None)
-    parser = build_parser(command if command in COMMANDS else None)
+    parser = build_parser(command if command in COMMANDS or command in HIDDEN else None)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING if args.quiet else logging.INFO,

@@ -53,8 +53,8 @@ def go(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
 
 @router.post("/stop", summary="End any motion and hold (every role, always)")
 def stop(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
-    station.execute(who, "rest", "stop", None, lambda: station.stop(who))
-    return Ack(detail="stopped: holding")
+    instead = station.execute(who, "rest", "stop", None, lambda: station.stop(who))
+    return Ack(detail=instead or "stopped: holding")
 
 
 @router.post("/estop", summary="Controller e-stop, latched until enable (every role, always)")

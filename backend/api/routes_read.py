@@ -17,12 +17,13 @@ router = APIRouter(responses=PROBLEMS)
 
 @router.get("/health", summary="Liveness, without a token")
 def health(station: StationDep) -> dict:
-    state = station.backend.state
-    status = state.status if state is not None else None
+    state = station.state()
+    controller = state["controller"]
     return {
         "status": "ok",
-        "controller": None if status is None else status.state.name,
-        "link": station.state()["link"]["status"],
+        "controller": None if controller is None else controller["state"],
+        "link": state["link"]["status"],
+        "loop": state["loop"]["status"],
     }
 
 

@@ -131,6 +131,13 @@ def gripper_out(backend: Backend) -> dict | None:
 
 
 def link_out(backend: Backend) -> dict:
+    status, _ = backend.loop_health()
+    if status != "running":
+        return {
+            "status": "down",
+            "feedback_age_ms": None,
+            "detail": f"the control loop is {status}",
+        }
     state = backend.state
     if state is None or not math.isfinite(state.feedback_age_s):
         return {"status": "down", "feedback_age_ms": None, "detail": "no feedback yet"}
@@ -182,11 +189,22 @@ def cameras_status_out(backend: Backend) -> dict:
 
 
 def loop_out(backend: Backend) -> dict:
+    """The loop's health and its wake-up lateness over its window (1 s of cycles):
+    p50, p99 and the largest, ms."""
     stats = backend.runner.stats
     samples = stats.samples()  # a copy: the loop thread appends while this reads
+    status, detail = backend.loop_health()
+
+    def ms(q: float) -> float | None:
+        return finite(np.percentile(samples, q) * 1000, 3) if samples else None
+
     return {
+        "status": status,
+        "detail": detail,
         "rate_hz": backend.config.loop_rate_hz,
-        "jitter_ms_p99": finite(np.percentile(samples, 99) * 1000, 3) if samples else None,
+        "jitter_ms_p50": ms(50),
+        "jitter_ms_p99": ms(99),
+        "jitter_ms_max": ms(100),
         "overruns": stats.overruns,
         "cycles": stats.cycles,
     }

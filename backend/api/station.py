@@ -25,6 +25,7 @@ from .overlays import epipolar_curve
 from .security import ROLE_PERMISSIONS, Permission, Principal, TokenStore
 
 if TYPE_CHECKING:
+    from ..loop.client import LoopClient
     from ..trials import TrialRecorder
 
 log = logging.getLogger("uw3hil.backend.api")
@@ -53,9 +54,12 @@ VALVES = {"stop": ValveCommand.STOP, "open": ValveCommand.OPEN, "close": ValveCo
 
 
 class Station:
+    """``backend`` is the in-process `Backend` or a `LoopClient` of a loop process: both
+    offer the same operations and a `view()` to read the state from."""
+
     def __init__(
         self,
-        backend: Backend,
+        backend: Backend | LoopClient,
         config: ApiConfig,
         tokens: TokenStore,
         audit: AuditLog,
@@ -122,6 +126,9 @@ class Station:
         return result
 
     def _require_link(self) -> None:
+        status, why = self.backend.loop_health()
+        if status != "running":
+            raise NotReady(f"the control loop is gone: {why}; motion waits for it and Enable")
         link = serialize.link_out(self.backend)
         if link["status"] != "ok":
             raise BusFault(
@@ -137,8 +144,10 @@ class Station:
         log.info("control: %s -> %s (%s)", old and old.name, new and new.name, why)
 
     # -- operations (called through execute) -------------------------------------------------
-    def stop(self, who: Principal) -> None:
-        self.backend.stop(f"stop by {who.name}")
+    def stop(self, who: Principal) -> str | None:
+        """None for a stop the loop confirmed; else what the station did instead (an
+        e-stop on the bus, when the loop is gone or did not confirm in time)."""
+        return self.backend.stop(f"stop by {who.name}")
 
     def estop(self, who: Principal) -> None:
         self.backend.estop()
@@ -207,7 +216,7 @@ class Station:
         }
 
     def state(self) -> dict:
-        backend = self.backend
+        backend = self.backend.view()  # one snapshot for the whole answer
         supervisor = backend.supervisor
         tcp = backend.tcp_pose()
         with self._lock:
@@ -239,6 +248,11 @@ class Station:
 def hint(state: dict) -> str | None:
     """What the operator should do next, when something stands in the way."""
     controller = state["controller"]
+    if state.get("loop", {}).get("status") == "gone":
+        return (
+            "the control loop is not running: the controller's watchdog stops the arm; restart"
+            " the backend, then press Enable / reset"
+        )
     if state["link"]["status"] == "down" or controller is None:
         return "no feedback from the arm's controller: check the CAN link and the controller"
     if controller.get("fault_code") == "COMMAND_SEQUENCE":

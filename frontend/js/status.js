@@ -87,7 +87,8 @@ export function renderState(state) {
     levelOf(link.status, ["ok"], ["down"]));
   const loop = state.loop ?? {};
   const jitterDigits = loop.jitter_ms_p99 < 1 ? 2 : 1;
-  stat("status-loop", `${num(loop.rate_hz)} Hz · ${num(loop.jitter_ms_p99, jitterDigits)} ms · ${num(loop.overruns)}`,
+  if (loop.status === "gone") stat("status-loop", "gone", "bad"); // the loop process is not there
+  else stat("status-loop", `${num(loop.rate_hz)} Hz · ${num(loop.jitter_ms_p99, jitterDigits)} ms · ${num(loop.overruns)}`,
     loop.overruns > 0 ? "warn" : "");
   const cams = state.cameras ?? {};
   const camText = CAMERAS.map((n) => `${n[0].toUpperCase()} ${cams[n]?.status ?? "–"} ${num(cams[n]?.age_ms)}`);

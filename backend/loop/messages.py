@@ -1,0 +1,128 @@
+"""What crosses the IPC between the loop process and the station (docs/control-loop.md).
+
+One duplex `multiprocessing.connection` over a Unix-domain socket, authenticated with a
+shared key (HMAC challenge on connect). Every message is a pickled tuple:
+
+station -> loop:  ("call", id, op, args)      a command; the loop answers it once
+                  ("ping",)                    the station's heartbeat
+loop -> station:  ("reply", id, "ok", value)   accepted; ``value`` is the op's result
+                  ("reply", id, "error", kind, text)   refused, a domain error by name
+                  ("state", Snapshot)          the loop's state, at the publish rate
+
+Both ends authenticate each other, so unpickling is between two processes of the same
+installation that share the key; the key is never written to disk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import secrets
+import signal
+from dataclasses import dataclass, field
+
+from ..control.controllers import AssistResult
+from ..control.hardware import ArmState
+from ..control.supervisor import Activity, Event, Mode
+from ..errors import BackendError, BusFault, NotFound, NotReady, Unreachable, WrongMode
+
+AUTHKEY_ENV = "UW3HIL_LOOP_AUTHKEY"
+PARENT_ENV = "UW3HIL_BACKEND_PARENT"
+"""The pid of the `uw3hil backend` that started this process, if one did."""
+
+PR_SET_PDEATHSIG = 1  # prctl(2)
+
+# The errors a refused command may come back as; anything else arrives as RuntimeError.
+ERRORS: dict[str, type[Exception]] = {
+    cls.__name__: cls
+    for cls in (NotReady, WrongMode, NotFound, Unreachable, BusFault, BackendError, ValueError)
+}
+
+
+class LoopGone(NotReady):
+    """The control loop process is not there (dead, hung, or not started): HTTP 409."""
+
+
+@dataclass(frozen=True)
+class AssistInfo:
+    """The running assisted motion as the API shows it (times on the loop's clock, s)."""
+
+    started: float
+    duration: float
+    tracking_error_m: float
+
+
+@dataclass(frozen=True)
+class PlanInfo:
+    """What `go` answers: the started plan's duration, s."""
+
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The loop's state at one instant, taken under the loop's lock (SI units; times on
+    CLOCK_MONOTONIC, which both processes share)."""
+
+    seq: int
+    time: float
+    pid: int
+    state: ArmState | None
+    rx_errors: dict
+    mode: Mode
+    activity: Activity
+    holding_tool: bool
+    fault: str | None
+    pending_plan: bool
+    enable_pending: bool
+    assist: AssistInfo | None
+    last_result: AssistResult | None
+    lateness_s: tuple[float, ...]
+    """The runner's wake-up lateness over its window (1 s of cycles), s."""
+    overruns: int
+    cycles: int
+    events: tuple[Event, ...] = ()
+    """The supervisor's events since the previous snapshot sent on this connection."""
+    events_reset: bool = False
+    """True on a connection's first snapshot: ``events`` is the whole list."""
+    extra: dict = field(default_factory=dict)
+
+
+def error_reply(ident: int, exc: Exception) -> tuple:
+    kind = type(exc).__name__
+    if isinstance(exc, BackendError | ValueError) and kind not in ERRORS:
+        kind = next(name for name, cls in ERRORS.items() if isinstance(exc, cls))
+    elif kind not in ERRORS:
+        return ("reply", ident, "error", "RuntimeError", repr(exc))
+    return ("reply", ident, "error", kind, str(exc))
+
+
+def raise_error(kind: str, text: str) -> None:
+    raise ERRORS.get(kind, RuntimeError)(text)
+
+
+def authkey_from_env() -> bytes:
+    """The shared key both processes got from `uw3hil backend` (hex in the environment)."""
+    value = os.environ.get(AUTHKEY_ENV)
+    if not value:
+        raise ValueError(
+            f"{AUTHKEY_ENV} is not set: `uw3hil backend` sets it for both of its processes"
+        )
+    return bytes.fromhex(value)
+
+
+def new_authkey() -> str:
+    return secrets.token_hex(32)
+
+
+def end_with_parent() -> None:
+    """Started by `uw3hil backend`: get SIGTERM when it ends, however it ends (even
+    SIGKILL), so neither process outlives the command that stands for both (Linux)."""
+    parent = os.environ.get(PARENT_ENV)
+    if not parent:
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != int(parent):  # it ended before the request above took effect
+        os.kill(os.getpid(), signal.SIGTERM)

@@ -1,0 +1,148 @@
+"""The control loop's timing while the operator station is stressed, for `uw3hil bench`.
+
+Given a running backend (`uw3hil backend`: the loop and the station as two processes),
+`station_stress_figures` reads the loop's wake-up lateness as the loop itself measures
+it — p99 over its own 1-s window, carried to the station in every state snapshot and
+reported by ``GET /state`` as ``loop.jitter_ms_p99`` — first quiet, then while the
+station serves:
+
+- `STRESS_VIEWERS` WebSocket viewers receiving the state and both cameras;
+- one slow WebSocket client that reads a message only every `SLOW_READ_S` seconds;
+- a request body of `BODY_BYTES` (10 MB) posted every `BODY_PERIOD_S` seconds (the
+  station refuses it; reading and refusing it is the load).
+
+Figures (ms): ``control_period_jitter_ms_p99_station_quiet`` (median window before the
+load), ``control_period_jitter_ms_p99_station_stress`` (median window during it) and
+``..._station_stress_worst`` (its worst window); also how many bodies were sent and how
+many state reads failed. A figure of the loop process, measured by the loop: the
+station's own slowness under the load shows only in how often the poller gets through.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+import numpy as np
+
+from .bench_operator import Viewer
+
+STRESS_VIEWERS = 20
+SLOW_READ_S = 2.0
+BODY_BYTES = 10 * 1024 * 1024
+BODY_PERIOD_S = 1.0
+POLL_HZ = 10.0
+
+
+def poll_jitter(
+    rest: httpx.Client, seconds: float, closing: threading.Event | None = None
+) -> tuple[list[float], int]:
+    """``loop.jitter_ms_p99`` from ``GET /state`` at `POLL_HZ` for ``seconds``; the
+    readings and the number of failed reads."""
+    readings: list[float] = []
+    errors = 0
+    period, deadline = 1.0 / POLL_HZ, time.monotonic()
+    end = deadline + seconds
+    while time.monotonic() < end and not (closing and closing.is_set()):
+        try:
+            response = rest.get("/state")
+            response.raise_for_status()
+            value = response.json()["loop"]["jitter_ms_p99"]
+            if value is not None:
+                readings.append(float(value))
+        except (httpx.HTTPError, KeyError, ValueError):
+            errors += 1
+        deadline += period
+        time.sleep(max(0.0, deadline - time.monotonic()))
+    return readings, errors
+
+
+class SlowClient(threading.Thread):
+    """A WebSocket client that takes a message only every `SLOW_READ_S` seconds."""
+
+    def __init__(self, url: str, token: str) -> None:
+        super().__init__(daemon=True)
+        self.url, self.token = url, token
+        self._closing = threading.Event()
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+
+        try:
+            with connect(
+                self.url,
+                additional_headers={"Authorization": f"Bearer {self.token}"},
+                max_size=None,
+            ) as ws:
+                ws.send('{"type": "video", "enabled": true}')
+                while not self._closing.wait(SLOW_READ_S):
+                    ws.recv(timeout=1.0)
+        except Exception:  # the station may close it: it is only load
+            pass
+
+    def close(self) -> None:
+        self._closing.set()
+        self.join(timeout=5.0)
+
+
+class BigBodies(threading.Thread):
+    """POST /targets with a `BODY_BYTES` body every `BODY_PERIOD_S` seconds."""
+
+    def __init__(self, rest_factory: Callable[[], httpx.Client]) -> None:
+        super().__init__(daemon=True)
+        self.rest_factory = rest_factory
+        self.sent = 0
+        self._closing = threading.Event()
+
+    def run(self) -> None:
+        body = b'{"left": "' + b"x" * BODY_BYTES + b'"}'
+        headers = {"Content-Type": "application/json"}
+        with self.rest_factory() as rest:
+            while not self._closing.is_set():
+                try:
+                    rest.post("/targets", content=body, headers=headers)
+                    self.sent += 1
+                except httpx.HTTPError:
+                    pass
+                self._closing.wait(BODY_PERIOD_S)
+
+    def close(self) -> None:
+        self._closing.set()
+        self.join(timeout=30.0)
+
+
+def station_stress_figures(
+    api_url: str, operator_token: str, viewer_token: str, seconds: float = 10.0
+) -> dict[str, Any]:
+    """The figures above for the backend serving ``api_url`` (``http://host:port``)."""
+    ws_url = api_url.replace("http", "ws", 1) + "/api/v1/ws"
+
+    def rest() -> httpx.Client:
+        headers = {"Authorization": f"Bearer {operator_token}"}
+        return httpx.Client(base_url=f"{api_url}/api/v1", headers=headers, timeout=30.0)
+
+    with rest() as poller:
+        quiet, quiet_errors = poll_jitter(poller, seconds / 2)
+        viewers = [Viewer(ws_url, viewer_token) for _ in range(STRESS_VIEWERS)]
+        load: list[Any] = [*viewers, SlowClient(ws_url, viewer_token), BigBodies(rest)]
+        for thread in load:
+            thread.start()
+        try:
+            for viewer in viewers:
+                viewer.connected.wait(10.0)
+            stressed, stress_errors = poll_jitter(poller, seconds)
+        finally:
+            for thread in load:
+                thread.close()
+    if not quiet or not stressed:
+        raise RuntimeError("GET /state gave no loop timing (is the loop running?)")
+    return {
+        "control_period_jitter_ms_p99_station_quiet": round(float(np.median(quiet)), 3),
+        "control_period_jitter_ms_p99_station_stress": round(float(np.median(stressed)), 3),
+        "control_period_jitter_ms_p99_station_stress_worst": round(max(stressed), 3),
+        "station_stress_bodies_sent": load[-1].sent,
+        "station_stress_state_read_errors": quiet_errors + stress_errors,
+    }
