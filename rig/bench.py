@@ -13,9 +13,10 @@ their own and drives the emulator over the `remote` bus, as a backend would:
 
 Then the replay's timing on a log recorded off the rig (`bench_replay`), the backend's
 figures (`bench_backend`), the cameras' (`bench_video`) and the
-operator station's (`bench_operator`: `uw3hil sim` with viewers and the page in Chromium,
-then `bench_load` under load) and the scripted task's (`bench_task`).
-`--only SECTION` picks sections.
+operator station's (`bench_operator`: the whole rig with viewers and the page in Chromium,
+the rig's CPU, then `bench_load` under load), the scripted task's (`bench_task`), the
+emulator's own cost (`bench_emulator`, section "cost"), the renderer's (`bench_render`), and
+on request the 10-minute soak (`bench_soak`). `--only SECTION` picks sections.
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
-SECTIONS = ("emulator", "replay", "backend", "video", "operator", "task")
+SECTIONS = ("emulator", "cost", "render", "replay", "backend", "video", "operator", "task", "soak")
+DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "soak")  # the soak takes 10 minutes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,7 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         choices=SECTIONS,
         metavar="SECTION",
-        help=f"only these sections (repeatable): {', '.join(SECTIONS)}; default: all",
+        help=f"only these sections (repeatable): {', '.join(SECTIONS)}; default: all but soak",
+    )
+    parser.add_argument(
+        "--soak-minutes", type=float, default=10.0, help="how long the soak runs, min"
     )
 
 
@@ -230,8 +235,16 @@ def run_bench(duration: float, corrupt: int) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    sections = args.only or (["emulator"] if args.emulator_only else SECTIONS)
+    sections = args.only or (["emulator"] if args.emulator_only else DEFAULT_SECTIONS)
     figures = run_bench(args.duration, args.corrupt) if "emulator" in sections else {}
+    if "cost" in sections:
+        from .bench_emulator import emulator_figures
+
+        figures |= emulator_figures()
+    if "render" in sections:
+        from .bench_render import render_figures
+
+        figures |= render_figures()
     if "replay" in sections:
         from .bench_replay import replay_figures
 
@@ -252,6 +265,10 @@ def run(args: argparse.Namespace) -> int:
         from .bench_task import task_figures
 
         figures |= task_figures()
+    if "soak" in sections:
+        from .bench_soak import soak_figures
+
+        figures |= soak_figures(args.soak_minutes)
     if args.json:
         print(json.dumps(figures))
     else:

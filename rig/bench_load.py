@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from .bench_operator import SimRig, Viewer, measure_stop_latency
+from .bench_operator import Viewer, measure_stop_latency, rest
+from .processes import Rig
 
 LOAD_VIEWERS = 20
 POLL_HZ = 10.0
@@ -36,7 +37,7 @@ class StatePoller(threading.Thread):
     """``GET /state`` at `POLL_HZ` (absolute deadlines), keeping each answer's loop
     jitter with the time it was read."""
 
-    def __init__(self, rig: SimRig, name: str) -> None:
+    def __init__(self, rig: Rig, name: str) -> None:
         super().__init__(daemon=True)
         self.rig, self.name = rig, name
         self.samples: list[tuple[float, float]] = []  # (monotonic time, jitter ms p99)
@@ -45,10 +46,10 @@ class StatePoller(threading.Thread):
 
     def run(self) -> None:
         period, deadline = 1.0 / POLL_HZ, time.monotonic()
-        with self.rig.rest(self.name) as rest:
+        with rest(self.rig, self.name) as client:
             while not self._closing.is_set():
                 try:
-                    response = rest.get("/state")
+                    response = client.get("/state")
                     response.raise_for_status()
                     jitter = response.json()["loop"]["jitter_ms_p99"]
                     self.samples.append((time.monotonic(), float(jitter)))
@@ -65,7 +66,7 @@ class StatePoller(threading.Thread):
         self.join(timeout=5.0)
 
 
-def load_figures(rig: SimRig, page: Any, operator: str, viewer: str, present: list[Viewer]) -> dict:
+def load_figures(rig: Rig, page: Any, operator: str, viewer: str, present: list[Viewer]) -> dict:
     """The load figures; ``present`` are viewers already connected (they count towards
     the 20)."""
     poller = StatePoller(rig, viewer)
@@ -92,6 +93,7 @@ def load_figures(rig: SimRig, page: Any, operator: str, viewer: str, present: li
         "control_period_jitter_ms_p99_load": round(float(np.median(loaded)), 3),
         "control_period_jitter_ms_p99_load_worst": round(max(loaded), 3),
         "stop_latency_ms_p99_load": stops["stop_latency_ms_p99"],
+        "stop_to_ramp_start_ms_p99_load": stops["stop_to_ramp_start_ms_p99"],
         "stop_latency_ms_p50_load": stops["stop_latency_ms_p50"],
         "stop_runs_load": stops["stop_runs"],
         "load_viewer_clients": len(present) + extra,
@@ -104,7 +106,7 @@ class ViewerProcess:
     """``count`` viewers (`bench_operator.Viewer`) in a child process, until the block
     ends; `failure` is the first viewer's error, or None."""
 
-    def __init__(self, rig: SimRig, name: str, count: int) -> None:
+    def __init__(self, rig: Rig, name: str, count: int) -> None:
         context = multiprocessing.get_context("spawn")
         self._stop = context.Event()
         self._result = context.Queue()

@@ -23,15 +23,11 @@ import contextlib
 import json
 import logging
 import os
-import secrets
 import shutil
-import signal
-import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,34 +36,25 @@ import numpy as np
 
 from protocol.bus import open_bus
 from protocol.client import JOINT_PAIRS, UW3Client
-from protocol.messages import JointVelocities
+from protocol.messages import ControllerState, ControlMode, JointVelocities
 from protocol.timing import go_realtime
 
-from .processes import free_port
+from .bench_cpu import rig_cpu_percent
+from .processes import ApiToken, Rig, RigError, RigOptions, make_tokens, start_rig, stop_rig
 
 log = logging.getLogger("uw3hil.bench")
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage")
 VIEWPORT = {"width": 1280, "height": 800}
-SIM_START_TIMEOUT_S = 240.0  # longer than the sim waits for its children (a cold start)
-SIM_STOP_TIMEOUT_S = 15.0
-SIM_START_ATTEMPTS = 2
+RIG_START_ATTEMPTS = 2  # a cold start on a busy machine can outlast the launcher's waits
 PAGE_READY_TIMEOUT_S = 60.0
+CPU_SETTLE_S, CPU_WINDOW_S = 3.0, 10.0  # after start-up; the window the CPU is read over
 VIEWER_CLIENTS = 4
 WINDOW_S = 5.0
 STOP_RUNS = 20
 STOP_AT_PROGRESS = 0.35  # the assisted motion is at speed here (quintic profile)
 PROBE_PRIORITY = 10  # SCHED_FIFO, as the rig's own loops, where allowed
 STOP_WAIT_S = 15.0  # longest wait for all-zero feedback after a stop (under load too)
-# The rig's timing guards, tuned for a machine of its own, trip when this one is starved
-# (two cores shared by the rig, Chromium decoding both streams and whatever else runs):
-# the backend's stale-feedback fault (default 2.5 periods, 25 ms) and the controller's
-# command watchdog (100 ms). Nothing measured here depends on them, so the rig started
-# here tolerates the most its configuration allows for the one and 0.5 s for the other.
-STARVED_MACHINE_ENV = {
-    "UW3HIL_BACKEND__FEEDBACK_JITTER_BUDGET_S": "0.2",
-    "UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S": "0.5",
-}
 
 
 def _progress(text: str) -> None:
@@ -95,198 +82,39 @@ def launch_chromium(playwright: Any) -> Any:
 
 
 # -- the rig -------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ApiToken:
-    name: str
-    role: str
-    token: str = field(default_factory=lambda: secrets.token_hex(16), repr=False)
-
-    def toml(self) -> str:
-        return f'{{name = "{self.name}", role = "{self.role}", token = "{self.token}"}}'
-
-
-def make_tokens(*roles: tuple[str, str]) -> dict[str, ApiToken]:
-    """Fresh random tokens, one per (name, role)."""
-    return {name: ApiToken(name, role) for name, role in roles}
-
-
-@dataclass
-class SimRig:
-    """A running `uw3hil sim` and where to reach it."""
-
-    process: subprocess.Popen
-    channel: str
-    api_url: str
-    harness_url: str
-    tokens: dict[str, ApiToken]
-    log_path: Path
-
-    def page_url(self, name: str) -> str:
-        return f"{self.api_url}/#token={self.tokens[name].token}"
-
-    def ws_url(self) -> str:
-        return self.api_url.replace("http://", "ws://", 1) + "/api/v1/ws"
-
-    def rest(self, name: str, timeout: float = 10.0) -> httpx.Client:
-        """An HTTP client for `/api/v1` with the bearer token of ``name``."""
-        return httpx.Client(
-            base_url=f"{self.api_url}/api/v1",
-            headers={"Authorization": f"Bearer {self.tokens[name].token}"},
-            timeout=timeout,
-        )
-
-    def truth(self) -> dict:
-        """The emulator's simulation truth (its test harness)."""
-        return httpx.get(f"{self.harness_url}/truth", timeout=5.0).json()
-
-    def log_tail(self, lines: int = 40) -> str:
-        try:
-            text = self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
-        return "\n".join(text.splitlines()[-lines:])
-
-
-def _sim_lines(log_path: Path) -> dict[str, str]:
-    """``key: value`` lines the sim prints (``page:``, ``harness:``, ...)."""
-    found = {}
-    for line in log_path.read_text(errors="replace").splitlines():
-        key, sep, value = line.strip().partition(":")
-        if sep and key in ("page", "harness", "cameras") and value.strip():
-            found[key] = value.strip().split()[0]
-    return found
-
-
-def _cmdline(pid: int) -> bytes | None:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return None
-
-
-def _descendants(pid: int) -> dict[int, bytes]:
-    """Every living process below ``pid`` (from /proc) with its command line."""
-    parents: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        with contextlib.suppress(OSError, IndexError, ValueError):
-            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-            parents.setdefault(parent, []).append(int(stat.parent.name))
-    found, queue = {}, [pid]
-    while queue:
-        for child in parents.get(queue.pop(), []):
-            if (cmdline := _cmdline(child)) is not None:
-                found[child] = cmdline
-            queue.append(child)
-    return found
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """SIGTERM, which the sim passes on to its children. If it has not ended within
-    `SIM_STOP_TIMEOUT_S` (it finishes a start-up wait first), SIGKILL it; then SIGKILL any
-    process it started that is still there (they run in sessions of their own, so they
-    outlive a killed sim), by pid and only while the pid still runs the same command."""
-    below = _descendants(process.pid)
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-    try:
-        process.wait(timeout=SIM_STOP_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        below |= _descendants(process.pid)
-        process.kill()
-        process.wait()
-    for pid, cmdline in below.items():
-        if _cmdline(pid) == cmdline:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-
-
-class SimExited(RuntimeError):
-    """The sim gave up while starting (it gives each child a fixed time to come up)."""
-
-
-def _start_sim(
-    workdir: Path, tokens: dict[str, ApiToken], attempt: int, settings: dict[str, str]
-) -> SimRig:
-    bus_port, api_port, video_port, harness_port = (free_port() for _ in range(4))
-    channel = f"ws://127.0.0.1:{bus_port}/"
-    env = {
-        **os.environ,
-        "UW3HIL_BACKEND__API__TOKENS": "[" + ", ".join(t.toml() for t in tokens.values()) + "]",
-        "UW3HIL_BACKEND__API__AUDIT_DB": str(workdir / "audit.sqlite3"),
-        **STARVED_MACHINE_ENV,
-        **settings,
-    }
-    command = [sys.executable, "-m", "rig", "-q", "sim", "-i", "remote", "-c", channel]
-    command += ["--api-port", str(api_port), "--video-port", str(video_port)]
-    command += ["--harness-port", str(harness_port)]
-    log_path = workdir / f"sim-{attempt}.log"
-    with log_path.open("wb") as log:
-        process = subprocess.Popen(
-            command,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            cwd=workdir,
-            env=env,
-            start_new_session=True,
-        )
-    return SimRig(
-        process,
-        channel,
-        f"http://127.0.0.1:{api_port}",
-        f"http://127.0.0.1:{harness_port}",
-        tokens,
-        log_path,
+def rest(rig: Rig, name: str, timeout: float = 10.0) -> httpx.Client:
+    """An HTTP client for the rig's `/api/v1` with the bearer token of ``name``."""
+    return httpx.Client(
+        base_url=f"{rig.api_url}/api/v1",
+        headers={"Authorization": f"Bearer {rig.tokens[name].token}"},
+        timeout=timeout,
     )
 
 
 @contextlib.contextmanager
 def running_sim(
-    workdir: Path,
-    tokens: dict[str, ApiToken],
-    timeout: float = SIM_START_TIMEOUT_S,
-    settings: dict[str, str] | None = None,
-) -> Iterator[SimRig]:
-    """`uw3hil sim` with cameras on free loopback ports, ``tokens`` as its only tokens and
-    its audit log in ``workdir``; it runs in ``workdir`` (nothing lands in the source
-    tree) and logs to ``workdir/sim-N.log``. Stopped with SIGTERM on exit. ``settings``:
-    more configuration as environment overrides (``UW3HIL_SECTION__KEY``).
-
-    A start the sim itself gives up on is tried `SIM_START_ATTEMPTS` times: on a loaded
-    machine a cold emulator (OpenCV, the renderer) can take longer than the sim waits."""
-    workdir.mkdir(parents=True, exist_ok=True)
-    for attempt in range(1, SIM_START_ATTEMPTS + 1):
-        rig = _start_sim(workdir, tokens, attempt, settings or {})
+    workdir: Path, tokens: dict[str, ApiToken], settings: dict[str, str] | None = None
+) -> Iterator[Rig]:
+    """The whole rig as `uw3hil sim` starts it (bus server, emulator with both cameras,
+    backend with the API and the page), through the same launcher, on free loopback ports,
+    with ``tokens`` as its only tokens, working in ``workdir`` (its logs and databases land
+    there, nothing in the source tree). ``settings``: configuration overrides
+    (``UW3HIL_SECTION__KEY``); none by default, so what is measured is the rig as shipped."""
+    options = RigOptions(
+        video=True, backend=True, tokens=tokens, settings=settings or {}, workdir=workdir
+    )
+    for attempt in range(1, RIG_START_ATTEMPTS + 1):
         try:
-            _wait_until_up(rig, timeout)
+            rig = start_rig(options)
             break
-        except SimExited:
-            _stop(rig.process)
-            if attempt == SIM_START_ATTEMPTS:
+        except RigError:
+            if attempt == RIG_START_ATTEMPTS:
                 raise
-            log.warning("uw3hil sim gave up starting (see %s); trying again", rig.log_path)
-        except BaseException:
-            _stop(rig.process)
-            raise
+            log.warning("the rig did not come up (logs in %s); trying again", workdir)
     try:
         yield rig
     finally:
-        _stop(rig.process)
-
-
-def _wait_until_up(rig: SimRig, timeout: float) -> None:
-    """Until the sim has printed its page line and the API answers /health."""
-    deadline = time.monotonic() + timeout
-    while True:
-        if rig.process.poll() is not None:
-            raise SimExited(f"uw3hil sim exited with {rig.process.returncode}:\n{rig.log_tail()}")
-        if "page" in _sim_lines(rig.log_path):
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{rig.api_url}/api/v1/health", timeout=2.0).status_code == 200:
-                    return
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"uw3hil sim did not come up in {timeout:.0f} s:\n{rig.log_tail()}")
-        time.sleep(0.2)
+        stop_rig(rig)
 
 
 # -- the viewers ---------------------------------------------------------------------------
@@ -333,7 +161,7 @@ class Viewer(threading.Thread):
 
 
 @contextlib.contextmanager
-def viewers(rig: SimRig, name: str, count: int = VIEWER_CLIENTS) -> Iterator[list[Viewer]]:
+def viewers(rig: Rig, name: str, count: int = VIEWER_CLIENTS) -> Iterator[list[Viewer]]:
     clients = [Viewer(rig.ws_url(), rig.tokens[name].token) for _ in range(count)]
     for client in clients:
         client.start()
@@ -358,10 +186,19 @@ class FeedbackWatch(threading.Thread):
         self.client = UW3Client(open_bus(interface, channel), clock=time.time)
         self.samples: list[tuple[float, float, bool]] = []
         """(received, the older of the pair's receive times, every velocity zero)."""
+        self.stopping: list[float] = []
+        """When each UW3_Status saying the controller is on its stop ramp was received:
+        HOLD mode, or a state that is not ENABLED (a stop the controller is carrying out)."""
         self._closing = threading.Event()
         self.client.listeners.append(self._on_frame)
 
     def _on_frame(self, frame: Any, now: float) -> None:
+        if frame.name == "UW3_Status":
+            status = self.client.status
+            moving = status.state == ControllerState.ENABLED and status.mode == ControlMode.VELOCITY
+            if not moving:
+                self.stopping.append(now)
+            return
         if frame.name not in JOINT_PAIRS[JointVelocities]:
             return
         velocities = self.client.get(JointVelocities)
@@ -375,6 +212,10 @@ class FeedbackWatch(threading.Thread):
         go_realtime(PROBE_PRIORITY, "the bench's bus probe")
         while not self._closing.is_set():
             self.client.poll(0.01)
+
+    def first_stop_report_after(self, t: float) -> float | None:
+        """When the controller first reported its stop ramp begun, after ``t``."""
+        return next((now for now in list(self.stopping) if now > t), None)
 
     def first_zero_after(self, t: float) -> float | None:
         """When both JointVel frames received after ``t`` first reported all zero."""
@@ -542,11 +383,13 @@ def _one_stop(page: Any, rest: httpx.Client, watch: FeedbackWatch, taps: dict) -
         "(t) => window.__uw3hilStopMarks.press.find((m) => m >= t) ?? null", since_ms
     )
     zero = wait(lambda: watch.first_zero_after(sent / 1000.0), STOP_WAIT_S, "all-zero feedback")
+    ramp = wait(lambda: watch.first_stop_report_after(sent / 1000.0), 5.0, "the stop's status")
     wait(lambda: _at_rest(rest), 10.0, "the arm to hold after the stop")
-    return zero - sent / 1000.0, (sent - (press if press is not None else sent)) / 1000.0
+    dispatch = (sent - (press if press is not None else sent)) / 1000.0
+    return zero - sent / 1000.0, dispatch, ramp - sent / 1000.0
 
 
-def measure_stop_latency(rig: SimRig, page: Any, operator: str, runs: int = STOP_RUNS) -> dict:
+def measure_stop_latency(rig: Rig, page: Any, operator: str, runs: int = STOP_RUNS) -> dict:
     """Stop pressed in the page during assisted motions -> the first all-zero joint
     feedback on the bus.
 
@@ -564,16 +407,17 @@ def measure_stop_latency(rig: SimRig, page: Any, operator: str, runs: int = STOP
     watch = FeedbackWatch("remote", rig.channel)
     watch.start()
     try:
-        with rig.rest(operator) as rest:
-            _prepare_operator(rest)
-            duration = _go_to(rest, poses[0])
-            wait(lambda: _at_rest(rest), duration + 30, "the arm to reach the first object")
-            runs_s = [_one_stop(page, rest, watch, poses[(k + 1) % 2]) for k in range(runs)]
+        with rest(rig, operator) as client:
+            _prepare_operator(client)
+            duration = _go_to(client, poses[0])
+            wait(lambda: _at_rest(client), duration + 30, "the arm to reach the first object")
+            runs_s = [_one_stop(page, client, watch, poses[(k + 1) % 2]) for k in range(runs)]
     finally:
         watch.close()
-    latencies, dispatch = (np.array(column) * 1000.0 for column in zip(*runs_s, strict=True))
+    latencies, dispatch, ramp = (np.array(c) * 1000.0 for c in zip(*runs_s, strict=True))
     return {
         "stop_latency_ms_p99": round(float(np.percentile(latencies, 99)), 1),
+        "stop_to_ramp_start_ms_p99": round(float(np.percentile(ramp, 99)), 1),
         "stop_latency_ms_p50": round(float(np.percentile(latencies, 50)), 1),
         "stop_page_dispatch_ms_p99": round(float(np.percentile(dispatch, 99)), 1),
         "stop_ramp_ms": round(load_section("emulator", EmulatorConfig).stop_ramp_s * 1000.0, 1),
@@ -597,9 +441,11 @@ def operator_figures(workdir: Path | None = None) -> dict:
             import tempfile
 
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="uw3hil-")))
-        _progress("operator station: uw3hil sim with cameras, 4 viewers, Chromium")
+        _progress("operator station: the whole rig with cameras, 4 viewers, Chromium")
         rig = stack.enter_context(running_sim(workdir, tokens))
-        clients = stack.enter_context(viewers(rig, "bench-viewer"))
+        time.sleep(CPU_SETTLE_S)
+        _progress(f"rig CPU over {CPU_WINDOW_S:.0f} s: cameras streaming, no browser")
+        idle = rig_cpu_percent(rig, CPU_WINDOW_S)
         playwright = stack.enter_context(sync_playwright())
         browser = launch_chromium(playwright)
         stack.callback(browser.close)
@@ -609,8 +455,17 @@ def operator_figures(workdir: Path | None = None) -> dict:
             30.0,
             "the page to draw camera frames",
         )
+        _progress(f"rig CPU over {CPU_WINDOW_S:.0f} s: the page open in Chromium")
+        with_page = rig_cpu_percent(rig, CPU_WINDOW_S)
+        figures = {
+            "rig_cpu_percent_idle": idle.pop("total"),
+            "rig_cpu_percent_page": with_page.pop("total"),
+            "rig_cpu_idle_by_process": idle,
+            "rig_cpu_page_by_process": with_page,
+        }
+        clients = stack.enter_context(viewers(rig, "bench-viewer"))
         _progress(f"state rate and glass-to-glass latency over {WINDOW_S:.0f} s")
-        figures = measure_passive(page, clients)
+        figures |= measure_passive(page, clients)
         _progress(f"stop latency: {STOP_RUNS} assisted motions stopped from the page")
         figures |= measure_stop_latency(rig, page, "bench-operator")
         figures["bench_viewer_clients"] = len(clients)

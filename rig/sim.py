@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import subprocess
 import time
 
 from backend.api.security import generate_tokens
@@ -24,11 +23,10 @@ from protocol.bus import resolve
 from protocol.cli_args import add_bus_arguments, add_config_argument
 from protocol.config import load_section
 
-from .processes import spawn, stop_all, wait_for_bus, wait_for_controller, wait_for_http
+from .processes import Rig, RigError, RigOptions, start_rig, stop_rig
 from .recording import RunRecording
 
 log = logging.getLogger("uw3hil.sim")
-STARTUP_TIMEOUT_S = 60.0  # generous: a loaded machine starts the cameras slowly
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,14 +75,11 @@ def backend_environment(
 
 def run(args: argparse.Namespace) -> int:
     spec = resolve(args.interface, args.channel)
-    bus_args = ["--interface", spec.interface, "--channel", spec.channel]
-    config_args = ["--config", args.config] if args.config else []
     emulator = load_section("emulator", EmulatorConfig, args.config)
     backend = load_section("backend", BackendConfig, args.config)
     video_port = args.video_port or emulator.video.port
     harness_port = args.harness_port or emulator.harness.port
     api_port = args.api_port or backend.api.port
-    children: list[subprocess.Popen] = []
     stopping = False
 
     def stop(*_: object) -> None:
@@ -97,61 +92,55 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         ports_used = {"video": video_port, "harness": harness_port, "api": api_port}
         recording = RunRecording(args.record, spec, ports=ports_used, faults=args.fault)
+    env, token = {}, None
+    if not args.no_backend:
+        env, token = backend_environment(f"http://{emulator.video.host}:{video_port}", backend)
+    options = RigOptions(
+        interface=spec.interface,
+        channel=spec.channel,
+        video=emulator.video.enabled,
+        harness=emulator.harness.enabled,
+        backend=not args.no_backend,
+        emulator_args=tuple(a for f in args.fault for a in ("--fault", f)),
+        config=args.config,
+        settings=env,
+        quiet=False,
+        api_port=api_port,
+        video_port=video_port,
+        harness_port=harness_port,
+    )
+    rig = None
     try:
-        if spec.interface == "remote" and spec.channel.startswith("ws://127.0.0.1"):
-            port = spec.channel.rstrip("/").rsplit(":", 1)[-1]
-            children.append(spawn("bus", "--port", port))
-            if recording:
-                recording.child_started(children[-1])
-            wait_for_bus(spec.interface, spec.channel, children, timeout=10)
-        faults = [a for f in args.fault for a in ("--fault", f)]
-        ports = ["--video-port", str(video_port), "--harness-port", str(harness_port)]
-        children.append(spawn("emulator", *bus_args, *config_args, *ports, *faults))
-        if recording:
-            recording.child_started(children[-1])
-        if not wait_for_controller(spec.interface, spec.channel, timeout=STARTUP_TIMEOUT_S):
-            log.error("the emulator did not come up on %s", spec.describe())
-            return 1
-        if recording:
-            recording.start_can()
-        token = None
-        api_url = f"http://{backend.api.host}:{api_port}"
-        if not args.no_backend:
-            video_url = f"http://{emulator.video.host}:{video_port}"
-            env, token = backend_environment(video_url, backend)
-            api_args = ["--api-port", str(api_port)]
-            children.append(spawn("backend", *bus_args, *config_args, *api_args, env=env))
-            if recording:
-                recording.child_started(children[-1])
-            wait_for_http(f"{api_url}/api/v1/health", children, STARTUP_TIMEOUT_S)
-        pids = ", ".join(f"{c.args[3]} pid {c.pid}" for c in children)
-        print(f"uw3hil sim: rig up on {spec.describe()} ({pids}); Ctrl-C stops it", flush=True)
-        if not args.no_backend:
-            fragment = f"/#token={token}" if token else "/"
-            print(f"  page:      {api_url}{fragment}", flush=True)
-            print(f"  api:       {api_url}/docs", flush=True)
-        print(f"  watch it:  uw3hil can monitor -i {spec.interface} -c {spec.channel}", flush=True)
-        if emulator.video.enabled:
-            print(f"  cameras:   http://{emulator.video.host}:{video_port}/cameras", flush=True)
-        if emulator.harness.enabled:
-            print(
-                f"  harness:   http://{emulator.harness.host}:{harness_port}/truth"
-                " (simulation truth, for tests)",
-                flush=True,
-            )
+        rig = start_rig(options, recording)
+        _announce(rig, spec, emulator, backend, token)
         while not stopping:
-            for child in children:
-                if child.poll() is not None:
-                    log.error("child %s exited with %s", child.args[3], child.returncode)
-                    return 1
+            if dead := rig.dead():
+                log.error("child %s exited with %s", dead[0], rig.processes[dead[0]].returncode)
+                return 1
             time.sleep(0.2)
         return 0
-    except RuntimeError as exc:
+    except RigError as exc:
         log.error("%s", exc)
         return 1
     finally:
         if recording:
             recording.stop_can()  # before the children: the bus server goes with them
-        stop_all(children)
+        if rig is not None:
+            stop_rig(rig)
         if recording:
-            recording.close(children)
+            recording.close(rig.children if rig is not None else ())
+
+
+def _announce(rig: Rig, spec, emulator: EmulatorConfig, backend: BackendConfig, token) -> None:
+    pids = ", ".join(f"{name} pid {p.pid}" for name, p in rig.processes.items())
+    print(f"uw3hil sim: rig up on {spec.describe()} ({pids}); Ctrl-C stops it", flush=True)
+    if rig.api_url is not None:
+        api_url = f"http://{backend.api.host}:{rig.api_url.rsplit(':', 1)[-1]}"
+        fragment = f"/#token={token}" if token else "/"
+        print(f"  page:      {api_url}{fragment}", flush=True)
+        print(f"  api:       {api_url}/docs", flush=True)
+    print(f"  watch it:  uw3hil can monitor -i {spec.interface} -c {spec.channel}", flush=True)
+    if rig.video_url is not None:
+        print(f"  cameras:   {rig.video_url}/cameras", flush=True)
+    if rig.harness_url is not None:
+        print(f"  harness:   {rig.harness_url}/truth (simulation truth, for tests)", flush=True)

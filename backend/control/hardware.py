@@ -64,6 +64,9 @@ class CanHardware:
         self.clock = clock
         self.stale_after_s = feedback_period_s() + config.feedback_jitter_budget_s
         """Feedback older than this is a fault: one DBC cycle time plus the jitter budget."""
+        self.feedback_age_max_s = 0.0
+        """The oldest the joint feedback has been at a read since it first came, s: the
+        longest gap the loop saw (the soak benchmark reports it)."""
         self._roll_turns = 0
         self._last_roll: float | None = None
         self.started = clock()
@@ -77,6 +80,8 @@ class CanHardware:
         oldest = min((t for t in received if t is not None), default=None)
         age = math.inf if oldest is None or None in received else now - oldest
         fault = None
+        if math.isfinite(age):
+            self.feedback_age_max_s = max(self.feedback_age_max_s, age)
         if age > self.stale_after_s and not math.isinf(age):
             # Feedback that was there and stopped; none yet at start-up is not a fault.
             fault = (

@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import secrets
 import subprocess
 import tempfile
 import threading
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,26 +28,24 @@ import httpx
 from protocol import timing
 
 from ..processes import (
+    TOLERANT_SETTINGS,
+    ApiToken,
     Rig,
-    free_port,
-    spawn,
-    stop_all,
-    wait_for_bus,
-    wait_for_http,
+    RigError,
+    RigOptions,
+    make_tokens,
+    start_rig,
+    stop_rig,
 )
 
 AT_REST_RAD_S = 1e-6
 """A joint slower than this is at rest: the stop ramp ends at an exact zero."""
 TRUTH_PERIOD_S = 0.01  # the truth is polled at up to 100 Hz (>= 50 Hz asked for)
-STARTUP_TIMEOUT_S = 120.0  # a loaded two-core machine imports OpenCV slowly
 STARTUP_ATTEMPTS = 2
-TOLERANT_JITTER_BUDGET_S = "0.1"
-"""The backend's stale-feedback limit (feedback periods) where staleness is not under
-test, so a starved process on a shared machine does not latch a false alarm."""
 REALTIME_PRIORITY = 10
 RIG_KINDS = ("can", "backend", "strict", "video")
-"""can: bus + emulator; backend: + the backend with its API (tolerant stale limit);
-strict: the same with the configured stale limit; video: the emulator's cameras too."""
+"""can: bus + emulator; backend: + the backend with its API (the rig's tolerant stale
+limit); strict: the same with the configured stale limit; video: the emulator's cameras too."""
 
 
 class Inconclusive(RuntimeError):
@@ -217,17 +213,10 @@ class TruthRecorder:
         return n / (t1 - t0) if t1 > t0 else 0.0
 
 
-@dataclass(frozen=True)
-class Token:
-    name: str
-    role: str
-    token: str
-
-
 class Api:
     """The backend's REST API as one principal sees it."""
 
-    def __init__(self, url: str, token: Token) -> None:
+    def __init__(self, url: str, token: ApiToken) -> None:
         self.url, self.token = url, token
         headers = {"Authorization": f"Bearer {token.token}"}
         self.http = httpx.Client(base_url=f"{url}/api/v1", headers=headers, timeout=10.0)
@@ -275,17 +264,26 @@ class FaultRig:
     kind: str
     rig: Rig
     harness: Harness
-    backend: subprocess.Popen | None = None
-    api_url: str | None = None
-    tokens: dict[str, Token] | None = None
+
+    @property
+    def backend(self) -> subprocess.Popen | None:
+        return self.rig.backend
+
+    @property
+    def api_url(self) -> str | None:
+        return self.rig.api_url
+
+    @property
+    def tokens(self) -> Mapping[str, ApiToken]:
+        return self.rig.tokens
 
     def api(self, name: str = "op") -> Api:
-        if self.api_url is None or self.tokens is None:
+        if self.api_url is None:
             raise RuntimeError(f"a {self.kind!r} rig has no backend")
         return Api(self.api_url, self.tokens[name])
 
     def ws_url(self) -> str:
-        return f"ws{self.api_url.removeprefix('http')}/api/v1/ws"
+        return self.rig.ws_url()
 
     def camera_pid(self) -> int | None:
         """The emulator's camera process (a multiprocessing child), by the parent's pid."""
@@ -300,72 +298,19 @@ class FaultRig:
         return None
 
 
-def _tokens() -> dict[str, Token]:
-    roles = (("op", "system"), ("viewer", "viewer"), ("flood", "viewer"), ("other", "operator"))
-    return {name: Token(name, role, secrets.token_hex(16)) for name, role in roles}
-
-
-def _backend_env(kind: str, rig: Rig, tokens: dict[str, Token], workdir: str) -> dict[str, str]:
-    entries = ", ".join(
-        f'{{name = "{t.name}", role = "{t.role}", token = "{t.token}"}}' for t in tokens.values()
+def rig_options(kind: str, workdir: Path) -> RigOptions:
+    """What a rig of ``kind`` starts: the stale limit is under test only in "strict"."""
+    tokens = make_tokens(
+        ("op", "system"), ("viewer", "viewer"), ("flood", "viewer"), ("other", "operator")
     )
-    env = {
-        "UW3HIL_BACKEND__API__TOKENS": f"[{entries}]",
-        "UW3HIL_BACKEND__API__AUDIT_DB": json.dumps(os.path.join(workdir, "audit.sqlite3")),
-        "UW3HIL_BACKEND__TRIALS__DB": json.dumps(os.path.join(workdir, "trials.sqlite3")),
-        "UW3HIL_BACKEND__STREAMS__ENABLED": "true" if kind == "video" else "false",
-    }
-    if kind != "strict":
-        env["UW3HIL_BACKEND__FEEDBACK_JITTER_BUDGET_S"] = TOLERANT_JITTER_BUDGET_S
-    if rig.video_url:
-        env["UW3HIL_BACKEND__STREAMS__LEFT"] = json.dumps(f"{rig.video_url}/cameras/left.mjpg")
-        env["UW3HIL_BACKEND__STREAMS__RIGHT"] = json.dumps(f"{rig.video_url}/cameras/right.mjpg")
-    return env
-
-
-def _processes(video: bool, stack: contextlib.ExitStack) -> Rig:
-    """`uw3hil bus` and `uw3hil emulator` on ports of their own, as `remote_rig` starts
-    them, with waits long enough for a machine where starting Python takes 20 s."""
-    port, harness_port = free_port(), free_port()
-    channel = f"ws://127.0.0.1:{port}/"
-    children = [spawn("bus", "--port", str(port), quiet=True)]
-    stack.callback(stop_all, children)
-    rig = Rig("remote", channel, children[0], None, children)
-    rig.harness_url = f"http://127.0.0.1:{harness_port}"
-    extra = ["--harness-port", str(harness_port)]
-    if video:
-        video_port = free_port()
-        rig.video_url = f"http://127.0.0.1:{video_port}"
-        extra += ["--video-port", str(video_port)]
-    else:
-        extra.append("--no-video")
-    wait_for_bus("remote", channel, children, timeout=STARTUP_TIMEOUT_S)
-    rig.emulator = spawn("emulator", "-i", "remote", "-c", channel, *extra, quiet=True)
-    children.append(rig.emulator)
-    # Up once the harness says it is past BOOT (a CAN client of this process could fall
-    # behind a starved machine's 700 frames/s and never see the status it waits for).
-    wait_for_http(f"{rig.harness_url}/truth", children, STARTUP_TIMEOUT_S)
-    harness, deadline = Harness(rig.harness_url), time.monotonic() + STARTUP_TIMEOUT_S
-    while harness.truth()["controller_state"] == "BOOT":
-        if time.monotonic() > deadline:
-            raise RuntimeError("the emulator stayed in BOOT")
-        time.sleep(0.1)
-    return rig
-
-
-def _start(kind: str, stack: contextlib.ExitStack) -> FaultRig:
-    workdir = stack.enter_context(tempfile.TemporaryDirectory(prefix="uw3hil-faults-"))
-    rig = _processes(kind == "video", stack)
-    found = FaultRig(kind, rig, Harness(rig.harness_url))
-    if kind != "can":
-        tokens, port = _tokens(), free_port()
-        env = _backend_env(kind, rig, tokens, workdir)
-        args = ("backend", "-i", "remote", "-c", rig.channel, "--api-port", str(port))
-        found.backend = spawn(*args, quiet=True, env=env)
-        rig.children.append(found.backend)  # stopped first: stop_all goes in reverse
-        found.api_url, found.tokens = f"http://127.0.0.1:{port}", tokens
-        wait_for_http(f"{found.api_url}/api/v1/health", rig.children, STARTUP_TIMEOUT_S)
-    return found
+    settings = {} if kind == "strict" else TOLERANT_SETTINGS
+    return RigOptions(
+        video=kind == "video",
+        backend=kind != "can",
+        tokens=tokens if kind != "can" else None,
+        settings=settings,
+        workdir=workdir,
+    )
 
 
 @contextlib.contextmanager
@@ -374,14 +319,15 @@ def fault_rig(kind: str) -> Iterator[FaultRig]:
     A start-up that times out on a starved machine is tried once more."""
     if kind not in RIG_KINDS:
         raise ValueError(f"rig kind {kind!r}: expected one of {', '.join(RIG_KINDS)}")
-    for attempt in range(STARTUP_ATTEMPTS):
-        stack = contextlib.ExitStack()
+    with tempfile.TemporaryDirectory(prefix="uw3hil-faults-") as workdir:
+        for attempt in range(STARTUP_ATTEMPTS):
+            try:
+                rig = start_rig(rig_options(kind, Path(workdir)))
+                break
+            except RigError:
+                if attempt == STARTUP_ATTEMPTS - 1:
+                    raise
         try:
-            found = _start(kind, stack)
-            break
-        except RuntimeError:
-            stack.close()
-            if attempt == STARTUP_ATTEMPTS - 1:
-                raise
-    with stack:
-        yield found
+            yield FaultRig(kind, rig, Harness(rig.harness_url))
+        finally:
+            stop_rig(rig)

@@ -3,8 +3,8 @@
 A fresh rig is `uw3hil bus`, `uw3hil emulator` and `uw3hil backend` as separate processes
 on the `remote` bus, on free loopback ports, with a fresh "system" token for the runner
 only, in a temporary directory (their logs and the audit log land there, nothing in the
-source tree), stopped afterwards by pid. They are started one by one rather than through
-`uw3hil sim`, whose fixed start-up waits give up on a busy machine. The run passes when its
+source tree), started by the rig's one launcher (rig/processes.py) as `uw3hil sim` starts
+them, and stopped afterwards by pid. The run passes when its
 outcome is the scenario's `expect`: "success" (the world saw the tool seized and the cable
 gripped, and the arm is at rest) or "safe_failure" (not gripped, the arm at rest after a
 Stop). Exit code 0 on a pass, 1 otherwise; 2 for a bad scenario.
@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import os
-import secrets
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -31,28 +29,13 @@ from backend.config import BackendConfig
 from protocol.cameras import Cameras
 from protocol.config import load_section
 
-from ..processes import free_port, stop_all, wait_for_bus, wait_for_controller, wait_for_http
+from ..processes import TOLERANT_SETTINGS, ApiToken, RigOptions, start_rig, stop_rig
+from ..processes import RigError as LaunchError
 from .model import Scenario, ScenarioError, emulator_config
 from .operator import Operator, OperatorError
 from .task import Harness, Task
 
-# Generous: a cold start on a busy two-core machine imports OpenCV and SciPy slowly.
-BUS_TIMEOUT_S, CONTROLLER_TIMEOUT_S, API_TIMEOUT_S, STOP_TIMEOUT_S = 60.0, 120.0, 300.0, 15.0
 REST_RAD_S = 0.005  # true joint speeds below this: the arm is at rest
-# The runner's rig tolerates a starved scheduler (two cores shared with other work): when
-# the bus server is not scheduled for a few hundred ms, the backend's stale-feedback fault
-# (2.5 periods, 25 ms) and the controller's watchdog (100 ms) latch faults the operator must
-# clear (recoveries, reported). Here: feedback and the backend's loop at 50 Hz, 20 periods
-# (400 ms), a 500 ms watchdog, the plant at 500 Hz (the least allowed): half the frames and
-# CPU. The task is the same (a hydraulic arm, tau ~0.2 s). Scenario overrides come after.
-RIG_ENV = {
-    "UW3HIL_BACKEND__LOOP_RATE_HZ": "50.0",
-    "UW3HIL_BACKEND__FEEDBACK_RATE_HZ": "50.0",
-    "UW3HIL_BACKEND__FEEDBACK_JITTER_BUDGET_S": "0.2",
-    "UW3HIL_EMULATOR__FEEDBACK_RATE_HZ": "50.0",
-    "UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S": "0.5",
-    "UW3HIL_EMULATOR__INTERNAL_RATE_HZ": "500.0",
-}
 Progress = Callable[[str], None]
 
 
@@ -79,40 +62,37 @@ class Rig:
         }
 
 
-def rig_environment(scenario: Scenario, token: str, workdir: Path, video_url: str) -> dict:
-    env = {
-        "UW3HIL_BACKEND__API__TOKENS": f'[{{name = "runner", role = "system", token = "{token}"}}]',
-        "UW3HIL_BACKEND__API__AUDIT_DB": f'"{workdir / "audit.sqlite3"}"',
-        "UW3HIL_BACKEND__STREAMS__ENABLED": "true" if scenario.video else "false",
-        "UW3HIL_BACKEND__STREAMS__LEFT": f'"{video_url}/cameras/left.mjpg"',
-        "UW3HIL_BACKEND__STREAMS__RIGHT": f'"{video_url}/cameras/right.mjpg"',
-        **RIG_ENV,
-    }
-    return env | scenario.emulator_env()
+def rig_options(scenario: Scenario, token: ApiToken, workdir: Path) -> RigOptions:
+    """The launcher's options for this scenario: the rig's tolerant setting (the task is
+    not a timing test), then the scenario's own emulator overrides and start-up faults."""
+    boot = [
+        a
+        for spec in scenario.fault_specs()
+        if spec.kind == "boot-delay"  # start-up only: the emulator takes it at its start
+        for a in ("--fault", f"boot-delay={spec.value:g}")
+    ]
+    return RigOptions(
+        video=scenario.video,
+        backend=True,
+        emulator_args=tuple(boot),
+        settings=TOLERANT_SETTINGS | scenario.emulator_env(),
+        tokens={token.name: token},
+        workdir=workdir,
+    )
 
 
 @contextlib.contextmanager
 def fresh_rig(scenario: Scenario, progress: Progress, keep: bool = False) -> Iterator[Rig]:
     """The rig for this scenario, up and answering; stopped on exit unless ``keep``."""
     workdir = Path(tempfile.mkdtemp(prefix="uw3hil-run-"))
-    bus, api, video, harness = (free_port() for _ in range(4))
-    rig = Rig(f"http://127.0.0.1:{api}", f"http://127.0.0.1:{harness}", secrets.token_hex(16))
-    rig.workdir = workdir
-    env = rig_environment(scenario, rig.token, workdir, f"http://127.0.0.1:{video}")
-    channel, started = f"ws://127.0.0.1:{bus}/", time.monotonic()
+    token = ApiToken("runner", "system")
+    progress(f"starting the rig in {workdir}: bus server, emulator, backend")
     try:
-        progress(f"starting the rig in {workdir}: bus server")
-        rig.children.append(_spawn(rig, env, "bus", "--port", str(bus)))
-        wait_for_bus("remote", channel, rig.children, BUS_TIMEOUT_S)
-        progress("bus up; starting the emulator")
-        _start_emulator(rig, scenario, env, channel, video, harness)
-        progress("controller up; starting the backend")
-        rig.children.append(_spawn(rig, env, "backend", *_bus(channel), "--api-port", str(api)))
-        wait_for_http(f"{rig.api_url}/api/v1/health", rig.children, API_TIMEOUT_S)
-    except RuntimeError as exc:
-        _stop(rig.children)
+        started = start_rig(rig_options(scenario, token, workdir))
+    except LaunchError as exc:
         raise RigError(f"the rig did not come up: {exc}") from None
-    rig.startup_s = round(time.monotonic() - started, 1)
+    rig = Rig(started.api_url, started.harness_url, token.token, started.children, workdir)
+    rig.startup_s = started.startup_s
     try:
         yield rig
     finally:
@@ -121,47 +101,7 @@ def fresh_rig(scenario: Scenario, progress: Progress, keep: bool = False) -> Ite
             progress(f"rig kept, pids {pids}: --api {rig.api_url} --harness {rig.harness_url}")
             progress(f"  --token {rig.token}")
         else:
-            _stop(rig.children)
-
-
-def _stop(children: list[subprocess.Popen]) -> None:
-    """One by one, backend first: each stops cleanly while the bus is still there."""
-    for child in reversed(children):
-        stop_all([child], timeout=STOP_TIMEOUT_S)
-
-
-def _bus(channel: str) -> tuple[str, ...]:
-    return ("-i", "remote", "-c", channel)
-
-
-def _spawn(rig: Rig, env: dict, name: str, *args: str) -> subprocess.Popen:
-    """``python -m rig NAME ARGS``, apart from this terminal's Ctrl-C, logging to NAME.log."""
-    with (rig.workdir / f"{name}.log").open("ab") as log:
-        return subprocess.Popen(
-            [sys.executable, "-m", "rig", name, *args],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            cwd=rig.workdir,
-            env=os.environ | env,
-            start_new_session=True,
-        )
-
-
-def _start_emulator(
-    rig: Rig, scenario: Scenario, env: dict, channel: str, video: int, harness: int
-) -> None:
-    args = [*_bus(channel), "--harness-port", str(harness)]
-    args += ["--video-port", str(video)] if scenario.video else ["--no-video"]
-    boot_delay = 0.0
-    for spec in scenario.fault_specs():
-        if spec.kind == "boot-delay":  # start-up only: the emulator takes it at its start
-            args += ["--fault", f"boot-delay={spec.value:g}"]
-            boot_delay = max(boot_delay, spec.value)
-    rig.children.append(_spawn(rig, env, "emulator", *args))
-    if not wait_for_controller("remote", channel, CONTROLLER_TIMEOUT_S + boot_delay):
-        raise RuntimeError("the emulator did not report its controller's status")
-    wait_for_http(f"{rig.harness_url}/truth", rig.children, CONTROLLER_TIMEOUT_S)
+            stop_rig(started)
 
 
 def run_scenario(

@@ -19,14 +19,8 @@ from emulator.config import EmulatorConfig
 from emulator.world.config import SceneConfig
 from protocol.cameras import Cameras
 from protocol.config import load_section
-from rig.bench_operator import (
-    ApiToken,
-    SimRig,
-    launch_chromium,
-    make_tokens,
-    open_page,
-    running_sim,
-)
+from rig.bench_operator import launch_chromium, open_page, running_sim
+from rig.processes import ApiToken, Rig, make_tokens
 
 # Fewer camera frames than the rig's 20/s: on two shared cores the renderer, the relay and
 # a browser decoding up to three pages' streams would otherwise leave the page too little
@@ -43,7 +37,7 @@ def tokens() -> dict[str, ApiToken]:
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory, tokens: dict[str, ApiToken]) -> Iterator[SimRig]:
+def sim(tmp_path_factory: pytest.TempPathFactory, tokens: dict[str, ApiToken]) -> Iterator[Rig]:
     with running_sim(tmp_path_factory.mktemp("sim"), tokens, settings=PAGE_TEST_SETTINGS) as rig:
         yield rig
 
@@ -60,7 +54,7 @@ def browser() -> Iterator[Any]:
 
 
 @pytest.fixture(scope="module")
-def operator_page(browser: Any, sim: SimRig) -> Iterator[Any]:
+def operator_page(browser: Any, sim: Rig) -> Iterator[Any]:
     """The station of ``op``, open for the whole run (taps, target and control persist)."""
     page = open_page(browser, sim.page_url("op"))
     try:
@@ -70,7 +64,7 @@ def operator_page(browser: Any, sim: SimRig) -> Iterator[Any]:
 
 
 @pytest.fixture
-def second_station(browser: Any, sim: SimRig) -> Iterator[Any]:
+def second_station(browser: Any, sim: Rig) -> Iterator[Any]:
     """Opens another station (its own browser context) with the token of a principal.
     Its video is switched off (`{"type": "video", "enabled": false}` on its WebSocket):
     these stations only stop, and two cores do not decode three pairs of streams well."""
