@@ -51,6 +51,7 @@ from .config import EmulatorConfig
 from .controller import Controller
 from .faults import Faults, FaultSpec
 from .gripper import Actuator
+from .outgoing import FrameEncoder
 from .plant import Plant
 from .world.meshes import SceneState
 from .world.world import World
@@ -79,6 +80,7 @@ class EmulatorNode:
         self.clock = clock
         rng = rng or np.random.default_rng(self.config.resolver.seed)
         self.codec = Codec()
+        self.encoder = FrameEncoder(self.codec)
         consumed = self.codec.protected_messages(sender="Backend")
         self.receiver = E2EReceiver(
             consumed,
@@ -136,7 +138,6 @@ class EmulatorNode:
 
     def _restart_clock(self, now: float) -> None:
         self.start_time = self._t = self._planned = now
-        self._tick = 0  # the physics has run to start + tick * dt (or just past it)
         self._next_feedback = self._next_slow = self._next_world = now
         self.controller.boot_until = now + self.config.boot_time_s + self.faults.boot_delay()
 
@@ -298,25 +299,30 @@ class EmulatorNode:
 
     # -- the physics ------------------------------------------------------------------------
     def _run_until(self, t: float) -> None:
-        """Integrate in steps that end on the physics grid, at ``t`` and at every internal
-        event before it, each handled at its own time."""
+        """Integrate up to ``t``, stopping at every internal event before it, each handled
+        at its own time. Between events the plant's lag and the actuators are integrated
+        in closed form, which one step does as exactly as any number of 1 ms steps; a
+        stop ramp is stepped on the physics grid (start + k / internal_rate_hz)."""
         while self._t < t:
-            grid = self.start_time + (self._tick + 1) * self.physics_dt
             due = self._next_event()
-            if abs(due - grid) < SAME_INSTANT_S:
-                due = grid
-            end = min(t, grid, due)
+            end = min(t, due)
+            if self.plant.stopping and not self.plant.at_rest:
+                tick = self._next_tick()
+                if abs(due - tick) < SAME_INSTANT_S:
+                    due = tick
+                end = min(end, tick)
             self._step(end)
-            if end >= grid - SAME_INSTANT_S:
-                self._tick += 1
             if end >= due:
                 self._events(end)
 
+    def _next_tick(self) -> float:
+        """The physics grid's next time after the integrated one."""
+        k = math.floor((self._t - self.start_time) / self.physics_dt + SAME_INSTANT_S)
+        return self.start_time + (k + 1) * self.physics_dt
+
     def _jump_to(self, t: float) -> None:
         """Skip the physics to ``t`` (after a failed cycle: its state is not trusted)."""
-        if t > self._t:
-            self._t = t
-            self._tick = math.floor((t - self.start_time) / self.physics_dt + SAME_INSTANT_S)
+        self._t = max(self._t, t)
 
     def _step(self, end: float) -> None:
         dt = end - self._t
@@ -485,7 +491,7 @@ class EmulatorNode:
         for name, signals in message.frames().items():
             counter = self._tx_counters.get(name, -1) + 1
             self._tx_counters[name] = counter % 16
-            msg = self.codec.encode(name, signals, counter)
+            msg = self.encoder.encode(name, signals, counter)
             for out in self.faults.outgoing(msg, now, elapsed):
                 self._transmit(out)
 

@@ -136,26 +136,40 @@ class LinkPose:
             chain.append(children[link])
             link = children[link].parent
         self._names = [j.name for j in robot.arm_joints]
-        self._steps: list[tuple[np.ndarray, Joint | None]] = []
+        self._steps: list[tuple[np.ndarray, Joint | None, np.ndarray, np.ndarray]] = []
         for joint in reversed(chain):
             origin = origin_matrix(joint.origin)
             if self._steps and self._steps[-1][1] is None:  # fold fixed joints together
                 origin = self._steps.pop()[0] @ origin
-            self._steps.append((origin, None if joint.type == "fixed" else joint))
+            moving = None if joint.type == "fixed" else joint
+            self._steps.append((origin, moving, *_rodrigues_terms(joint)))
 
     def __call__(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
         """The pose for the six arm joint angles (rad) and the finger travel (m)."""
         positions = dict(zip(self._names, (float(q) for q in joint_positions), strict=True))
         positions["jaw"] = float(jaw_m)
         pose = np.eye(4)
-        for origin, joint in self._steps:
+        for origin, joint, k, k2 in self._steps:
             pose = pose @ origin
-            if joint is not None:
-                value = positions.get(joint.mimic or joint.name, 0.0)
-                if joint.mimic is not None:
-                    value *= joint.mimic_multiplier
+            if joint is None:
+                continue
+            value = positions.get(joint.mimic or joint.name, 0.0)
+            if joint.mimic is not None:
+                value *= joint.mimic_multiplier
+            if joint.type == "prismatic":
                 pose = pose @ joint_motion(joint, value)
+            else:  # Rodrigues, as joint_motion, with the axis' matrices made once
+                motion = np.eye(4)
+                motion[:3, :3] += math.sin(value) * k + (1.0 - math.cos(value)) * k2
+                pose = pose @ motion
         return pose
+
+
+def _rodrigues_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
+    """K (the unit axis' cross-product matrix) and K @ K of a joint."""
+    x, y, z = np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return k, k @ k
 
 
 # -- the tool -------------------------------------------------------------------------------

@@ -31,7 +31,15 @@ from protocol.urdf import Robot, load_robot
 
 from . import geometry as geo
 from .config import SceneConfig, validate_scene
-from .grasp import RELEASE_MARGIN_M, SEIZE_EPS_M, Clamp, cable_fit, finger_faces, handle_fit
+from .grasp import (
+    RELEASE_MARGIN_M,
+    SEIZE_EPS_M,
+    Clamp,
+    Fit,
+    cable_fit,
+    finger_faces,
+    handle_fit,
+)
 
 EventKind = Literal[
     "jaw_opened",
@@ -112,6 +120,7 @@ class World:
         """The tool's pose in the TCP frame while seized (fixed), else None."""
         self.events: list[WorldEvent] = []
         self._now_s = 0.0
+        self._cable_memo: tuple[bytes, Fit, float] | None = None
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -184,7 +193,7 @@ class World:
             self._event("tool_released", opening_m=opening_m, **_pose_detail(self.tool_pose))
 
     def _step_cable(self, opening: float, closing: bool) -> None:
-        fit, s = cable_fit(self.scene, self.tool_pose)
+        fit, s = self._cable_fit()
         gap = geo.tool_gap_m(self.scene.tool, opening)
         fits = fit.fits(self.scene.cable.radius_m, gap)
         change = self._tool.update(fit.within, fits, opening, closing)
@@ -201,6 +210,14 @@ class World:
             )
         elif change == "released":
             self._event("cable_released", opening=opening)
+
+    def _cable_fit(self) -> tuple[Fit, float]:
+        """`cable_fit` for the tool's pose, remembered while the tool does not move (it
+        lies in its bucket most of the time; the cable never moves)."""
+        key = self.tool_pose.tobytes()
+        if self._cable_memo is None or self._cable_memo[0] != key:
+            self._cable_memo = (key, *cable_fit(self.scene, self.tool_pose))
+        return self._cable_memo[1], self._cable_memo[2]
 
     # -- the harness -------------------------------------------------------------------------
     def reset(self) -> None:

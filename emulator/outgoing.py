@@ -1,0 +1,107 @@
+"""The controller's outgoing frames, encoded for the price of a few hundred a second.
+
+`Codec.encode` checks every signal twice (its own messages, then cantools' strict mode)
+and computes the CRC through a generic library: about 250 us a frame, a sixth of a core
+at the emulator's 620 frames a second. `FrameEncoder` gives the same bytes cheaper: the
+range check once, against the DBC's limits cached per message; cantools' packing only
+when a message's signals changed since its last frame; and the CRC-8/AUTOSAR from a
+table. Anything the fast path cannot vouch for (a value outside the DBC range, a wrong
+signal set, a message it does not know) goes through `Codec.encode`, which raises the
+same `EncodeError` as ever. Tests check both paths give identical frames.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import can
+from cantools.database.can import Message
+
+from protocol.codec import E2E_SIGNALS, Codec, data_id_of
+from protocol.e2e import COUNTER_MODULO
+
+
+def _crc8_table(poly: int = 0x2F) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8 = _crc8_table()
+
+
+def crc8_autosar(data: bytes | bytearray, data_id: int) -> int:
+    """CRC-8/AUTOSAR (poly 0x2F, init and xor-out 0xFF) over ``data[1:]`` followed by
+    ``data_id``: the E2E profile 2 checksum that goes in byte 0 (`protocol.e2e.crc8`)."""
+    crc = 0xFF
+    for byte in data[1:]:
+        crc = _CRC8[crc ^ byte]
+    return _CRC8[crc ^ data_id] ^ 0xFF
+
+
+@dataclass
+class _Spec:
+    message: Message
+    data_id: int
+    names: frozenset[str]
+    bounds: tuple[tuple[str, float, float], ...]
+    key: tuple | None = None
+    payload: bytes = b""
+    zeros: dict[str, int] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, message: Message) -> _Spec:
+        signals = [s for s in message.signals if s.name not in E2E_SIGNALS]
+        return cls(
+            message,
+            data_id_of(message),
+            frozenset(s.name for s in signals),
+            tuple(
+                (
+                    s.name,
+                    -math.inf if s.minimum is None else s.minimum,
+                    math.inf if s.maximum is None else s.maximum,
+                )
+                for s in signals
+            ),
+            zeros={s.name: 0 for s in message.signals if s.name in E2E_SIGNALS},
+        )
+
+    def within(self, signals: Mapping[str, float]) -> bool:
+        """Every signal there, and inside the DBC's range (no slack: that is the codec's)."""
+        if signals.keys() != self.names:
+            return False
+        try:
+            return all(low <= signals[name] <= high for name, low, high in self.bounds)
+        except TypeError:  # not a number: the codec says which
+            return False
+
+
+class FrameEncoder:
+    """`Codec.encode`, byte for byte, for the frames one node sends over and over."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._specs = {m.name: _Spec.of(m) for m in codec.db.messages}
+
+    def encode(self, name: str, signals: Mapping[str, float], counter: int) -> can.Message:
+        spec = self._specs.get(name)
+        if spec is None:
+            return self.codec.encode(name, signals, counter)  # raises its EncodeError
+        key = tuple(signals.items())
+        if key != spec.key:
+            if spec.within(signals):
+                payload = spec.message.encode({**spec.zeros, **signals}, strict=False)
+            else:  # clamps the DBC's rounding slack, or raises naming the signal
+                payload = bytes(self.codec.encode(name, signals, 0).data)
+            spec.key, spec.payload = key, bytes(payload)
+        data = bytearray(spec.payload)
+        data[1] = (data[1] & 0xF0) | (counter % COUNTER_MODULO)
+        data[0] = crc8_autosar(data, spec.data_id)
+        return can.Message(arbitration_id=spec.message.frame_id, is_extended_id=False, data=data)
