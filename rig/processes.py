@@ -321,25 +321,14 @@ class _Starter:
         else:
             args.append("--no-video")
         self.spawn("emulator", *args, *options.emulator_args)
-        if rig.harness_url is None:
-            if not wait_for_controller(rig.interface, rig.channel, CONTROLLER_TIMEOUT_S):
-                raise RigError(f"the emulator did not come up on {rig.channel}")
-        else:
-            self._wait_for_harness()
+        # Up once its controller reports past BOOT on the bus (its test harness answers
+        # earlier, while the cameras start), and its harness answers where it has one.
+        if not wait_for_controller(rig.interface, rig.channel, CONTROLLER_TIMEOUT_S):
+            raise RigError(f"the emulator did not come up on {rig.channel}")
+        if rig.harness_url is not None:
+            wait_for_http(f"{rig.harness_url}/truth", rig.children, CONTROLLER_TIMEOUT_S)
         if self.observer is not None:
             self.observer.start_can()
-
-    def _wait_for_harness(self) -> None:
-        # Up once the harness says it is past BOOT: a CAN client of this process could fall
-        # behind a starved machine's frames and never see the status it waits for.
-        rig, deadline = self.rig, time.monotonic() + CONTROLLER_TIMEOUT_S
-        while True:
-            truth = _get_json(f"{rig.harness_url}/truth")
-            if isinstance(truth, dict) and truth.get("controller_state") not in (None, "BOOT"):
-                break
-            if rig.dead() or time.monotonic() > deadline:
-                raise RigError(f"the emulator did not come up on {rig.channel}")
-            time.sleep(0.1)
 
     def backend(self) -> None:
         options, rig = self.options, self.rig
