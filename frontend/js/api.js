@@ -130,6 +130,17 @@ export class Link {
     }
   }
 
+  // "I have this frame": the backend sends this camera's next (the newest) only then, so
+  // no buffer on the way fills with old frames. No id, no reply.
+  ackFrame(frame) {
+    if (!this.open) return;
+    try {
+      this.ws.send(JSON.stringify({ type: "frame_ack", camera: frame.camera, sequence: frame.sequence }));
+    } catch {
+      /* the socket is closing; its frames no longer matter */
+    }
+  }
+
   connect() {
     let ws;
     try {
@@ -153,7 +164,7 @@ export class Link {
       if (this.ws !== ws) return;
       this.lastRx = performance.now();
       if (typeof event.data !== "string") {
-        this.onFrame(event.data);
+        this.onFrame(event.data, Date.now());
         return;
       }
       let message;

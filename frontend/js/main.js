@@ -4,7 +4,7 @@
 import { app, CAMERAS, on } from "./store.js";
 import { askForToken, forgetToken, getToken, takeTokenFromUrl } from "./auth.js";
 import { createRest, Link } from "./api.js";
-import { LatestDecoder, parseFrame } from "./frames.js";
+import { DEFAULT_MAX_AGE_MS, LatestDecoder, parseFrame } from "./frames.js";
 import { View } from "./views.js";
 import { Loupe } from "./loupe.js";
 import { Taps } from "./taps.js";
@@ -29,18 +29,27 @@ const taps = new Taps(views, new Loupe($("loupe")), {
   onCleared: () => assist.tapsCleared(),
 });
 const controls = new Controls(rest);
+// The backend's age limit for a frame (hello.limits): older ones are dropped, not shown.
+const maxAgeMs = () => {
+  const seconds = app.hello?.limits?.video_max_frame_age_s;
+  return seconds > 0 ? seconds * 1000 : DEFAULT_MAX_AGE_MS;
+};
+for (const name of CAMERAS) views[name].maxAgeMs = maxAgeMs;
 const decoder = new LatestDecoder((frame, bitmap) => {
   views[frame.camera].setFrame(frame, bitmap);
   if (!app.ready) checkReady();
-});
+}, { maxAgeMs, onStale: (frame, where) => (app.stats.video.stale[where] += 1) });
 const link = new Link({
   getToken,
   onSocket: (ws) => (app.ws = ws),
   onHello,
   onMessage,
-  onFrame: (buffer) => {
-    const frame = parseFrame(buffer);
-    if (frame) decoder.push(frame);
+  onFrame: (buffer, receivedAt) => {
+    const frame = parseFrame(buffer, receivedAt);
+    if (!frame) return;
+    link.ackFrame(frame); // at once: the next frame travels while this one is decoded
+    app.stats.video.received += 1;
+    decoder.push(frame);
   },
   onDown,
   onRejected: (why) => onUnauthorized({ detail: why }),
@@ -84,7 +93,8 @@ function onHello(message) {
   if (!CAMERAS.every((name) => views[name].sized)) {
     rest.get("/cameras").then(sizeViews).catch((err) => showError("Reading the camera calibration", err));
   }
-  if (document.hidden) link.send({ type: "video", enabled: false });
+  app.stats.video.max_age_ms = maxAgeMs();
+  sendVideo();
   if (!app.target) assist.loadCurrent();
   refreshPanels();
 }
@@ -223,8 +233,12 @@ document.addEventListener("keydown", (ev) => {
   else if (ev.key === "Escape" && !ev.shiftKey && !$("help").hidden) toggleHelp(false);
 });
 
-// A hidden tab does not need 2 x 20 JPEGs a second.
-document.addEventListener("visibilitychange", () => link.send({ type: "video", enabled: !document.hidden }));
+// A hidden tab does not need 2 x 20 JPEGs a second. The page acknowledges each frame (one
+// per camera in flight) and asks for the hop times (header version 2).
+function sendVideo() {
+  link.send({ type: "video", enabled: !document.hidden, ack: true, timings: true });
+}
+document.addEventListener("visibilitychange", sendVideo);
 
 setInterval(() => tick(views), 250);
 

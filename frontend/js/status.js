@@ -140,12 +140,19 @@ export function renderLink(up, info = {}) {
 }
 
 // Frame ages change between frames too, so they tick on a timer rather than on messages.
+// A view whose frame is older than the age limit is marked stale (data-stale on its
+// figure): nothing fresh has come, what it shows is the past.
 export function tick(views) {
   for (const name of CAMERAS) {
-    const age = views[name].frameAgeMs();
+    const view = views[name];
+    const age = view.frameAgeMs();
+    const stale = view.isStale();
     const el = $(`age-${name}`);
-    setText(el, age === null ? "no video" : `frame age ${num(age)} ms`);
-    el.dataset.level = age === null || age > 1000 ? "bad" : age > 250 ? "warn" : "";
+    setText(el, age === null ? "no video" : `${stale ? "STALE · " : ""}frame age ${num(age)} ms`);
+    const level = age === null || stale ? "bad" : age > view.maxAgeMs() / 2 ? "warn" : "";
+    if ((el.dataset.level ?? "") !== level) el.dataset.level = level;
+    const figure = view.canvas.closest("figure");
+    if (figure && figure.dataset.stale !== String(stale)) figure.dataset.stale = String(stale);
   }
   const recent = app.stats.glass_ms.slice(-100).sort((a, b) => a - b);
   stat("status-glass", recent.length ? `${num(recent[recent.length >> 1])} ms` : "–");

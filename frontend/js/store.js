@@ -8,6 +8,24 @@
 export const CAMERAS = ["left", "right"];
 export const POINTS = ["t", "x", "y"];
 const GLASS_KEEP = 1000;
+// Where a frame's time goes, per frame drawn (ms): the hops of docs/api.md, "Video".
+export const HOPS = [
+  "capture_to_served", // rendered and encoded, waited for the camera server's writer
+  "served_to_received", // camera server -> the backend's camera client
+  "received_to_relayed", // waited in the backend for this page's turn
+  "relayed_to_page", // backend -> this page's WebSocket handler
+  "page_to_drawn", // decoded, then drawn at the next animation frame
+];
+
+function newVideoStats() {
+  return {
+    hops_ms: Object.fromEntries(HOPS.map((hop) => [hop, []])),
+    received: 0, // frames that reached the page
+    stale: { arrival: 0, decoded: 0, draw: 0 }, // dropped for age, and where
+    superseded: 0, // a newer frame of the camera came before this one was drawn
+    max_age_ms: null, // the backend's video_max_frame_age_s, once hello came
+  };
+}
 
 export const emptyTaps = () => ({ t: null, x: null, y: null });
 
@@ -16,7 +34,7 @@ export const app = {
   target: null, // the Target this page estimated (or found current at load)
   preview: null, // the Preview of the pending plan, while it is valid
   taps: { left: emptyTaps(), right: emptyTaps() }, // image px, (0, 0) = top-left pixel centre
-  stats: { glass_ms: [], frames: { left: 0, right: 0 }, state_messages: 0 },
+  stats: { glass_ms: [], frames: { left: 0, right: 0 }, state_messages: 0, video: newVideoStats() },
   imageToClient: () => null, // set by main.js once the views exist
   ws: null, // the current WebSocket
   ready: false, // hello received and both canvases sized
@@ -30,10 +48,29 @@ export const app = {
 };
 window.uw3hil = app;
 
-export function recordGlass(ms) {
-  const list = app.stats.glass_ms;
-  list.push(ms);
+function keep(list, value) {
+  list.push(value);
   if (list.length > GLASS_KEEP) list.splice(0, list.length - GLASS_KEEP);
+}
+
+export function recordGlass(ms) {
+  keep(app.stats.glass_ms, ms);
+}
+
+// One drawn frame's hops; a time the frame does not carry (header version 1, or a camera
+// that does not say when it served the frame) leaves its hops out.
+export function recordHops(frame, drawnAt) {
+  const ms = (later, earlier) => (later - earlier) * 1000;
+  const relay = frame.relayTime;
+  const values = {
+    capture_to_served: ms(frame.servedTime, frame.captureTime),
+    served_to_received: ms(frame.backendTime, frame.servedTime),
+    received_to_relayed: ms(relay, frame.backendTime),
+    relayed_to_page: frame.receivedAt - relay * 1000,
+    page_to_drawn: drawnAt - frame.receivedAt,
+  };
+  const hops = app.stats.video.hops_ms;
+  for (const hop of HOPS) if (Number.isFinite(values[hop])) keep(hops[hop], values[hop]);
 }
 
 const listeners = new Map();

@@ -1,9 +1,12 @@
 // The two camera views. Each canvas's drawing buffer is the camera's native resolution, so
 // image pixel coordinates are canvas coordinates (plus half a pixel); CSS scales it
 // uniformly to fit its box. Everything on a view (frame, path, target frames, epipolar
-// guide, tap markers) is redrawn from `app` whenever a frame arrives or something changes.
+// guide, tap markers) is redrawn from `app` at the next animation frame after a frame
+// arrives or something changes: at most once per display refresh, and only the newest
+// decoded frame (one that came too late for its turn is closed unseen).
 
-import { app, POINTS, recordGlass } from "./store.js";
+import { app, POINTS, recordGlass, recordHops } from "./store.js";
+import { DEFAULT_MAX_AGE_MS, frameAgeMs } from "./frames.js";
 import { COLORS, frameAxes, marker, placeholder, polyline } from "./draw.js";
 
 const LETTERS = { t: "T", x: "X", y: "Y" };
@@ -21,6 +24,9 @@ export class View {
     this.bitmap = null;
     this.captureTime = null;
     this.sequence = null;
+    this.next = null; // {frame, bitmap}: decoded, waiting for the next animation frame
+    this.shownFrame = null; // the frame whose bitmap is on the canvas
+    this.maxAgeMs = () => DEFAULT_MAX_AGE_MS;
     this.frameQueued = false;
     this.onRendered = null; // the loupe refreshes itself from here while it is shown
     new ResizeObserver(() => this.fit()).observe(this.wrap);
@@ -71,26 +77,54 @@ export class View {
     return [Math.min(Math.max(u, -0.5), this.width - 0.5), Math.min(Math.max(v, -0.5), this.height - 0.5)];
   }
 
+  // A decoded frame: drawn at the next animation frame unless a newer one comes first.
   setFrame(frame, bitmap) {
+    if (this.next) {
+      this.next.bitmap.close();
+      app.stats.video.superseded += 1;
+    }
+    this.next = { frame, bitmap };
+    this.invalidate();
+  }
+
+  // The waiting frame becomes the one shown, unless it has grown too old meanwhile.
+  takeNext() {
+    const next = this.next;
+    this.next = null;
+    if (!next) return false;
+    if (frameAgeMs(next.frame) > this.maxAgeMs()) {
+      next.bitmap.close();
+      app.stats.video.stale.draw += 1;
+      return false;
+    }
+    const { frame, bitmap } = next;
     if (!this.sized) this.setSize(bitmap.width, bitmap.height); // no calibration in hello
     this.bitmap?.close();
     this.bitmap = bitmap;
     this.captureTime = frame.captureTime;
     this.sequence = frame.sequence;
-    this.render();
-    // Glass latency: capture to pixels on this canvas (the compositor adds at most a frame).
-    app.stats.frames[this.name] += 1;
-    recordGlass((Date.now() / 1000 - frame.captureTime) * 1000);
+    this.shownFrame = frame;
+    return true;
   }
 
-  // Coalesce redraws for overlay changes into the next animation frame.
+  // Coalesce redraws (a new frame, overlay changes) into the next animation frame.
   invalidate() {
     if (this.frameQueued) return;
     this.frameQueued = true;
     requestAnimationFrame(() => {
       this.frameQueued = false;
+      const fresh = this.takeNext();
       this.render();
+      if (fresh) this.recordDrawn(this.shownFrame);
     });
+  }
+
+  // Glass latency: capture to pixels on this canvas (the compositor adds at most a frame).
+  recordDrawn(frame) {
+    const now = Date.now();
+    app.stats.frames[this.name] += 1;
+    recordGlass(now - frame.captureTime * 1000);
+    recordHops(frame, now);
   }
 
   render() {
@@ -145,6 +179,12 @@ export class View {
   // Milliseconds since the newest drawn frame was captured, or null before the first one.
   frameAgeMs() {
     return this.captureTime === null ? null : Date.now() - this.captureTime * 1000;
+  }
+
+  // Nothing fresh to show: the frame on the glass is older than the age limit.
+  isStale() {
+    const age = this.frameAgeMs();
+    return age !== null && age > this.maxAgeMs();
   }
 }
 

@@ -30,6 +30,7 @@ from starlette.testclient import WebSocketDenialResponse
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
+from backend.api import ws as ws_module
 from backend.api.app import create_app
 from backend.config import StreamsConfig
 from emulator.video.frames import LatestFrame
@@ -60,6 +61,11 @@ TELEOP_PERIOD_S = 0.1  # 10 Hz, above the documented 5 Hz
 TELEOP_SPEED_RAD_S = 0.1
 
 FRAME_HEADER = struct.Struct(">4sBBHIdd")  # docs/api.md: 28 bytes, big-endian
+FRAME_TIMES = struct.Struct(">dd")  # version 2: served by the camera, received by the backend
+MAX_FRAME_AGE_S = 0.5  # [backend.streams] max_frame_age_s, the default
+STALE_OFFSET_S = -10.0  # frames stamped this far in the past are stale
+ACK_WATCH_S = 0.5  # how long a client that does not ack is watched for frames
+STALE_WATCH_S = 1.0  # how long a client is watched while the cameras send stale frames
 CAMERAS = ("left", "right")
 SOURCE_FPS = 20.0
 SMALL_FRAME_PX = (120, 160)  # rows, columns of the synthetic images
@@ -106,6 +112,7 @@ class CameraSource:
         self.pool = self.small
         self.frames = {name: LatestFrame() for name in CAMERAS}
         self.sent: dict[str, dict[int, Sent]] = {name: {} for name in CAMERAS}
+        self.capture_offset_s = 0.0  # added to the capture time: < 0 makes stale frames
         self.server = MjpegServer(cameras=self.frames)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="camera-source", daemon=True)
@@ -129,7 +136,8 @@ class CameraSource:
                 return
             pool = self.pool
             for name, holder in self.frames.items():
-                frame = holder.publish(with_comment(pool[k % len(pool)], f"{name} {k}"))
+                jpeg = with_comment(pool[k % len(pool)], f"{name} {k}")
+                frame = holder.publish(jpeg, time.time() + self.capture_offset_s)
                 self.sent[name][frame.sequence] = Sent(frame.jpeg, f"{frame.capture_time:.6f}")
 
 
@@ -170,14 +178,25 @@ class Frame:
     capture_time: float
     relay_time: float
     jpeg: bytes
+    served_time: float | None = None  # version 2 only
+    received_time: float | None = None
 
     @classmethod
     def parse(cls, data: bytes) -> Frame:
         magic, version, camera, reserved, sequence, capture, relay = FRAME_HEADER.unpack_from(data)
         assert magic == b"UW3F", magic
+        assert version in (1, 2), version
+        if version == 1:
+            jpeg = data[FRAME_HEADER.size :]
+            return cls(CAMERAS[camera], version, reserved, sequence, capture, relay, jpeg)
+        served, received = FRAME_TIMES.unpack_from(data, FRAME_HEADER.size)
+        jpeg = data[FRAME_HEADER.size + FRAME_TIMES.size :]
         return cls(
-            CAMERAS[camera], version, reserved, sequence, capture, relay, data[FRAME_HEADER.size :]
+            CAMERAS[camera], version, reserved, sequence, capture, relay, jpeg, served, received
         )
+
+    def ack(self) -> dict:
+        return {"type": "frame_ack", "camera": self.camera, "sequence": self.sequence}
 
 
 class WsClient:
@@ -188,8 +207,10 @@ class WsClient:
         receive: Callable[[], Any],
         send_text: Callable[[str], None],
         send_bytes: Callable[[bytes], None],
+        auto_ack: bool = False,
     ) -> None:
         self._send_text, self._send_bytes = send_text, send_bytes
+        self.auto_ack = auto_ack  # acknowledge each frame as it is read, as the page does
         self.messages: queue.Queue[dict | Frame] = queue.Queue()
         self.states = 0
         self.frames = 0
@@ -218,7 +239,10 @@ class WsClient:
                     return
                 if isinstance(data, bytes):
                     self.frames += 1
-                    self.messages.put(Frame.parse(data))
+                    frame = Frame.parse(data)
+                    if self.auto_ack:
+                        self.send(frame.ack())
+                    self.messages.put(frame)
                 else:
                     message = json.loads(data)
                     self.states += message.get("type") == "state"
@@ -646,6 +670,130 @@ def test_video_off_stops_the_frames_and_on_brings_them_back(api: Api, source: Ca
         assert all(frames_of(client, 2).values())
 
 
+# -- frames acknowledged, frames too old ------------------------------------------------------
+
+
+def taken(client: WsClient) -> list[Frame]:
+    """The frames the client has read so far and not yet handed out (no waiting)."""
+    frames = []
+    with contextlib.suppress(queue.Empty):
+        while True:
+            message = client.messages.get_nowait()
+            if isinstance(message, Frame):
+                frames.append(message)
+    return frames
+
+
+def watch_frames(client: WsClient, seconds: float) -> list[Frame]:
+    """Every frame the client reads in the next ``seconds``."""
+    frames: list[Frame] = []
+    deadline = time.monotonic() + seconds
+    while (remaining := deadline - time.monotonic()) > 0:
+        with contextlib.suppress(AssertionError):
+            message = client.next(timeout=remaining)
+            if isinstance(message, Frame):
+                frames.append(message)
+    return frames
+
+
+def ask_for_acks(client: WsClient, ident: str = "acks") -> None:
+    client.send({"type": "video", "enabled": True, "ack": True, "timings": True, "id": ident})
+    reply = client.reply(ident)
+    assert reply["type"] == "ack" and reply["detail"] == "video on (ack, timings)", reply
+
+
+def test_an_acking_client_has_one_frame_per_camera_in_flight(
+    api: Api, source: CameraSource, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 60.0)
+    with open_ws(api, "viewer") as (client, hello):
+        assert hello["limits"]["video_max_frame_age_s"] == MAX_FRAME_AGE_S
+        ask_for_acks(client)
+        first = frames_of(client, 1)
+        produced = {name: source.sequence(name) for name in CAMERAS}
+        held = watch_frames(client, ACK_WATCH_S)
+        assert source.sequence("left") > produced["left"] + 3, "the cameras did not go on"
+        assert held == [], f"{len(held)} frames sent while the last was not acknowledged"
+        assert [len(first[name]) for name in CAMERAS] == [1, 1], first
+        client.send(first["left"][0].ack())
+        after = client.wait(lambda m: isinstance(m, Frame))
+        # The newest frame, not the one after the acknowledged: nothing queued meanwhile.
+        assert after.camera == "left" and after.sequence > produced["left"], after
+        assert watch_frames(client, ACK_WATCH_S) == [], "the right camera's is still in flight"
+    for frame in (first["left"][0], first["right"][0], after):
+        sent = source.sent[frame.camera][frame.sequence]
+        assert frame.version == 2 and frame.jpeg == sent.jpeg
+        assert frame.served_time is not None and frame.received_time is not None
+        # One host, one clock: capture <= served <= received <= relayed (header rounding 1 us).
+        times = [frame.capture_time, frame.served_time, frame.received_time, frame.relay_time]
+        assert all(b >= a - 1e-6 for a, b in itertools.pairwise(times)), times
+
+
+def test_a_client_that_stops_acknowledging_holds_back_no_other(
+    api: Api, source: CameraSource, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 60.0)
+    with open_ws(api, "viewer") as (stuck, _), open_ws(api, "op") as (brisk, _):
+        ask_for_acks(stuck)
+        ask_for_acks(brisk, "brisk")
+        frames_of(stuck, 1)  # its one frame per camera, never acknowledged
+        got: dict[str, list[Frame]] = {name: [] for name in CAMERAS}
+
+        def acknowledged(message: Any) -> bool:
+            if isinstance(message, Frame):
+                brisk.send(message.ack())
+                got[message.camera].append(message)
+            return all(len(frames) >= FRAMES_TO_CHECK for frames in got.values())
+
+        brisk.wait(acknowledged, timeout=10.0)
+        late = taken(stuck)
+    assert late == [], f"the stuck client got {len(late)} more frames"
+    for frames in got.values():
+        sequences = [f.sequence for f in frames]
+        assert sequences == sorted(set(sequences))
+
+
+def test_a_frame_never_acknowledged_is_given_up_after_the_timeout(
+    api: Api, source: CameraSource, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 0.2)
+    with open_ws(api, "viewer") as (client, hello):
+        assert hello["limits"]["video_ack_timeout_s"] == 0.2
+        ask_for_acks(client)
+        got = frames_of(client, 3)  # no ack at all: only the timeout lets more come
+    for frames in got.values():
+        sequences = [f.sequence for f in frames]
+        assert sequences == sorted(set(sequences))
+
+
+def test_frames_older_than_the_age_limit_are_not_relayed(
+    api: Api, rig: Rig, source: CameraSource
+) -> None:
+    streams = rig.backend.streams
+
+    def stale_at_the_backend() -> bool:
+        frames = [stream.latest() for stream in streams.values()]
+        return all(f is not None and time.time() - f.capture_time > 5.0 for f in frames)
+
+    with open_ws(api, "viewer") as (client, _):
+        source.capture_offset_s = STALE_OFFSET_S
+        try:
+            assert wait_for(stale_at_the_backend, 5.0), "the stale frames did not arrive"
+            client.send({"type": "video", "enabled": True, "id": "on"})
+            assert client.reply("on")["type"] == "ack"
+            received = streams["left"].frames_received
+            relayed = watch_frames(client, STALE_WATCH_S)
+            stale_received = streams["left"].frames_received - received
+            still_stale = stale_at_the_backend()
+        finally:
+            source.capture_offset_s = 0.0
+        assert stale_received >= 5 and still_stale, "too few stale frames to tell"
+        assert relayed == [], f"{len(relayed)} frames older than the limit were relayed"
+        fresh = frames_of(client, 2)  # fresh frames again: relayed again
+    for frames in fresh.values():
+        assert all(time.time() - f.capture_time < 5.0 for f in frames)
+
+
 # -- a slow client, over a real socket ----------------------------------------------------------
 
 
@@ -727,6 +875,53 @@ def test_a_slow_client_gets_recent_frames_not_a_backlog(api: Api, source: Camera
         f"{sum(stale.values())} stale frames after the pause (of {produced} produced): "
         f"a backlog beyond the {bound} the buffers can hold"
     )
+
+
+def test_an_acking_client_that_pauses_finds_one_old_frame_per_camera_then_the_newest(
+    api: Api, rig: Rig, source: CameraSource, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The page's way over a real socket: it acknowledges each frame as it reads it, so
+    whatever the buffers could hold, only the frame in flight per camera waits in them
+    while it does not read (and the one it was reading when it stopped). Older means
+    older than the newest frame the backend had when the client read again."""
+    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 60.0)
+    source.pool = source.large
+    try:
+        with served(api) as port:
+            sock = socket.create_connection(("127.0.0.1", port))
+            with ws_connect(
+                f"ws://127.0.0.1:{port}{WS_PATH}",
+                sock=sock,
+                max_size=2**23,
+                subprotocols=[SUBPROTOCOL, f"bearer.{TOKENS['viewer'][1]}"],
+                max_queue=SLOW_CLIENT_MAX_QUEUE,
+            ) as ws:
+                client = WsClient(ws.recv, ws.send, ws.send, auto_ack=True)
+                client.send({"type": "video", "enabled": False, "id": "off"})
+                assert client.reply("off")["type"] == "ack"  # frames sent before it: read
+                ask_for_acks(client)
+                frames_of(client, 2)
+                client.pause()
+                before = {name: source.sequence(name) for name in CAMERAS}
+                time.sleep(SLOW_CLIENT_PAUSE_S)
+                resumed = {name: source.sequence(name) for name in CAMERAS}
+                newest = {name: rig.backend.streams[name].latest().sequence for name in CAMERAS}
+                client.resume()
+                stale = {name: 0 for name in CAMERAS}
+                fresh = {name: 0 for name in CAMERAS}
+
+                def caught_up(message: Any) -> bool:
+                    if isinstance(message, Frame):
+                        late = message.sequence < newest[message.camera]
+                        (stale if late else fresh)[message.camera] += 1
+                    return all(n >= 2 for n in fresh.values())
+
+                client.wait(caught_up, timeout=20.0)
+    finally:
+        source.pool = source.small
+    produced = sum(resumed[n] - before[n] for n in CAMERAS)
+    assert produced > 10 * len(CAMERAS), "the pause was too short to tell"
+    assert sum(stale.values()) <= len(CAMERAS) + 1, (stale, produced)
 
 
 def test_a_real_handshake_refusal_carries_the_status(api: Api) -> None:
