@@ -7,7 +7,8 @@ clients on the WebSocket and Debian's Chromium showing the page as the operator.
   receives both cameras' frames;
 - ``video_glass_ms_p95``: capture time (the camera's ``X-Timestamp``, carried in the frame
   header) -> the frame drawn on the page's canvas, as the page measures it itself
-  (``window.uw3hil.stats.glass_ms``) over the same window;
+  (``window.uw3hil.stats.glass_ms``) over the same window, with each hop's share of it
+  (``video_hop_<hop>_ms_p50``/``_p95``, `bench_video_hops`) and ``video_page_fps``;
 - ``stop_latency_ms_p99``: the page sends Stop -> the first joint feedback with every
   velocity zero, over `STOP_RUNS` assisted motions stopped at speed (see
   `measure_stop_latency`); ``stop_ramp_ms`` is the controller's safe-stop ramp, which a
@@ -287,14 +288,18 @@ def wait(predicate: Callable[[], Any], timeout: float, what: str, poll_s: float 
 
 # -- the measurements ----------------------------------------------------------------------
 def measure_passive(page: Any, clients: list[Viewer]) -> dict:
-    """State rate at the viewers and the page's glass-to-glass latency, one window."""
-    page.evaluate("() => { window.uw3hil.stats.glass_ms.length = 0; }")
+    """State rate at the viewers and the page's glass-to-glass latency, one window, with
+    each hop's share of it and the frames the page drew (`bench_video_hops`)."""
+    from .bench_video_hops import page_figures, reset_page_stats
+
+    drawn = reset_page_stats(page)
     states = [c.states for c in clients]
     frames = [c.frames for c in clients]
     start = time.monotonic()
     time.sleep(WINDOW_S)
     span = time.monotonic() - start
     glass = page.evaluate("() => Array.from(window.uw3hil.stats.glass_ms)")
+    hops = page_figures(page, drawn, span)
     rates = [(c.states - s) / span for c, s in zip(clients, states, strict=True)]
     fps = [(c.frames - f) / span / 2 for c, f in zip(clients, frames, strict=True)]
     if not glass:
@@ -303,8 +308,10 @@ def measure_passive(page: Any, clients: list[Viewer]) -> dict:
         "ws_state_hz": round(float(np.mean(rates)), 1),
         "ws_state_hz_min": round(min(rates), 1),
         "ws_viewer_video_fps": round(float(np.mean(fps)), 1),
+        "video_glass_ms_p50": round(float(np.percentile(glass, 50)), 1),
         "video_glass_ms_p95": round(float(np.percentile(glass, 95)), 1),
         "video_glass_samples": len(glass),
+        **hops,
     }
 
 
