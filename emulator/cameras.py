@@ -3,7 +3,9 @@ process feeds it.
 
 `make_renderers` is the render factory the camera process imports (see
 `emulator.video.process`): it rebuilds the scene, the arm and one renderer per camera
-from plain config dicts, and draws the world as the newest `SceneState` has it.
+from plain config dicts, and draws the world as the newest `SceneState` has it. It runs
+in the camera process, so that is where the GL context is made (never in the emulator's
+own process); it logs which renderer runs and why (`emulator.render.backends`).
 `ScenePublisher` is a thread of the control process that samples the true state at the
 video rate and hands it over without ever blocking the control loop for long.
 """
@@ -20,7 +22,7 @@ import numpy as np
 from protocol.cameras import Cameras
 from protocol.urdf import load_robot
 
-from .render.renderer import Renderer
+from .render.backends import choose, make_renderer
 from .render.underwater import UnderwaterLook
 from .world.config import SceneConfig
 from .world.meshes import SceneState, primitives_for
@@ -29,12 +31,18 @@ log = logging.getLogger(__name__)
 CAMERA_NAMES = ("left", "right")
 
 
-def renderer_config(scene: SceneConfig, cameras: Cameras, look: UnderwaterLook) -> dict:
-    """The picklable config the camera process rebuilds everything from."""
+def renderer_config(
+    scene: SceneConfig, cameras: Cameras, look: UnderwaterLook, renderer: str | None = None
+) -> dict:
+    """The picklable config the camera process rebuilds everything from.
+
+    ``renderer``: "auto", "gl" or "numpy" (default: ``UW3HIL_RENDERER``, else auto).
+    """
     return {
         "scene": scene.model_dump(),
         "cameras": cameras.model_dump(),
         "look": look.model_dump(),
+        "renderer": renderer,
     }
 
 
@@ -45,8 +53,14 @@ def make_renderers(
     cameras = Cameras.model_validate(config["cameras"])
     look = UnderwaterLook.model_validate(config["look"])
     robot = load_robot()
+    choice = choose(config.get("renderer"))
+    if not log.isEnabledFor(logging.INFO):
+        log.setLevel(logging.INFO)  # the camera process logs warnings only; this line counts
+    say = log.info if choice.backend == "gl-egl" else log.warning
+    say("camera renderer: %s (%s)", choice.backend, choice.reason)
     renderers = {
-        name: Renderer(getattr(cameras, name), look, seed=i) for i, name in enumerate(CAMERA_NAMES)
+        name: make_renderer(choice.backend, getattr(cameras, name), look, seed=i)
+        for i, name in enumerate(CAMERA_NAMES)
     }
     cache: dict[str, Any] = {"key": None, "primitives": None}
 

@@ -97,12 +97,14 @@ def bench_render(
     n: int = 50,
     calibration: CameraCalibration | None = None,
     look: UnderwaterLook | None = None,
+    renderer_cls: type = Renderer,
 ) -> float:
     """The median time of one ``render`` of the synthetic scene over ``n`` calls, ms.
 
-    Default: the left default camera (640x480) and the full default look.
+    Default: the left default camera (640x480), the full default look, the NumPy renderer
+    (``renderer_cls``: any class with `Renderer`'s interface).
     """
-    renderer = Renderer(calibration or DEFAULT_CAMERAS.left, look)
+    renderer = renderer_cls(calibration or DEFAULT_CAMERAS.left, look)
     scenes = [synthetic_scene(0.05 * i) for i in range(n)]
     for scene in scenes[: min(n, 5)]:  # warm-up: tessellation cache, allocator
         renderer.render(scene, 0.0)

@@ -23,7 +23,7 @@ from .geometry import MAX_EDGE_M, Polygons, Primitive, cull_back_faces, to_camer
 from .order import paint_order
 from .projection import Lens, clip_to_view
 from .snow import MarineSnow
-from .underwater import SensorNoise, UnderwaterLook, backdrop, shade
+from .underwater import SensorNoise, UnderwaterLook, backdrop, finish, shade
 
 SHIFT = 4  # fixed-point bits of vertex coordinates handed to OpenCV: 1/16 px
 
@@ -78,7 +78,7 @@ class Renderer:
             self._fill(image, polygons)
         if self._snow is not None:
             self._snow.draw(image, time_s, self.antialias)
-        return self._finish(image, time_s)
+        return finish(image, self.backdrop, self._noise, time_s)
 
     def _fill(self, image: np.ndarray, polygons: Polygons) -> None:
         """Paint the polygons far to near (`paint_order`), flat-shaded."""
@@ -91,17 +91,3 @@ class Renderer:
         fill = cv2.fillConvexPoly
         for i in paint_order(polygons).tolist():
             fill(image, fixed[offsets[i] : offsets[i + 1]], colours[i], line, SHIFT)
-
-    def _finish(self, image: np.ndarray, time_s: float) -> np.ndarray:
-        """Veil and vignetting (one gain and offset map), then noise, back to uint8."""
-        gain, offset = self.backdrop.gain, self.backdrop.offset
-        if gain is None and self._noise is None:
-            return image
-        if gain is None:
-            out = image.astype(np.float32)
-        else:
-            out = cv2.multiply(image, gain, dtype=cv2.CV_32F)
-            cv2.add(out, offset, dst=out)
-        if self._noise is None:
-            return cv2.add(out, 0.0, dtype=cv2.CV_8U)
-        return cv2.add(out, self._noise.window(time_s), dtype=cv2.CV_8U)  # rounds, saturates

@@ -1,8 +1,9 @@
 """The underwater look: water colour and attenuation, lamps, backscatter, vignetting, noise.
 
-Per polygon (flat shading): Lambert with the light at the camera (the ROV's lamps sit
-beside it), optionally limited to the lamps' cone, then the water between the polygon and
-the camera over its distance d (m), per channel::
+Per polygon (NumPy renderer) or per pixel (GL renderer): Lambert with the light at the
+camera (the ROV's lamps sit beside it), optionally limited to the lamps' cone and falling
+off with distance, then the water between the surface and the camera over its distance
+d (m), per channel::
 
     c' = c exp(-beta d) + water (1 - exp(-beta d))
 
@@ -17,6 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Annotated
 
+import cv2
 import numpy as np
 from pydantic import Field
 
@@ -71,6 +73,19 @@ class UnderwaterLook(Section):
     background_gradient: float = Field(
         default=0.5, ge=0.0, le=1.0, description="background brighter looking up, fraction"
     )
+    lamp_range_m: float = Field(
+        default=3.0,
+        ge=0.0,
+        le=100.0,
+        description="the lamps' light halves at this distance (1 / (1 + (d / range)^2)), m; "
+        "0: no falloff",
+    )
+    sediment: float = Field(
+        default=0.35,
+        ge=0.0,
+        le=1.0,
+        description="grain of the seabed (sand patches, ripples; GL renderer only), 0..1",
+    )
 
     @classmethod
     def plain(cls) -> UnderwaterLook:
@@ -84,6 +99,8 @@ class UnderwaterLook(Section):
             light_cone=False,
             ambient=1.0,
             background_gradient=0.0,
+            lamp_range_m=0.0,
+            sediment=0.0,
         )
 
 
@@ -104,6 +121,13 @@ def lamp_factor(look: UnderwaterLook, directions: np.ndarray) -> np.ndarray:
     return LAMP_OUTSIDE + (1.0 - LAMP_OUTSIDE) * t * t * (3.0 - 2.0 * t)  # smoothstep
 
 
+def lamp_range_factor(look: UnderwaterLook, distance_m: np.ndarray) -> np.ndarray:
+    """The lamps' light at ``distance_m`` (m) relative to close by: 1 / (1 + (d / range)^2)."""
+    if look.lamp_range_m <= 0.0:
+        return np.ones_like(distance_m)
+    return 1.0 / (1.0 + (distance_m / look.lamp_range_m) ** 2)
+
+
 def shade(
     look: UnderwaterLook, rgb: np.ndarray, normals: np.ndarray, points: np.ndarray
 ) -> np.ndarray:
@@ -116,7 +140,8 @@ def shade(
     distance = np.linalg.norm(points, axis=1)
     view = points / np.maximum(distance, 1e-9)[:, None]
     lambert = np.abs(np.einsum("ij,ij->i", normals, view))
-    light = look.ambient + (1.0 - look.ambient) * lambert * lamp_factor(look, view)
+    lamp = lamp_factor(look, view) * lamp_range_factor(look, distance)
+    light = look.ambient + (1.0 - look.ambient) * lambert * lamp
     transmit = np.exp(-np.outer(distance, look.attenuation_per_m))
     colour = rgb * light[:, None] * transmit + np.asarray(look.water_rgb) * (1.0 - transmit)
     return 255.0 * colour[:, ::-1]
@@ -184,3 +209,20 @@ class SensorNoise:
         rng = np.random.default_rng([self.seed, NOISE_STREAM, time_key(time_s)])
         dy, dx = rng.integers(0, NOISE_PAD_PX + 1, size=2)
         return self.bank[dy : dy + self.height, dx : dx + self.width]
+
+
+def finish(
+    image: np.ndarray, backdrop: Backdrop, noise: SensorNoise | None, time_s: float
+) -> np.ndarray:
+    """Veil and vignetting (one gain and offset map), then noise, back to uint8 BGR."""
+    gain, offset = backdrop.gain, backdrop.offset
+    if gain is None and noise is None:
+        return image
+    if gain is None:
+        out = image.astype(np.float32)
+    else:
+        out = cv2.multiply(image, gain, dtype=cv2.CV_32F)
+        cv2.add(out, offset, dst=out)
+    if noise is None:
+        return cv2.add(out, 0.0, dtype=cv2.CV_8U)
+    return cv2.add(out, noise.window(time_s), dtype=cv2.CV_8U)  # rounds, saturates

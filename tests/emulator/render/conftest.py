@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -98,3 +99,24 @@ def hd(rig_cameras: Cameras) -> CameraCalibration:
     """A 1280 x 720 camera in the left camera's place."""
     update = {"width": 1280, "height": 720, "fx": 800.0, "fy": 800.0, "cx": 639.5, "cy": 359.5}
     return CameraCalibration.model_validate({**rig_cameras.left.model_dump(), **update})
+
+
+BACKENDS = ("gl-egl", "numpy")
+
+
+@functools.cache
+def gl_missing() -> str | None:
+    """Why this machine cannot run the GL renderer (None: it can)."""
+    from emulator.render.backends import gl_unavailable
+
+    return gl_unavailable()
+
+
+@pytest.fixture(params=BACKENDS)
+def renderer_cls(request: pytest.FixtureRequest) -> type:
+    """Each renderer class in turn: the GL one (skipped where GL is missing) and NumPy's."""
+    from emulator.render.backends import renderer_class
+
+    if request.param == "gl-egl" and gl_missing():
+        pytest.skip(f"GL renderer unavailable: {gl_missing()}")
+    return renderer_class(request.param)

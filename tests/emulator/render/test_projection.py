@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from emulator.render.projection import Lens, fold_radius
-from emulator.render.renderer import Renderer
 from emulator.render.underwater import UnderwaterLook
 
 from .conftest import STRONG, Part, facing, opencv_project, point_at_pixel
@@ -56,9 +55,9 @@ def calibrations(rig_cameras):
 
 @pytest.mark.parametrize("camera", ["left", "right", "strong"])
 @pytest.mark.parametrize("shape", ["plane", "cylinder"])
-def test_markers_land_where_opencv_projects_them(rig_cameras, camera, shape):
+def test_markers_land_where_opencv_projects_them(renderer_cls, rig_cameras, camera, shape):
     calibration = calibrations(rig_cameras)[camera]
-    renderer = Renderer(calibration, UnderwaterLook.plain())
+    renderer = renderer_cls(calibration, UnderwaterLook.plain())
     centres = marker_centres(calibration)
     expected = opencv_project(calibration, centres)
     image = renderer.render(markers(calibration, centres, shape), 0.0)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from emulator.render.renderer import Renderer
 from emulator.render.underwater import UnderwaterLook
 
 from .conftest import Part, facing, opencv_project, point_at_pixel, translation
@@ -28,9 +27,11 @@ def assert_colour(image, uv, bgr) -> None:
 
 @pytest.mark.parametrize("look", [UnderwaterLook.plain(), UnderwaterLook()])
 @pytest.mark.parametrize("camera", ["rig", "hd"])
-def test_output_is_an_8_bit_bgr_image_of_the_calibrated_size(rig_cameras, hd, camera, look):
+def test_output_is_an_8_bit_bgr_image_of_the_calibrated_size(
+    renderer_cls, rig_cameras, hd, camera, look
+):
     calibration = rig_cameras.left if camera == "rig" else hd
-    renderer = Renderer(calibration, look)
+    renderer = renderer_cls(calibration, look)
     centre = point_at_pixel(calibration, (calibration.cx, calibration.cy), 1.5)
     image = renderer.render([Part("box", (0.2, 0.2, 0.2), translation(centre), (1, 1, 1))], 0.3)
     assert image.shape == (calibration.height, calibration.width, 3) == renderer.shape
@@ -38,13 +39,15 @@ def test_output_is_an_8_bit_bgr_image_of_the_calibrated_size(rig_cameras, hd, ca
 
 
 @pytest.mark.parametrize("near_first", [True, False])
-def test_the_near_box_hides_the_far_box_whatever_the_input_order(rig_cameras, near_first):
+def test_the_near_box_hides_the_far_box_whatever_the_input_order(
+    renderer_cls, rig_cameras, near_first
+):
     calibration = rig_cameras.left
     near_centre = point_at_pixel(calibration, (300, 220), 1.2)
     far_centre = point_at_pixel(calibration, (330, 250), 2.0)
     near = Part("box", (0.1, 0.1, 0.1), facing(calibration, near_centre), (1, 0, 0), "near")
     far = Part("box", (0.4, 0.4, 0.4), facing(calibration, far_centre), (0, 0, 1), "far")
-    image = Renderer(calibration, UnderwaterLook.plain()).render(
+    image = renderer_cls(calibration, UnderwaterLook.plain()).render(
         [near, far] if near_first else [far, near]
     )
     overlap, far_only = opencv_project(
@@ -54,10 +57,10 @@ def test_the_near_box_hides_the_far_box_whatever_the_input_order(rig_cameras, ne
     assert_colour(image, far_only, BLUE_BGR)
 
 
-def test_objects_standing_on_a_plane_are_not_painted_over_by_it(rig_cameras):
+def test_objects_standing_on_a_plane_are_not_painted_over_by_it(renderer_cls, rig_cameras):
     """Mean depth alone paints seabed cells that reach under a box over its lower faces."""
     calibration = rig_cameras.left
-    renderer = Renderer(calibration, UnderwaterLook.plain())
+    renderer = renderer_cls(calibration, UnderwaterLook.plain())
     seabed = Part("plane", (4.0, 4.0), translation((1.5, 0.0, SEABED_Z_M)), (0.2, 0.8, 0.2))
     side = 0.08
     wrong = []
@@ -72,9 +75,9 @@ def test_objects_standing_on_a_plane_are_not_painted_over_by_it(rig_cameras):
     assert not wrong, f"the seabed covers the foot of boxes at {wrong}"
 
 
-def test_what_is_behind_the_camera_is_not_drawn(rig_cameras):
+def test_what_is_behind_the_camera_is_not_drawn(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
-    renderer = Renderer(calibration, UnderwaterLook.plain())
+    renderer = renderer_cls(calibration, UnderwaterLook.plain())
     empty = renderer.render([])
     R, t = calibration.R_base_camera(), calibration.t_base_camera()
     behind = [
@@ -85,10 +88,12 @@ def test_what_is_behind_the_camera_is_not_drawn(rig_cameras):
     np.testing.assert_array_equal(renderer.render(behind), empty)
 
 
-def test_a_polygon_reaching_behind_the_camera_is_clipped_at_the_near_plane(rig_cameras):
+def test_a_polygon_reaching_behind_the_camera_is_clipped_at_the_near_plane(
+    renderer_cls, rig_cameras
+):
     calibration = rig_cameras.left
     # one 20 m quad 0.3 m below the camera: two of its corners lie behind the camera
-    renderer = Renderer(calibration, UnderwaterLook.plain(), max_edge_m=100.0)
+    renderer = renderer_cls(calibration, UnderwaterLook.plain(), max_edge_m=100.0)
     t = calibration.t_base_camera()
     floor = Part("plane", (20.0, 20.0), translation(t - (0.0, 0.0, 0.3)), (1, 0, 0), "floor")
     image = renderer.render([floor])
@@ -96,9 +101,9 @@ def test_a_polygon_reaching_behind_the_camera_is_clipped_at_the_near_plane(rig_c
     assert red.all(), f"{np.count_nonzero(~red)} pixels of the floor are not red"
 
 
-def test_what_lies_beyond_the_lens_fold_does_not_fold_into_the_image(strong):
+def test_what_lies_beyond_the_lens_fold_does_not_fold_into_the_image(renderer_cls, strong):
     """k1 = -0.25 maps x/z = 2 onto the principal point: such points must never be projected."""
-    renderer = Renderer(strong, UnderwaterLook.plain())
+    renderer = renderer_cls(strong, UnderwaterLook.plain())
     R, t = strong.R_base_camera(), strong.t_base_camera()
     parts = []
     for direction in [(2.0, 0.0), (-2.0, 0.1), (0.3, 2.0), (1.5, -1.5)]:
@@ -108,10 +113,10 @@ def test_what_lies_beyond_the_lens_fold_does_not_fold_into_the_image(strong):
     np.testing.assert_array_equal(renderer.render(parts), renderer.render([]))
 
 
-def test_a_frame_is_a_pure_function_of_the_scene_time_and_seed(rig_cameras):
+def test_a_frame_is_a_pure_function_of_the_scene_time_and_seed(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
     centre = point_at_pixel(calibration, (320, 240), 1.5)
     scene = [Part("box", (0.3, 0.3, 0.3), translation(centre), (0.9, 0.6, 0.2))]
-    a = Renderer(calibration, seed=4).render(scene, 2.5)
-    b = Renderer(calibration, seed=4).render(scene, 2.5)
+    a = renderer_cls(calibration, seed=4).render(scene, 2.5)
+    b = renderer_cls(calibration, seed=4).render(scene, 2.5)
     np.testing.assert_array_equal(a, b)

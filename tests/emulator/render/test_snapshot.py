@@ -8,15 +8,14 @@ import pytest
 
 from emulator.render.bench import bench_render, synthetic_scene
 from emulator.render.geometry import to_camera
-from emulator.render.renderer import Renderer
 from emulator.render.snapshot import encode_jpeg
 
 JPEG_MEAN_ERROR = 4.0  # 8-bit units, quality 90 on a rendered frame
 
 
-@pytest.fixture(scope="module")
-def frame(rig_cameras) -> np.ndarray:
-    return Renderer(rig_cameras.left).render(synthetic_scene(), 1.0)
+@pytest.fixture
+def frame(renderer_cls, rig_cameras) -> np.ndarray:
+    return renderer_cls(rig_cameras.left).render(synthetic_scene(), 1.0)
 
 
 def test_jpeg_decodes_back_to_the_frame(frame):
@@ -41,9 +40,11 @@ def test_bad_snapshot_input_is_refused(image, quality, message):
         encode_jpeg(image, quality)
 
 
-def test_the_bench_scene_is_the_advertised_size_and_runs(rig_cameras):
+def test_the_bench_scene_is_the_advertised_size_and_runs(renderer_cls, rig_cameras):
     scene = synthetic_scene()
-    renderer = Renderer(rig_cameras.left)
+    renderer = renderer_cls(rig_cameras.left)
     assert 55 <= len(scene) <= 65
     assert 1200 <= to_camera(scene, renderer.T_camera_base).count <= 1800
-    assert bench_render(n=2) > 0.0  # a smoke run: timing goals live in the benchmark itself
+    assert (
+        bench_render(n=2, renderer_cls=renderer_cls) > 0.0
+    )  # a smoke run: timing goals live in the benchmark itself

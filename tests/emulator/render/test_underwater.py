@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from emulator.render.renderer import Renderer
 from emulator.render.snow import MarineSnow
 from emulator.render.underwater import UnderwaterLook
 
@@ -52,9 +51,9 @@ def test_out_of_bounds_settings_are_refused(bad):
         UnderwaterLook.model_validate(bad)
 
 
-def test_far_white_is_darker_and_bluer_green_than_near_white(rig_cameras):
+def test_far_white_is_darker_and_bluer_green_than_near_white(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
-    renderer = Renderer(calibration, look(attenuation_per_m=(0.45, 0.12, 0.10)))
+    renderer = renderer_cls(calibration, look(attenuation_per_m=(0.45, 0.12, 0.10)))
     means = []
     for depth in (0.8, 3.0):
         centre = point_at_pixel(calibration, (320, 240), depth)
@@ -67,28 +66,28 @@ def test_far_white_is_darker_and_bluer_green_than_near_white(rig_cameras):
     assert r_far < g_far and r_far < b_far  # far white has turned blue-green
 
 
-def test_vignetting_darkens_the_corners_of_a_uniform_scene(rig_cameras):
+def test_vignetting_darkens_the_corners_of_a_uniform_scene(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
-    flat = Renderer(calibration, UnderwaterLook.plain()).render([])
+    flat = renderer_cls(calibration, UnderwaterLook.plain()).render([])
     assert (flat[0, 0] == flat[240, 320]).all()  # the plain background is uniform
-    image = Renderer(calibration, look(vignetting=0.5)).render([])
+    image = renderer_cls(calibration, look(vignetting=0.5)).render([])
     centre = patch_mean(image, (320, 240)).sum()
     for corner in [(PATCH_PX, PATCH_PX), (636, PATCH_PX), (PATCH_PX, 476), (636, 476)]:
         assert patch_mean(image, corner).sum() < 0.7 * centre
 
 
-def test_backscatter_veil_is_brightest_toward_the_lamps(rig_cameras):
+def test_backscatter_veil_is_brightest_toward_the_lamps(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
-    image = Renderer(calibration, look(backscatter=0.5, light_tilt_deg=20.0)).render([])
+    image = renderer_cls(calibration, look(backscatter=0.5, light_tilt_deg=20.0)).render([])
     # the lamps point 20 deg below the optical axis: toward the image's lower middle
     lamp_row = calibration.cy + calibration.fy * np.tan(np.radians(20.0))
     toward, away = patch_mean(image, (320, lamp_row)), patch_mean(image, (320, 5))
-    assert toward.sum() > away.sum() > Renderer(calibration, look()).render([])[5, 320].sum()
+    assert toward.sum() > away.sum() > renderer_cls(calibration, look()).render([])[5, 320].sum()
 
 
-def test_light_cone_lights_the_middle_of_a_wall(rig_cameras):
+def test_light_cone_lights_the_middle_of_a_wall(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
-    renderer = Renderer(
+    renderer = renderer_cls(
         calibration, look(light_cone=True, light_cone_deg=10.0, light_tilt_deg=0.0, ambient=0.2)
     )
     t, axis = calibration.t_base_camera(), calibration.R_base_camera()[:, 2]
@@ -97,14 +96,14 @@ def test_light_cone_lights_the_middle_of_a_wall(rig_cameras):
     assert patch_mean(image, (320, 240)).sum() > 2.0 * patch_mean(image, (600, 440)).sum()
 
 
-def test_noise_is_reproducible_for_a_seed_and_differs_between_seeds(rig_cameras):
+def test_noise_is_reproducible_for_a_seed_and_differs_between_seeds(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
-    clean = Renderer(calibration, UnderwaterLook.plain()).render([]).astype(float)
+    clean = renderer_cls(calibration, UnderwaterLook.plain()).render([]).astype(float)
     noisy = look(noise_sigma=NOISE_SIGMA)
-    a = Renderer(calibration, noisy, seed=1).render([], 1.0)
-    again = Renderer(calibration, noisy, seed=1).render([], 1.0)
-    other = Renderer(calibration, noisy, seed=2).render([], 1.0)
-    later = Renderer(calibration, noisy, seed=1).render([], 1.05)
+    a = renderer_cls(calibration, noisy, seed=1).render([], 1.0)
+    again = renderer_cls(calibration, noisy, seed=1).render([], 1.0)
+    other = renderer_cls(calibration, noisy, seed=2).render([], 1.0)
+    later = renderer_cls(calibration, noisy, seed=1).render([], 1.05)
     np.testing.assert_array_equal(a, again)
     assert (a != other).mean() > 0.5 and (a != later).mean() > 0.5
     residual = a.astype(float) - clean  # the background is far from 0 and 255: no clipping
@@ -112,14 +111,14 @@ def test_noise_is_reproducible_for_a_seed_and_differs_between_seeds(rig_cameras)
     assert abs(residual.mean()) < NOISE_MEAN_TOLERANCE
 
 
-def test_marine_snow_drifts_slowly_and_deterministically(rig_cameras):
+def test_marine_snow_drifts_slowly_and_deterministically(renderer_cls, rig_cameras):
     calibration = rig_cameras.left
     snowy = look(marine_snow=300, light_cone=True)
-    renderer = Renderer(calibration, snowy, seed=3)
-    empty = Renderer(calibration, UnderwaterLook.plain()).render([])
+    renderer = renderer_cls(calibration, snowy, seed=3)
+    empty = renderer_cls(calibration, UnderwaterLook.plain()).render([])
     first = renderer.render([], 0.0)
     assert (first != empty).any(axis=2).sum() > 100  # particles are drawn
-    np.testing.assert_array_equal(first, Renderer(calibration, snowy, seed=3).render([], 0.0))
+    np.testing.assert_array_equal(first, renderer_cls(calibration, snowy, seed=3).render([], 0.0))
     assert (renderer.render([], 5.0) != first).any()
     # in 0.1 s particles move a little (m/s drift), not jump: except those wrapping round
     snow = MarineSnow(snowy, renderer.lens, calibration.R_base_camera(), seed=3)

@@ -1,0 +1,278 @@
+"""The GL camera renderer: a z-buffered pinhole view on the CPU's OpenGL, then the lens.
+
+Pipeline per frame: the primitives' matrices and colours into one uniform block
+(their meshes are uploaded once per scene composition); one draw call of the scene into
+a 4x multisampled framebuffer (depth tested; per pixel: Lambert lit by the lamps' cone
+with distance falloff, seabed grain, attenuation toward the water colour, then veil and
+vignetting); the water behind it (one triangle at the far depth); the marine snow as
+blended point sprites, depth tested against the scene; resolve, read back (BGR); the
+calibrated plumb_bob distortion as one `cv2.remap`; sensor noise. With Mesa this runs on
+llvmpipe, so it needs no GPU, only EGL (libEGL, libgl1-mesa-dri).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import cv2
+import moderngl
+import numpy as np
+
+from protocol.cameras import CameraCalibration
+
+from .distortion import DistortionMap
+from .geometry import MAX_EDGE_M, Primitive
+from .gl_device import GLDevice, device
+from .gl_meshes import composition
+from .gl_shaders import MAX_PARTS
+from .projection import Lens
+from .snow import HALO, MAX_RADIUS_PX, MIN_RADIUS_PX, SNOW_RGB, MarineSnow
+from .underwater import (
+    LAMP_FALLOFF_DEG,
+    LAMP_OUTSIDE,
+    SensorNoise,
+    UnderwaterLook,
+    backdrop,
+    finish,
+    lamp_axis,
+)
+
+NEAR_M = 0.05  # near clipping plane, camera z
+FAR_M = 200.0
+SUPERSAMPLE = 2.0  # pinhole pixels per output pixel along each axis, when antialiased
+BACKGROUND_GRID = (48, 36)  # cells of the water's smooth gradient behind the scene
+SEDIMENT_NAMES = ("seabed",)  # primitives named so (or "seabed_...") read as sediment
+
+
+def _f4(values: Iterable[float] | float) -> bytes:
+    return np.asarray(values, dtype="f4").tobytes()
+
+
+class GLRenderer:
+    """Renders one calibrated camera with OpenGL; the same interface as `Renderer`.
+
+    ``look``, ``seed``: as `Renderer` (frames are a pure function of primitives and
+    time). ``antialias``: the pinhole view is rendered at `SUPERSAMPLE` x the resolution
+    and averaged down (area coverage: edges stay smooth, blob centroids sub-pixel), as
+    llvmpipe's multisampling costs several times more. ``max_edge_m`` is accepted for
+    the same signature and not needed: straight edges are bent by the lens afterwards.
+    """
+
+    backend = "gl-egl"
+
+    def __init__(
+        self,
+        calibration: CameraCalibration,
+        look: UnderwaterLook | None = None,
+        seed: int = 0,
+        *,
+        antialias: bool = True,
+        max_edge_m: float = MAX_EDGE_M,
+        supersample: float = SUPERSAMPLE,
+    ) -> None:
+        self.calibration = calibration
+        self.look = look = UnderwaterLook() if look is None else look
+        self.seed = seed
+        self.antialias = antialias
+        self.max_edge_m = max_edge_m
+        self.lens = Lens(calibration)
+        R, t = calibration.R_base_camera(), calibration.t_base_camera()
+        self.T_camera_base = np.eye(4)
+        self.T_camera_base[:3, :3] = R.T
+        self.T_camera_base[:3, 3] = -R.T @ t
+        self.distortion = DistortionMap(calibration)
+        self.pinhole = self.distortion.pinhole.scaled(supersample if antialias else 1.0)
+        self.scale = self.pinhole.fx / self.distortion.pinhole.fx
+        self.backdrop = backdrop(look, self.lens, R)
+        self.gl: GLDevice = device()
+        self._framebuffer()
+        lit, water = look.ambient < 1.0, any(b > 0.0 for b in look.attenuation_per_m)
+        self._programs = (
+            self.gl.scene_program(lit, water, False),
+            self.gl.scene_program(lit, water, look.sediment > 0.0),
+        )
+        self._uniforms = self._uniform_values()
+        self._background = self._background_vao(R)
+        self._snow = MarineSnow(look, self.lens, R, seed) if look.marine_snow else None
+        if self._snow is not None:
+            self._snow_vbo = self.gl.ctx.buffer(reserve=look.marine_snow * 5 * 4)
+            self._snow_vao = self.gl.ctx.vertex_array(
+                self.gl.snow, [(self._snow_vbo, "3f 2f", "in_position", "in_particle")]
+            )
+            self._snow_particles = np.column_stack([self._snow.size, self._snow.brightness])
+        sigma = look.noise_sigma
+        self._noise = (
+            SensorNoise(calibration.height, calibration.width, sigma, seed) if sigma > 0 else None
+        )
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """The output image's shape (H, W, 3)."""
+        return (self.calibration.height, self.calibration.width, 3)
+
+    def _framebuffer(self) -> None:
+        """The frame's target, and the still layer it starts from (`StillLayer`)."""
+        ctx, size = self.gl.ctx, (self.pinhole.width, self.pinhole.height)
+        colour = ctx.renderbuffer(size, components=4)
+        depth = ctx.depth_renderbuffer(size)
+        self._target = ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
+        still = (ctx.renderbuffer(size, components=4), ctx.depth_renderbuffer(size))
+        self._still = ctx.framebuffer(color_attachments=[still[0]], depth_attachment=still[1])
+        self._layer = StillLayer()
+        self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 3), np.uint8)
+        base = self.distortion.pinhole
+        self._averaged = np.empty((base.height, base.width, 3), np.uint8)
+
+    def _uniform_values(self) -> dict[str, bytes]:
+        """Every uniform of the programs for this camera and look, as raw floats."""
+        look, p = self.look, self.pinhole
+        cone_inner = math.cos(math.radians(look.light_cone_deg))
+        cone_outer = math.cos(math.radians(min(89.0, look.light_cone_deg + LAMP_FALLOFF_DEG)))
+        inverse_range2 = 1.0 / look.lamp_range_m**2 if look.lamp_range_m > 0.0 else 0.0
+        radii = (MIN_RADIUS_PX * self.scale, MAX_RADIUS_PX * self.scale)
+        return {
+            "u_water": _f4(look.water_rgb),
+            "u_beta_log2": _f4(-np.asarray(look.attenuation_per_m) * math.log2(math.e)),
+            "u_light": _f4((look.ambient, inverse_range2)),
+            "u_lamp_axis": _f4(lamp_axis(look)),
+            "u_cone": _f4((cone_inner, cone_outer, look.light_cone, LAMP_OUTSIDE)),
+            "u_sediment": _f4(look.sediment),
+            "u_projection": p.projection(NEAR_M, FAR_M).T.astype("f4").tobytes(),  # columns
+            "u_snow": _f4((look.attenuation_per_m[1], *radii, HALO)),
+            "u_snow_bgr": _f4(SNOW_RGB[::-1]),
+            "u_focal": _f4(p.fx),
+        }
+
+    def _background_vao(self, R_base_camera: np.ndarray) -> moderngl.VertexArray:
+        """The water behind the scene: a grid over the view on the far plane, coloured per
+        vertex (brighter toward the surface), as the NumPy renderer's background."""
+        nx, ny = BACKGROUND_GRID
+        gx, gy = np.meshgrid(np.linspace(-1.0, 1.0, nx + 1), np.linspace(-1.0, 1.0, ny + 1))
+        p = self.pinhole
+        u = (gx + 1.0) / 2.0 * p.width - 0.5
+        v = (gy + 1.0) / 2.0 * p.height - 0.5
+        rays = np.stack([(u - p.cx) / p.fx, (v - p.cy) / p.fy, np.ones_like(u)], axis=-1)
+        rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+        up = R_base_camera.T @ np.array([0.0, 0.0, 1.0])
+        brightness = 1.0 + self.look.background_gradient * (rays @ up)
+        bgr = np.clip(np.asarray(self.look.water_rgb)[::-1] * brightness[..., None], 0.0, 1.0)
+        vertices = np.concatenate([np.stack([gx, gy], axis=-1), bgr], axis=-1)
+        quads = np.stack(
+            [vertices[:-1, :-1], vertices[:-1, 1:], vertices[1:, 1:], vertices[1:, :-1]], axis=2
+        )
+        triangles = quads[:, :, [0, 1, 2, 0, 2, 3]].reshape(-1, 5).astype("f4")
+        self._background_vbo = self.gl.ctx.buffer(triangles.tobytes())
+        return self.gl.ctx.vertex_array(
+            self.gl.background, [(self._background_vbo, "2f 3f", "in_position", "in_colour")]
+        )
+
+    def _use(self, program: moderngl.Program) -> None:
+        for name, value in self._uniforms.items():
+            if name in program:
+                program[name].write(value)
+
+    def render(self, primitives: Iterable[Primitive], time_s: float = 0.0) -> np.ndarray:
+        """The image (H, W, 3) uint8 BGR of ``primitives`` (base frame) at ``time_s`` (s)."""
+        primitives = list(primitives)
+        parts = self._parts(primitives)
+        moving = self._layer.moving(primitives, parts)
+        ctx = self.gl.ctx
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND)
+        if self._layer.stale:
+            self._still.use()
+            self._still.clear(depth=1.0)
+            self._draw_scene(primitives, parts, ~moving)
+            ctx.depth_func = "<="  # the water only where nothing was drawn
+            self._background.render(moderngl.TRIANGLES)
+            ctx.depth_func = "<"
+            self._layer.stale = False
+        ctx.copy_framebuffer(self._target, self._still)  # colour and depth
+        self._target.use()
+        if moving.any():
+            self._draw_scene(primitives, parts, moving)
+        if self._snow is not None:
+            self._draw_snow(time_s)
+        self._target.read_into(self._pinhole_image, components=3, alignment=1)
+        pinhole = self._pinhole_image
+        if self.pinhole != self.distortion.pinhole:  # supersamples' mean: pixel coverage
+            pinhole = cv2.resize(
+                pinhole, self._averaged.shape[1::-1], self._averaged, interpolation=cv2.INTER_AREA
+            )
+        return finish(self.distortion.apply(pinhole), self.backdrop, self._noise, time_s)
+
+    def _parts(self, primitives: Sequence[Primitive]) -> np.ndarray:
+        """Per primitive: camera <- primitive (4 columns) and the colour, (n, 5, 4) float32."""
+        parts = np.zeros((len(primitives), 5, 4), np.float32)
+        if not primitives:
+            return parts
+        poses = np.array([p.pose for p in primitives], dtype=float)
+        if poses.shape != (len(primitives), 4, 4):
+            shapes = sorted({np.shape(p.pose) for p in primitives})
+            raise ValueError(f"a primitive's pose must be a 4x4 transform, got shapes {shapes}")
+        parts[:, :4, :] = (self.T_camera_base @ poses).transpose(0, 2, 1)  # columns
+        parts[:, 4, :3] = [p.rgb for p in primitives]
+        parts[:, 4, 3] = [_is_sediment(p.name) for p in primitives]
+        return parts
+
+    def _draw_scene(self, primitives: Sequence[Primitive], parts: np.ndarray, mask) -> None:
+        """Draw the primitives where the (n,) bool ``mask`` is set."""
+        grainy = parts[:, 4, 3] > 0.5
+        # Objects first, the seabed last: what it would shade under them fails the depth test.
+        for program, group in zip(self._programs, (mask & ~grainy, mask & grainy), strict=True):
+            index = np.flatnonzero(group)
+            if len(index) == 0:
+                continue
+            self._use(program)
+            key = composition([primitives[i] for i in index])
+            for start in range(0, len(index), MAX_PARTS):  # one call per MAX_PARTS
+                self.gl.parts.write(parts[index[start : start + MAX_PARTS]].tobytes())
+                self.gl.scene_vao(program, key[start : start + MAX_PARTS]).render()
+
+    def _draw_snow(self, time_s: float) -> None:
+        ctx = self.gl.ctx
+        data = np.column_stack([self._snow.positions(time_s), self._snow_particles])
+        self._snow_vbo.write(data.astype("f4").tobytes())
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        self._target.depth_mask = False  # translucent: they hide nothing
+        self._use(self.gl.snow)
+        self._snow_vao.render(moderngl.POINTS, vertices=len(data))
+        self._target.depth_mask = True
+        ctx.disable(moderngl.BLEND)
+
+
+class StillLayer:
+    """Which primitives stand still, so that they and the water are drawn once.
+
+    A primitive stands still while its shape, size, pose and colour are those of the
+    previous frame; the still ones (with the water behind them) are kept drawn, colour
+    and depth, and each frame starts from a copy of them. Whenever the set of still
+    primitives or any of them changes, the layer is drawn anew (``stale``). The depth
+    test makes the result the same as drawing everything at once.
+    """
+
+    def __init__(self) -> None:
+        self.stale = True
+        self._previous: tuple | None = None
+        self._still_key: tuple | None = None
+
+    def moving(self, primitives: Sequence[Primitive], parts: np.ndarray) -> np.ndarray:
+        """The (n,) bool mask of the primitives that moved since the previous frame."""
+        key = composition(primitives)
+        previous, self._previous = self._previous, (key, parts.copy())
+        if previous is None or previous[0] != key:
+            moving = np.zeros(len(primitives), bool)  # nothing to compare with: all still
+        else:
+            moving = (parts != previous[1]).any(axis=(1, 2))
+        still = np.flatnonzero(~moving)
+        still_key = (key, tuple(still.tolist()), parts[still].tobytes())
+        if still_key != self._still_key:
+            self._still_key = still_key
+            self.stale = True
+        return moving
+
+
+def _is_sediment(name: str) -> bool:
+    return any(name == n or name.startswith(f"{n}_") for n in SEDIMENT_NAMES)

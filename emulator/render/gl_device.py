@@ -1,0 +1,94 @@
+"""One OpenGL context per process (EGL, no display), its programs and its vertex buffers.
+
+The context is made on first use, in the process that renders: the camera process
+creates it in its render factory, never its parent. Every `GLRenderer` of the process
+shares it, with its three programs and the uploaded scene layouts (one vertex buffer
+per scene composition and program, see `gl_meshes.layout`); all GL calls come from one thread.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from typing import Any
+
+import moderngl
+
+from . import gl_shaders as shaders
+from .gl_meshes import Composition, layout
+
+GL_VERSION = 330
+MAX_LAYOUTS = 16  # scene compositions kept uploaded (the emulator's scene has one)
+
+_lock = threading.Lock()
+_device: GLDevice | None = None
+
+
+class GLDevice:
+    """The process's GL context and what all renderers share on it."""
+
+    def __init__(self) -> None:
+        self.ctx = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
+        ctx = self.ctx
+        self._scene_programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
+        self.background = ctx.program(
+            vertex_shader=shaders.source(shaders.BACKGROUND_VERTEX),
+            fragment_shader=shaders.source(shaders.BACKGROUND_FRAGMENT),
+        )
+        self.snow = ctx.program(
+            vertex_shader=shaders.source(shaders.SNOW_VERTEX),
+            fragment_shader=shaders.source(shaders.SNOW_FRAGMENT),
+        )
+        self._layouts: OrderedDict[tuple, tuple[Any, Any]] = OrderedDict()
+        # The primitives' matrices and colours (5 vec4 each): a uniform block, since a
+        # texture fetch per vertex costs llvmpipe more than the rest of the vertex stage.
+        self.parts = ctx.buffer(reserve=5 * 16 * shaders.MAX_PARTS)
+        self.parts.bind_to_uniform_block(0)
+        ctx.enable(moderngl.PROGRAM_POINT_SIZE)
+
+    def scene_program(self, lit: bool, water: bool, sediment: bool) -> moderngl.Program:
+        """The scene's program with these features (`gl_shaders.scene_fragment`), cached."""
+        key = (lit, water, sediment)
+        program = self._scene_programs.get(key)
+        if program is None:
+            program = self.ctx.program(
+                vertex_shader=shaders.source(shaders.SCENE_VERTEX),
+                fragment_shader=shaders.scene_fragment(*key),
+            )
+            program["Parts"].binding = 0
+            self._scene_programs[key] = program
+        return program
+
+    @property
+    def name(self) -> str:
+        """What renders: the GL renderer string (llvmpipe for Mesa's CPU rasteriser)."""
+        info = self.ctx.info
+        return f"{info['GL_RENDERER']}, OpenGL {info['GL_VERSION']}"
+
+    def scene_vao(self, program: moderngl.Program, composition: Composition) -> Any:
+        """The vertex array of a scene composition for ``program``, uploaded on first use."""
+        key = (program.glo, composition)
+        entry = self._layouts.get(key)
+        if entry is not None:
+            self._layouts.move_to_end(key)
+            return entry[0]
+        vbo = self.ctx.buffer(layout(composition).tobytes())
+        attributes = [a for a in ("in_position", "in_normal", "in_part") if a in program]
+        formats = {"in_position": "3f", "in_normal": "3f", "in_part": "1i"}
+        content = " ".join(formats[a] if a in attributes else formats[a][0] + "x4" for a in formats)
+        vao = self.ctx.vertex_array(program, [(vbo, content, *attributes)])
+        self._layouts[key] = (vao, vbo)
+        if len(self._layouts) > MAX_LAYOUTS:
+            _, (old_vao, old_vbo) = self._layouts.popitem(last=False)
+            old_vao.release()
+            old_vbo.release()
+        return vao
+
+
+def device() -> GLDevice:
+    """The process's GL device, created on the first call (may raise: no EGL, no driver)."""
+    global _device
+    with _lock:
+        if _device is None:
+            _device = GLDevice()
+        return _device
