@@ -300,6 +300,67 @@ def test_both_videos_play(operator_page):
         assert samples.std() > 1.0, f"the {side} view is one flat colour"
 
 
+def view_marks(page: Any) -> dict[str, tuple[str | None, str]]:
+    """Per view: its figure's data-stale and its frame age label."""
+    return js(
+        page,
+        """() => Object.fromEntries(['left', 'right'].map((side) => [side, [
+            document.querySelector(`figure.view[data-camera=${side}]`).dataset.stale ?? null,
+            document.getElementById(`age-${side}`).textContent]]))""",
+    )
+
+
+def test_frames_older_than_the_limit_are_not_drawn_and_the_views_say_stale(operator_page):
+    """The backend's age limit reaches the page in hello; with it cut to a microsecond
+    every frame that arrives is too old: none is drawn, each is counted as dropped, and
+    both views are marked stale. With the limit back, frames are drawn again."""
+    page = operator_page
+    limit = js(page, "() => window.uw3hil.hello.limits.video_max_frame_age_s")
+    assert limit == 0.5  # [backend.streams] max_frame_age_s, the default
+    hops = js(page, "() => window.uw3hil.stats.video.hops_ms")
+    for hop in ("capture_to_served", "served_to_received", "received_to_relayed"):
+        assert hops[hop], f"no {hop} times: the page did not get header version 2"
+    assert all(value > -2.0 for values in hops.values() for value in values), hops  # 1 ms clock
+    drawn = js(
+        page,
+        """() => { window.uw3hil.hello.limits.video_max_frame_age_s = 1e-6;
+                   return {...window.uw3hil.stats.frames}; }""",
+    )
+    try:
+        dropped = js(page, "() => ({...window.uw3hil.stats.video.stale})")
+        wait_until(
+            lambda: (
+                sum(js(page, "() => window.uw3hil.stats.video.stale").values())
+                >= sum(dropped.values()) + FRAMES_SEEN
+            ),
+            UI_TIMEOUT_S,
+            f"{FRAMES_SEEN} frames dropped as too old",
+        )
+        marks = wait_until(
+            lambda: (
+                (m := view_marks(page))
+                and all(stale == "true" and text.startswith("STALE") for stale, text in m.values())
+                and m
+            ),
+            UI_TIMEOUT_S,
+            "both views marked stale",
+        )
+        assert js(page, "() => window.uw3hil.stats.frames") == drawn, "a too old frame was drawn"
+    finally:
+        js(page, f"() => {{ window.uw3hil.hello.limits.video_max_frame_age_s = {limit}; }}")
+    assert all("frame age" in text for _, text in marks.values()), marks
+    wait_until(
+        lambda: all(js(page, "() => window.uw3hil.stats.frames")[s] >= drawn[s] + 3 for s in SIDES),
+        UI_TIMEOUT_S,
+        "frames drawn again",
+    )
+    wait_until(
+        lambda: all(stale == "false" for stale, _ in view_marks(page).values()),
+        UI_TIMEOUT_S,
+        "both views fresh again",
+    )
+
+
 def test_tapping_the_tool_handle_estimates_its_grasp_frame(operator_page, sim, cameras, scene):
     page = operator_page
     tool_pose = np.array(sim.truth()["world"]["tool"]["pose"])
