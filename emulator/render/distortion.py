@@ -56,9 +56,9 @@ class Pinhole:
         P[3, 2] = 1.0  # w = z: what is behind the camera is clipped
         return P
 
-    def scaled(self, factor: float) -> Pinhole:
-        """The same view with about ``factor`` times the pixels along each axis, so that
-        `cv2.resize` (INTER_AREA) back to this size averages each pixel's supersamples."""
+    def scaled(self, factor: int) -> Pinhole:
+        """The same view with ``factor`` times the pixels along each axis (supersampling):
+        each block of ``factor`` x ``factor`` pixels covers one pixel of this one."""
         width, height = round(self.width * factor), round(self.height * factor)
         sx, sy = width / self.width, height / self.height
         return Pinhole(
@@ -99,9 +99,14 @@ def reprojection_error(calibration: CameraCalibration, rays: np.ndarray) -> floa
 
 
 class DistortionMap:
-    """The pinhole view of one calibrated camera and the remap onto its real image."""
+    """The pinhole view of one calibrated camera and the remap onto its real image.
 
-    def __init__(self, calibration: CameraCalibration, pad_px: int = PAD_PX) -> None:
+    ``supersample``: pinhole pixels per image pixel along each axis (an integer).
+    """
+
+    def __init__(
+        self, calibration: CameraCalibration, pad_px: int = PAD_PX, supersample: int = 1
+    ) -> None:
         rays = pixel_rays(calibration)
         error = reprojection_error(calibration, rays)
         if not error < MAP_CHECK_PX:  # e.g. a lens whose image reaches its own fold
@@ -118,7 +123,7 @@ class DistortionMap:
             cx=pad_px - fx * xmin,
             cy=pad_px - fy * ymin,
         )
-        p = self.pinhole
+        self.pinhole = p = self.pinhole.scaled(supersample)
         self.map_x = (p.fx * rays[..., 0] + p.cx).astype(np.float32)
         self.map_y = (p.fy * rays[..., 1] + p.cy).astype(np.float32)
         # Fixed point (1/32 px) maps: the fast path of cv2.remap.
@@ -126,7 +131,8 @@ class DistortionMap:
         self.shape = (calibration.height, calibration.width)
 
     def apply(self, pinhole_image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """The real camera's image (H, W, C) from the pinhole image, bilinear."""
+        """The real camera's image (H, W, C) from the pinhole image, bilinear (on a
+        supersampled pinhole, each pixel is then the mean of its 2 x 2 nearest samples)."""
         return cv2.remap(
             pinhole_image,
             self._map1,

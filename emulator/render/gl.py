@@ -40,7 +40,7 @@ from .underwater import (
 
 NEAR_M = 0.05  # near clipping plane, camera z
 FAR_M = 200.0
-SUPERSAMPLE = 2.0  # pinhole pixels per output pixel along each axis, when antialiased
+SUPERSAMPLE = 2  # pinhole pixels per output pixel along each axis, when antialiased
 BACKGROUND_GRID = (48, 36)  # cells of the water's smooth gradient behind the scene
 SEDIMENT_NAMES = ("seabed",)  # primitives named so (or "seabed_...") read as sediment
 
@@ -69,7 +69,7 @@ class GLRenderer:
         *,
         antialias: bool = True,
         max_edge_m: float = MAX_EDGE_M,
-        supersample: float = SUPERSAMPLE,
+        supersample: int = SUPERSAMPLE,
     ) -> None:
         self.calibration = calibration
         self.look = look = UnderwaterLook() if look is None else look
@@ -81,9 +81,9 @@ class GLRenderer:
         self.T_camera_base = np.eye(4)
         self.T_camera_base[:3, :3] = R.T
         self.T_camera_base[:3, 3] = -R.T @ t
-        self.distortion = DistortionMap(calibration)
-        self.pinhole = self.distortion.pinhole.scaled(supersample if antialias else 1.0)
-        self.scale = self.pinhole.fx / self.distortion.pinhole.fx
+        self.scale = supersample if antialias else 1
+        self.distortion = DistortionMap(calibration, supersample=self.scale)
+        self.pinhole = self.distortion.pinhole
         self.backdrop = backdrop(look, self.lens, R)
         self.gl: GLDevice = device()
         self._framebuffer()
@@ -120,9 +120,8 @@ class GLRenderer:
         still = (ctx.renderbuffer(size, components=4), ctx.depth_renderbuffer(size))
         self._still = ctx.framebuffer(color_attachments=[still[0]], depth_attachment=still[1])
         self._layer = StillLayer()
-        self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 3), np.uint8)
-        base = self.distortion.pinhole
-        self._averaged = np.empty((base.height, base.width, 3), np.uint8)
+        # Read back as BGRA: llvmpipe copies four channels, converts three.
+        self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 4), np.uint8)
 
     def _uniform_values(self) -> dict[str, bytes]:
         """Every uniform of the programs for this camera and look, as raw floats."""
@@ -194,13 +193,9 @@ class GLRenderer:
             self._draw_scene(primitives, parts, moving)
         if self._snow is not None:
             self._draw_snow(time_s)
-        self._target.read_into(self._pinhole_image, components=3, alignment=1)
-        pinhole = self._pinhole_image
-        if self.pinhole != self.distortion.pinhole:  # supersamples' mean: pixel coverage
-            pinhole = cv2.resize(
-                pinhole, self._averaged.shape[1::-1], self._averaged, interpolation=cv2.INTER_AREA
-            )
-        return finish(self.distortion.apply(pinhole), self.backdrop, self._noise, time_s)
+        self._target.read_into(self._pinhole_image, components=4, alignment=1)
+        image = cv2.cvtColor(self.distortion.apply(self._pinhole_image), cv2.COLOR_BGRA2BGR)
+        return finish(image, self.backdrop, self._noise, time_s)
 
     def _parts(self, primitives: Sequence[Primitive]) -> np.ndarray:
         """Per primitive: camera <- primitive (4 columns) and the colour, (n, 5, 4) float32."""
