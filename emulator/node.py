@@ -109,6 +109,7 @@ class EmulatorNode:
         self.echo = {"A": 0, "B": 0, "request": 0}
         self._tx_counters: dict[str, int] = {}
         self._frozen = np.zeros(6)
+        self._masked = False  # a fault mask (stuck, encoder) is set
         self._restart_clock(clock())
         self._last_status: ControllerStatus | None = None
         self._was_at_rest = True
@@ -202,6 +203,7 @@ class EmulatorNode:
             "wakeups": stats.cycles,
             "overruns": stats.overruns,
             "lateness_p99_s": stats.percentile(99),
+            "cycle_cpu_s": getattr(self.runner, "cpu_s", None),
         }
 
     def world_events(self, since: int = 0) -> list:
@@ -359,12 +361,16 @@ class EmulatorNode:
         """What happens at ``t`` besides integration: fault masks, the state machine (its
         watchdog ramps from the expiry itself), the world's 100 Hz step."""
         elapsed = self.elapsed(t)
-        self.plant.stuck = self.faults.joints("stuck", elapsed)
-        failed = self.faults.joints("encoder", elapsed)
-        self._frozen = np.where(
-            failed & ~self.controller.encoder_failed, self.plant.q, self._frozen
-        )
-        self.controller.encoder_failed = failed
+        if self._masked or any(s.kind in FAULT_MASKS for s in self.faults.specs):
+            # start + start_s - start may round below start_s: a fault due now is on.
+            masks_at = elapsed + SAME_INSTANT_S
+            self.plant.stuck = self.faults.joints("stuck", masks_at)
+            failed = self.faults.joints("encoder", masks_at)
+            self._frozen = np.where(
+                failed & ~self.controller.encoder_failed, self.plant.q, self._frozen
+            )
+            self.controller.encoder_failed = failed
+            self._masked = bool(self.plant.stuck.any() or failed.any())
         self.controller.update(t)
         if t >= self._next_world - SAME_INSTANT_S:
             self._next_world = _next(self._next_world, t, WORLD_PERIOD_S)
@@ -431,7 +437,8 @@ class EmulatorNode:
     # -- what goes out ----------------------------------------------------------------------
     def positions(self) -> JointPositions:
         q = self.plant.measured_positions()
-        q = np.where(self.controller.encoder_failed, self._frozen_reported(), q)
+        if self.controller.encoder_failed.any():
+            q = np.where(self.controller.encoder_failed, self._frozen_reported(), q)
         return JointPositions(tuple(q))
 
     def _frozen_reported(self) -> np.ndarray:

@@ -142,6 +142,8 @@ class ScheduledRunner:
         self.realtime_priority = realtime_priority
         self.stats = TimedLatenessStats(window_s)
         self.wakeups = 0
+        self.cpu_s = 0.0
+        """CPU time spent in the cycle (the calling thread's), s."""
         self._stop = threading.Event()
         self._event = threading.Event()
         self._wait = wait or self._event.wait
@@ -178,7 +180,9 @@ class ScheduledRunner:
             if now < due:
                 continue  # woken early by nothing due (a timer's rounding): wait again
             self.record(now, due)
+            busy = time.thread_time()
             deadline = cycle(now)
+            self.cpu_s += time.thread_time() - busy
 
     def record(self, now: float, due: float) -> None:
         """One wake-up at ``now`` for something due at ``due``."""

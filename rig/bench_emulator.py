@@ -106,8 +106,11 @@ def measure(seconds: float = 10.0, loop: str | None = None) -> dict:
             state = client.status.state.name if client.status else None
         finally:
             client.bus.shutdown()
+    cycle_cpu = None
     if info0 is not None and info1 is not None:
         wakeups = (info1["wakeups"] - info0["wakeups"]) / span
+        if info1.get("cycle_cpu_s") is not None:
+            cycle_cpu = round((info1["cycle_cpu_s"] - info0["cycle_cpu_s"]) / span * 100, 1)
     else:  # a build without loop counters: the busiest thread's voluntary switches
         busiest = max(
             threads1, key=lambda t: threads1[t][0] - threads0.get(t, (threads1[t][0], 0))[0]
@@ -116,6 +119,7 @@ def measure(seconds: float = 10.0, loop: str | None = None) -> dict:
     return {
         "emulator_cpu_percent": round(cpu, 1),
         "emulator_wakeups_per_s": round(wakeups, 1),
+        "emulator_cycle_cpu_percent": cycle_cpu,
         "emulator_loop_overruns": heartbeat.loop_overruns if heartbeat else None,
         "emulator_lateness_ms_p99": (
             round(heartbeat.cycle_jitter_p99_s * 1000, 3) if heartbeat else None

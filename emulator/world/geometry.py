@@ -15,6 +15,7 @@ Everything here is plain geometry; the rules of grasping live in `grasp.py`.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -186,8 +187,14 @@ def tool_gap_m(tool: ToolConfig, opening: float) -> float:
 
 def handle_direction(tool: ToolConfig) -> np.ndarray:
     """The handle's unit axis in the tool frame (``tool.handle.axis`` in the x-y plane)."""
-    x, y, _ = tool.handle.axis
-    return unit([x, y, 0.0])
+    return np.array(_handle_direction(tuple(tool.handle.axis)))
+
+
+@functools.lru_cache(maxsize=16)
+def _handle_direction(axis: tuple[float, ...]) -> tuple[float, float, float]:
+    """`handle_direction` by value: the world's 100 Hz step asks for it every time."""
+    x, y = axis[0], axis[1]
+    return tuple(unit([x, y, 0.0]).tolist())
 
 
 def tool_jaw_axes(tool: ToolConfig) -> np.ndarray:

@@ -41,7 +41,36 @@ def test_small_step_follows_the_first_order_lag():
         p = Plant(ROBOT, cfg, np.random.default_rng(0))
         run(p, [v_cmd, 0, 0, 0, 0, 0], t_check)
         expected = v_cmd * (1 - math.exp(-t_check / tau))
-        assert math.isclose(p.v[0], expected, rel_tol=0.01)  # Euler at 1 ms: < 1 %
+        assert math.isclose(p.v[0], expected, rel_tol=1e-9)  # integrated in closed form
+
+
+def test_saturated_then_exponential_in_closed_form_whatever_the_step():
+    """A demand beyond a_max * tau: constant acceleration until the error is a_max * tau,
+    then the exponential; any step length (1 ms, ragged, one go) gives that trajectory."""
+    cfg = EmulatorConfig(hydraulics=Hydraulics(deadband=0.0))
+    tau, a = cfg.hydraulics.tau_s[0], cfg.hydraulics.accel_limit_rad_s2[0]
+    c = 0.25
+    assert c > a * tau and c <= V_MAX[0]
+    t1 = (c - a * tau) / a
+
+    def closed(t: float) -> tuple[float, float]:
+        if t <= t1:
+            return a * t, a * t * t / 2
+        d = t - t1
+        decay = math.exp(-d / tau)
+        return c - a * tau * decay, a * t1 * t1 / 2 + c * d - a * tau * tau * (1 - decay)
+
+    rng = np.random.default_rng(5)
+    for steps in (np.full(600, DT), rng.uniform(1e-5, 0.02, 80), np.array([0.6])):
+        p = Plant(ROBOT, cfg, np.random.default_rng(0))
+        q0 = p.q[0]
+        p.command(np.array([c, 0, 0, 0, 0, 0]))
+        t = 0.0
+        for dt in steps[np.cumsum(steps) <= 0.6 + 1e-12]:
+            t += dt
+            p.step(t, dt)
+        v, q = closed(t)
+        assert abs(p.v[0] - v) < 1e-12 and abs(p.q[0] - q0 - q) < 1e-12
 
 
 def test_acceleration_is_saturated():

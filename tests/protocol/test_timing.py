@@ -74,3 +74,96 @@ def test_reset_on_fork_starts_children_at_normal_priority():
 
     mine, childs = in_thread(body)
     assert mine == os.SCHED_FIFO and childs == os.SCHED_OTHER
+
+
+# -- the scheduled runner, on a fake clock --------------------------------------------------
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def scheduled(lateness: list[float], period: float = 0.01, tolerance: float = 0.002):
+    """A ScheduledRunner whose cycle asks for ``period`` and whose waits overshoot each
+    deadline by the next of ``lateness``; returns (runner, wake-up times)."""
+    from protocol.timing import ScheduledRunner
+
+    clock = FakeClock()
+    late = iter(lateness)
+    wakes: list[float] = []
+
+    def wait(timeout: float) -> bool:
+        clock.now += timeout + next(late, 0.0)
+        return True
+
+    runner = ScheduledRunner(tolerance, clock=clock, wait=wait)
+
+    def cycle(now: float) -> float:
+        wakes.append(now)
+        if len(wakes) > len(lateness):
+            runner.stop()
+        return now - (now - 100.0) % period + period  # the next grid point
+
+    runner.run(cycle)
+    return runner, wakes
+
+
+def test_scheduled_runner_counts_only_wake_ups_late_beyond_its_tolerance():
+    runner, wakes = scheduled([0.0005, 0.0, 0.003, 0.0019, 0.0021, 0.0])
+    assert runner.stats.overruns == 2  # 3 ms and 2.1 ms against 2 ms
+    assert runner.stats.cycles == runner.wakeups == len(wakes) == 7
+    assert runner.stats.worst_s == pytest.approx(0.003)
+    assert sorted(runner.stats.samples()) == pytest.approx(
+        sorted([0.0, 0.0005, 0.0, 0.003, 0.0019, 0.0021, 0.0])
+    )
+
+
+def test_scheduled_runner_keeps_its_grid_after_a_late_wake_up():
+    _, wakes = scheduled([0.0, 0.004, 0.0, 0.0])
+    # Wake-ups land on 100.00, .01, .024 (late), .03, .04: lateness does not accumulate.
+    assert wakes == pytest.approx([100.0, 100.01, 100.024, 100.03, 100.04])
+
+
+def test_scheduled_runner_wakes_early_and_measures_from_the_cause():
+    from protocol.timing import ScheduledRunner
+
+    clock = FakeClock()
+    wakes: list[float] = []
+    runner: ScheduledRunner
+
+    def wait(timeout: float) -> bool:
+        if len(wakes) == 1:  # a frame arrives 3 ms into the wait; woken 0.5 ms after it
+            clock.now += 0.003
+            runner.wake(clock.now)
+            clock.now += 0.0005
+        else:
+            clock.now += timeout
+        return True
+
+    runner = ScheduledRunner(0.002, clock=clock, wait=wait)
+
+    def cycle(now: float) -> float:
+        wakes.append(now)
+        if len(wakes) == 3:
+            runner.stop()
+        return 100.0 + 0.01 * len(wakes)
+
+    runner.run(cycle)
+    assert wakes == pytest.approx([100.0, 100.0035, 100.02])
+    assert max(runner.stats.samples()) == pytest.approx(0.0005)
+    assert runner.stats.overruns == 0
+
+
+def test_timed_lateness_window_forgets_old_samples():
+    from protocol.timing import TimedLatenessStats
+
+    stats = TimedLatenessStats(window_s=1.0)
+    stats.add_at(0.0, 0.009, True)
+    for k in range(1, 100):
+        stats.add_at(0.3 + k * 0.005, 0.001, False)  # up to 0.795 s
+    assert stats.percentile(100) == pytest.approx(0.009)  # still inside the window
+    stats.add_at(1.6, 0.001, False)
+    assert stats.percentile(100) == pytest.approx(0.001)  # the 9 ms one left the window
+    assert stats.overruns == 1 and stats.cycles == 101

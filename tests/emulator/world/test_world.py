@@ -12,7 +12,9 @@ from scipy.spatial.transform import Rotation
 
 from emulator.world import geometry as geo
 from emulator.world import tasks
+from emulator.world.config import SceneConfig
 from emulator.world.grasp import RELEASE_MARGIN_M, finger_faces, handle_fit
+from emulator.world.world import World
 from protocol.messages import ActuatorState, ValveCommand
 
 from .conftest import JAW_SPEED_M_S, TOOL_STROKE_S, WORLD_PERIOD_S, Driver, moved
@@ -300,3 +302,17 @@ def test_truth_is_json_ready_and_consistent(world, driver, scene):
     assert truth["seized"] and not truth["cable_gripped"]
     assert truth["time_s"] == pytest.approx(driver.time_s)
     assert [e["kind"] for e in truth["events"]] == kinds(world)
+
+
+def test_the_tcp_frame_is_the_link_frames_tcp():
+    """The world's cheap TCP pose against every link's pose from the URDF walk."""
+    world = World(SceneConfig())
+    rng = np.random.default_rng(7)
+    limits = np.array([(j.lower, j.upper) for j in world.robot.arm_joints])
+    limits = np.where(np.isfinite(limits), limits, [-np.pi, np.pi])
+    lower, upper = limits[:, 0], limits[:, 1]
+    for _ in range(50):
+        q = rng.uniform(lower, upper)
+        jaw = float(rng.uniform(0.0, 0.05))
+        expected = world.link_frames(q, jaw)["tcp"]
+        assert np.allclose(world.tcp_frame(q, jaw), expected, atol=1e-12)
