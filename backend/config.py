@@ -160,6 +160,14 @@ class LoopConfig(Section):
     command_timeout_s: float = Field(
         1.0, ge=0.1, le=10.0, description="other commands without the loop's answer fail, s"
     )
+    station_realtime_priority: int = Field(
+        5,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority of the station process where allowed; below the"
+        " loop's (and the bus's), so the loop always runs first, and above ordinary work, so"
+        " a busy machine does not delay a stop through the page; 0 = normal",
+    )
 
 
 class BackendConfig(Section):

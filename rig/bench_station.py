@@ -13,13 +13,16 @@ station serves:
 
 Figures (ms): ``control_period_jitter_ms_p99_station_quiet`` (median window before the
 load), ``control_period_jitter_ms_p99_station_stress`` (median window during it) and
-``..._station_stress_worst`` (its worst window); also how many bodies were sent and how
-many state reads failed. A figure of the loop process, measured by the loop: the
-station's own slowness under the load shows only in how often the poller gets through.
+``..._station_stress_worst`` (its worst window): the loop process, measured by the loop.
+The station's own responsiveness under the same load: ``stop_answer_ms_p99_station_stress``,
+the round trip of ``POST /stop`` every `STOP_PERIOD_S` (the answer comes once the loop
+confirmed the stop, or once the station sent its e-stop). Also how many bodies were sent
+and how many state reads failed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -35,6 +38,7 @@ SLOW_READ_S = 2.0
 BODY_BYTES = 10 * 1024 * 1024
 BODY_PERIOD_S = 1.0
 POLL_HZ = 10.0
+STOP_PERIOD_S = 0.5
 
 
 def poll_jitter(
@@ -114,6 +118,28 @@ class BigBodies(threading.Thread):
         self.join(timeout=30.0)
 
 
+class StopProbe(threading.Thread):
+    """``POST /stop`` every `STOP_PERIOD_S`, keeping each answer's round trip, ms."""
+
+    def __init__(self, rest_factory: Callable[[], httpx.Client]) -> None:
+        super().__init__(daemon=True)
+        self.rest_factory = rest_factory
+        self.rtt_ms: list[float] = []
+        self._closing = threading.Event()
+
+    def run(self) -> None:
+        with self.rest_factory() as rest:
+            while not self._closing.wait(STOP_PERIOD_S):
+                start = time.perf_counter()
+                with contextlib.suppress(httpx.HTTPError):
+                    if rest.post("/stop", json={}).status_code == 200:
+                        self.rtt_ms.append((time.perf_counter() - start) * 1000)
+
+    def close(self) -> None:
+        self._closing.set()
+        self.join(timeout=30.0)
+
+
 def station_stress_figures(
     api_url: str, operator_token: str, viewer_token: str, seconds: float = 10.0
 ) -> dict[str, Any]:
@@ -127,7 +153,8 @@ def station_stress_figures(
     with rest() as poller:
         quiet, quiet_errors = poll_jitter(poller, seconds / 2)
         viewers = [Viewer(ws_url, viewer_token) for _ in range(STRESS_VIEWERS)]
-        load: list[Any] = [*viewers, SlowClient(ws_url, viewer_token), BigBodies(rest)]
+        bodies, stops = BigBodies(rest), StopProbe(rest)
+        load: list[Any] = [*viewers, SlowClient(ws_url, viewer_token), bodies, stops]
         for thread in load:
             thread.start()
         try:
@@ -143,6 +170,9 @@ def station_stress_figures(
         "control_period_jitter_ms_p99_station_quiet": round(float(np.median(quiet)), 3),
         "control_period_jitter_ms_p99_station_stress": round(float(np.median(stressed)), 3),
         "control_period_jitter_ms_p99_station_stress_worst": round(max(stressed), 3),
-        "station_stress_bodies_sent": load[-1].sent,
+        "stop_answer_ms_p99_station_stress": (
+            round(float(np.percentile(stops.rtt_ms, 99)), 1) if stops.rtt_ms else None
+        ),
+        "station_stress_bodies_sent": bodies.sent,
         "station_stress_state_read_errors": quiet_errors + stress_errors,
     }

@@ -2,7 +2,8 @@
 
 FastAPI and uvicorn, the WebSocket, tokens, the control lock, the audit, the camera
 streams, estimation and planning, with a `LoopClient` to the loop process and a CAN
-connection of its own for e-stops. At normal priority: nothing here is real-time.
+connection of its own for e-stops. At a real-time priority below the loop's where allowed
+(`[backend.loop] station_realtime_priority`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import logging
 
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args
 from protocol.config import load_section
+from protocol.timing import go_realtime
 
 from ..app import load_cameras
 from ..config import BackendConfig
@@ -36,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"host": args.api_host, "port": args.api_port}
     api = config.api.model_copy(update={k: v for k, v in overrides.items() if v is not None})
     config = config.model_copy(update={"api": api})
+    # The whole process before any thread starts; below the loop's priority, so that on
+    # a busy machine the loop still runs first and the station before ordinary work.
+    go_realtime(config.loop.station_realtime_priority, "the operator station")
     from ..api.server import build_station, serve  # FastAPI only where it is served
 
     cameras = load_cameras(config, args.config)
