@@ -10,6 +10,7 @@ import secrets
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from multiprocessing.connection import Client
 from pathlib import Path
 
 import can
@@ -207,3 +208,24 @@ def test_a_gone_station_stops_the_motion(rig: IpcRig) -> None:
     assert wait_for(lambda: rig.backend.activity == Activity.HOLD, 1.0)
     texts = [e.text for e in rig.backend.supervisor.events]
     assert any(t.startswith("the operator station is gone") for t in texts), texts
+
+
+def test_a_command_past_its_expiry_is_refused_but_a_stop_is_obeyed(rig: IpcRig) -> None:
+    """What a hung loop finds when it wakes: the station gave up on these long ago."""
+    rig.client.close()  # the raw connection below takes the station's place
+    conn = Client(rig.server.address, family="AF_UNIX", authkey=rig.client._authkey)
+    try:
+        late = time.monotonic() - 1.0
+        conn.send(("call", 1, "set_mode", ("assist",), late))
+        conn.send(("call", 2, "stop", ("late stop",), late))
+        replies = {}
+        while len(replies) < 2:
+            message = conn.recv()
+            if message[0] == "reply":
+                replies[message[1]] = message
+    finally:
+        conn.close()
+    assert replies[1][2:4] == ("error", "NotReady"), replies[1]
+    assert rig.backend.supervisor.mode == Mode.TELEOP
+    assert replies[2][2] == "ok"
+    assert any(e.text.startswith("late stop") for e in rig.backend.supervisor.events)
