@@ -89,8 +89,8 @@ class GLRenderer:
         self._framebuffer()
         lit, water = look.ambient < 1.0, any(b > 0.0 for b in look.attenuation_per_m)
         self._programs = (
-            self.gl.scene_program(lit, water, False),
-            self.gl.scene_program(lit, water, look.sediment > 0.0),
+            self.gl.scene_program(lit, water, False, True),
+            self.gl.scene_program(lit, water, look.sediment > 0.0, False),
         )
         self._uniforms = self._uniform_values()
         self._background = self._background_vao(R)

@@ -30,7 +30,7 @@ class GLDevice:
     def __init__(self) -> None:
         self.ctx = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
         ctx = self.ctx
-        self._scene_programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
+        self._scene_programs: dict[tuple[bool, ...], moderngl.Program] = {}
         self.background = ctx.program(
             vertex_shader=shaders.source(shaders.BACKGROUND_VERTEX),
             fragment_shader=shaders.source(shaders.BACKGROUND_FRAGMENT),
@@ -46,15 +46,15 @@ class GLDevice:
         self.parts.bind_to_uniform_block(0)
         ctx.enable(moderngl.PROGRAM_POINT_SIZE)
 
-    def scene_program(self, lit: bool, water: bool, sediment: bool) -> moderngl.Program:
-        """The scene's program with these features (`gl_shaders.scene_fragment`), cached."""
-        key = (lit, water, sediment)
+    def scene_program(
+        self, lit: bool, water: bool, sediment: bool, vertex_light: bool
+    ) -> moderngl.Program:
+        """The scene's program with these features (`gl_shaders.scene_program`), cached."""
+        key = (lit, water, sediment, vertex_light)
         program = self._scene_programs.get(key)
         if program is None:
-            program = self.ctx.program(
-                vertex_shader=shaders.source(shaders.SCENE_VERTEX),
-                fragment_shader=shaders.scene_fragment(*key),
-            )
+            vertex, fragment = shaders.scene_program(*key)
+            program = self.ctx.program(vertex_shader=vertex, fragment_shader=fragment)
             program["Parts"].binding = 0
             self._scene_programs[key] = program
         return program

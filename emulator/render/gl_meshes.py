@@ -1,12 +1,13 @@
 """Triangle meshes of the primitives for the GL renderer, and the scene's vertex layout.
 
-A z-buffer needs no painter's splitting and the pinhole view needs no subdivision (the
-lens is applied afterwards, to the image), so a box is its six faces, a plane one quad and
-a cylinder a ring of side quads with smooth normals (lit like a round surface) and two
-flat caps. Meshes are cached per ``(shape, size)``; a scene's composition (the list of
-shapes and sizes, constant while the arm moves) is packed once into one vertex array
-whose every vertex carries the index of its primitive, so a frame is one draw call and
-per frame only the primitives' matrices and colours change.
+A z-buffer needs no painter's splitting and the pinhole view needs no subdivision for the
+lens (it bends the image afterwards), so a plane is one quad (lit per pixel), a box its
+six faces in cells of at most `CELL_M` and a cylinder rings of side quads with smooth
+normals (lit like a round surface) and two flat caps; objects are lit at their vertices,
+which the cells make fine enough. Meshes are cached per ``(shape, size)``; a scene's
+composition (the list of shapes and sizes, constant while the arm moves) is packed once
+into one vertex array whose every vertex carries the index of its primitive, so that per
+frame only the primitives' matrices and colours change.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from .geometry import SHAPES
 
 CHORD_M = 0.02  # longest side facet of a cylinder: round silhouettes at arm distances
+CELL_M = 0.25  # longest edge along a box face or a cylinder's length: lit at the corners
 MIN_SIDES = 16
 MAX_SIDES = 96
 
@@ -32,19 +34,25 @@ def _quads(corners: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.nda
     return corners[:, fan].reshape(-1, 3), normals[:, fan].reshape(-1, 3)
 
 
+def _grid(axis: int, sign: float, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One face of a box as quads of at most `CELL_M` (lit at their corners)."""
+    u, v = (axis + 1) % 3, (axis + 2) % 3
+    su = np.linspace(-half[u], half[u], max(1, math.ceil(2.0 * half[u] / CELL_M - 1e-9)) + 1)
+    sv = np.linspace(-half[v], half[v], max(1, math.ceil(2.0 * half[v] / CELL_M - 1e-9)) + 1)
+    points = np.zeros((len(su), len(sv), 3))
+    points[..., axis] = sign * half[axis]
+    points[..., u] = su[:, None]
+    points[..., v] = sv[None, :]
+    quads = np.stack(
+        [points[:-1, :-1], points[1:, :-1], points[1:, 1:], points[:-1, 1:]], axis=2
+    ).reshape(-1, 4, 3)
+    return quads, np.broadcast_to(np.eye(3)[axis] * sign, quads.shape)
+
+
 def _box(size: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     half = np.asarray(size, float) / 2.0
-    corners, normals = [], []
-    for axis in range(3):
-        u, v = (axis + 1) % 3, (axis + 2) % 3
-        for sign in (1.0, -1.0):
-            face = np.zeros((4, 3))
-            face[:, axis] = sign * half[axis]
-            face[:, u] = np.array([-1.0, 1.0, 1.0, -1.0]) * half[u]
-            face[:, v] = np.array([-1.0, -1.0, 1.0, 1.0]) * half[v]
-            corners.append(face)
-            normals.append(np.broadcast_to(np.eye(3)[axis] * sign, (4, 3)))
-    return _quads(np.array(corners), np.array(normals))
+    faces = [_grid(axis, sign, half) for axis in range(3) for sign in (1.0, -1.0)]
+    return _quads(np.concatenate([q for q, _ in faces]), np.concatenate([n for _, n in faces]))
 
 
 def cylinder_sides(radius_m: float) -> int:
@@ -57,11 +65,14 @@ def _cylinder(size: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     sides = cylinder_sides(radius)
     angles = np.linspace(0.0, 2.0 * math.pi, sides + 1)
     rim = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(sides + 1)])
-    low = radius * rim - [0.0, 0.0, length / 2.0]
-    high = radius * rim + [0.0, 0.0, length / 2.0]
-    corners = np.stack([low[:-1], low[1:], high[1:], high[:-1]], axis=1)
-    normals = np.stack([rim[:-1], rim[1:], rim[1:], rim[:-1]], axis=1)
-    positions, side_normals = _quads(corners, normals)
+    z = np.linspace(-length / 2.0, length / 2.0, max(1, math.ceil(length / CELL_M - 1e-9)) + 1)
+    rings = radius * rim[None, :, :] + z[:, None, None] * np.array([0.0, 0.0, 1.0])
+    low, high = rings[0], rings[-1]
+    corners = np.stack([rings[:-1, :-1], rings[:-1, 1:], rings[1:, 1:], rings[1:, :-1]], axis=2)
+    normals = np.broadcast_to(
+        np.stack([rim[:-1], rim[1:], rim[1:], rim[:-1]], axis=1), corners.shape
+    )
+    positions, side_normals = _quads(corners.reshape(-1, 4, 3), normals.reshape(-1, 4, 3))
     parts_p, parts_n = [positions], [side_normals]
     for sign, cap in ((1.0, high), (-1.0, low)):
         centre = np.array([0.0, 0.0, sign * length / 2.0])

@@ -38,6 +38,9 @@ out vec3 v_camera;
 out vec3 v_normal;
 out vec2 v_local;
 flat out vec3 v_colour;
+#ifdef VERTEX_LIGHT
+out vec3 v_shaded;
+#endif
 void main() {{
     int k = 5 * in_part;
     mat4 model = mat4(u_parts[k], u_parts[k + 1], u_parts[k + 2], u_parts[k + 3]);
@@ -46,6 +49,9 @@ void main() {{
     v_normal = mat3(model) * in_normal;
     v_local = in_position.xy;
     v_colour = u_parts[k + 4].rgb;
+#ifdef VERTEX_LIGHT
+    v_shaded = shade(v_colour, v_camera, normalize(v_normal));
+#endif
     gl_Position = u_projection * p;
 }}
 """
@@ -89,26 +95,18 @@ vec3 sediment(vec3 rgb, vec2 p, float pixel_m) {
 }
 """
 
-SCENE_FRAGMENT = """
+SHADE = """
 uniform vec3 u_water;        // rgb 0..1
 uniform vec3 u_beta_log2;    // -attenuation per channel x log2(e), 1/m
 uniform vec2 u_light;        // ambient (1 = flat colour), 1 / lamp range^2 (1/m^2, 0: none)
-in vec3 v_camera;
-in vec3 v_normal;
-in vec2 v_local;
-flat in vec3 v_colour;
-out vec4 f_colour;
-void main() {
-    vec3 rgb = v_colour;
-#ifdef SEDIMENT
-    rgb = sediment(rgb, v_local, length(fwidth(v_local)));
-#endif
+
+vec3 shade(vec3 rgb, vec3 camera, vec3 normal) {  // camera frame, m; normal unit
 #if defined(LIT) || defined(WATER)
-    float d = length(v_camera);
+    float d = length(camera);
 #endif
 #ifdef LIT
-    vec3 view = v_camera / d;
-    float lambert = abs(dot(normalize(v_normal), view));
+    vec3 view = camera / d;
+    float lambert = abs(dot(normal, view));
     float range = 1.0 / (1.0 + d * d * u_light.y);
     rgb *= u_light.x + (1.0 - u_light.x) * lambert * lamp(view) * range;
 #endif
@@ -116,7 +114,29 @@ void main() {
     vec3 transmit = exp2(u_beta_log2 * d);
     rgb = rgb * transmit + u_water * (1.0 - transmit);
 #endif
-    f_colour = vec4(rgb.bgr, 1.0);
+    return rgb;
+}
+"""
+
+SCENE_FRAGMENT = """
+in vec3 v_camera;
+in vec3 v_normal;
+in vec2 v_local;
+flat in vec3 v_colour;
+#ifdef VERTEX_LIGHT
+in vec3 v_shaded;
+#endif
+out vec4 f_colour;
+void main() {
+#ifdef VERTEX_LIGHT
+    f_colour = vec4(v_shaded.bgr, 1.0);
+#else
+    vec3 rgb = v_colour;
+#ifdef SEDIMENT
+    rgb = sediment(rgb, v_local, length(fwidth(v_local)));
+#endif
+    f_colour = vec4(shade(rgb, v_camera, normalize(v_normal)).bgr, 1.0);
+#endif
 }
 """
 
@@ -178,11 +198,17 @@ void main() {
 """
 
 
-def scene_fragment(lit: bool, water: bool, sediment: bool) -> str:
-    """The scene's fragment shader with only the features asked for compiled in."""
-    defines = [name for name, on in (("LIT", lit), ("WATER", water), ("SEDIMENT", sediment)) if on]
-    head = "".join(f"#define {name}\n" for name in defines)
-    return VERSION + head + (LAMP if lit else "") + (SEDIMENT if sediment else "") + SCENE_FRAGMENT
+def scene_program(lit: bool, water: bool, sediment: bool, vertex_light: bool) -> tuple[str, str]:
+    """The scene's vertex and fragment shaders with only the features asked for.
+
+    ``vertex_light``: light at the vertices and interpolate (objects: their meshes are
+    fine enough), else per fragment (the seabed: one large quad, and its grain).
+    """
+    flags = (("LIT", lit), ("WATER", water), ("SEDIMENT", sediment), ("VERTEX_LIGHT", vertex_light))
+    head = VERSION + "".join(f"#define {name}\n" for name, on in flags if on) + LAMP + SHADE
+    vertex = head + SCENE_VERTEX
+    fragment = head + (SEDIMENT if sediment else "") + SCENE_FRAGMENT
+    return vertex, fragment
 
 
 def source(body: str) -> str:
