@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from protocol.urdf import Joint, Origin, Robot, joint_motion, link_poses, origin_matrix
+from protocol.urdf import Joint, Origin, Robot, link_poses, origin_matrix
 
 if TYPE_CHECKING:
     from .config import BucketConfig, CableConfig, SceneConfig, ToolConfig
@@ -126,9 +126,11 @@ def arm_link_frames(
 
 
 class LinkPose:
-    """One link's 4x4 pose in the root frame, along its chain only and with the fixed
-    origins multiplied once: what the world's 100 Hz step needs (the TCP), without
-    every other link's pose that `arm_link_frames` computes."""
+    """One link's 4x4 pose in the root frame, along its chain only: what the world's
+    100 Hz step needs (the TCP), without every other link's pose that `arm_link_frames`
+    computes. Each joint's ``origin @ motion(value)`` is linear in two coefficients
+    (Rodrigues: sin, 1 - cos; prismatic: the travel), so all of them come out of three
+    array operations on matrices made once, then one product along the chain."""
 
     def __init__(self, robot: Robot, link: str) -> None:
         children = {j.child: j for j in robot.joints}
@@ -137,40 +139,55 @@ class LinkPose:
             chain.append(children[link])
             link = children[link].parent
         self._names = [j.name for j in robot.arm_joints]
-        self._steps: list[tuple[np.ndarray, Joint | None, np.ndarray, np.ndarray]] = []
+        origins, terms, self._joints = [], [], []
         for joint in reversed(chain):
             origin = origin_matrix(joint.origin)
-            if self._steps and self._steps[-1][1] is None:  # fold fixed joints together
-                origin = self._steps.pop()[0] @ origin
-            moving = None if joint.type == "fixed" else joint
-            self._steps.append((origin, moving, *_rodrigues_terms(joint)))
+            if joint.type == "fixed" and origins:  # fold fixed joints into the one before
+                origins[-1] = origins[-1] @ origin
+                terms[-1] = (terms[-1][0] @ origin, terms[-1][1] @ origin)
+                continue
+            k1, k2 = _motion_terms(joint)
+            origins.append(origin)
+            terms.append((origin @ k1, origin @ k2))
+            self._joints.append(None if joint.type == "fixed" else joint)
+        self._origins = np.array(origins)
+        self._first = np.array([t[0] for t in terms])
+        self._second = np.array([t[1] for t in terms])
+        self._revolute = np.array([j is not None and j.type != "prismatic" for j in self._joints])
 
     def __call__(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
         """The pose for the six arm joint angles (rad) and the finger travel (m)."""
         positions = dict(zip(self._names, (float(q) for q in joint_positions), strict=True))
         positions["jaw"] = float(jaw_m)
-        pose = np.eye(4)
-        for origin, joint, k, k2 in self._steps:
-            pose = pose @ origin
-            if joint is None:
-                continue
-            value = positions.get(joint.mimic or joint.name, 0.0)
-            if joint.mimic is not None:
-                value *= joint.mimic_multiplier
-            if joint.type == "prismatic":
-                pose = pose @ joint_motion(joint, value)
-            else:  # Rodrigues, as joint_motion, with the axis' matrices made once
-                motion = np.eye(4)
-                motion[:3, :3] += math.sin(value) * k + (1.0 - math.cos(value)) * k2
-                pose = pose @ motion
+        values = np.array([_value(j, positions) for j in self._joints])
+        a = np.where(self._revolute, np.sin(values), values)
+        b = np.where(self._revolute, 1.0 - np.cos(values), 0.0)
+        steps = self._origins + a[:, None, None] * self._first + b[:, None, None] * self._second
+        pose = steps[0]
+        for step in steps[1:]:
+            pose = pose @ step
         return pose
 
 
-def _rodrigues_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
-    """K (the unit axis' cross-product matrix) and K @ K of a joint."""
+def _value(joint: Joint | None, positions: dict[str, float]) -> float:
+    if joint is None:
+        return 0.0
+    value = positions.get(joint.mimic or joint.name, 0.0)
+    return value * joint.mimic_multiplier if joint.mimic is not None else value
+
+
+def _motion_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
+    """The 4x4 matrices that `joint_motion` is identity + a * first + b * second of."""
+    first, second = np.zeros((4, 4)), np.zeros((4, 4))
+    if joint.type == "fixed":
+        return first, second
     x, y, z = np.asarray(joint.axis, float) / np.linalg.norm(joint.axis)
+    if joint.type == "prismatic":
+        first[:3, 3] = x, y, z
+        return first, second
     k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return k, k @ k
+    first[:3, :3], second[:3, :3] = k, k @ k
+    return first, second
 
 
 # -- the tool -------------------------------------------------------------------------------
