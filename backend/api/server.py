@@ -45,6 +45,9 @@ def serve(station: Station) -> None:
             port=api.port,
             ws="websockets-sansio",
             ws_max_size=WS_TRANSPORT_MAX_BYTES,
+            # Off: it would deflate every camera frame for every client (JPEG does not
+            # compress; ~2 ms of the event loop per frame each), and queue the relay.
+            ws_per_message_deflate=False,
             log_level="warning",
             access_log=False,
         )

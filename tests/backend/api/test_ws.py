@@ -805,6 +805,7 @@ def served(api: Api) -> Iterator[int]:
         host="127.0.0.1",
         port=0,
         ws="websockets-sansio",
+        ws_per_message_deflate=False,
         log_level="warning",
         access_log=False,
     )
