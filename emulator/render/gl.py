@@ -88,8 +88,9 @@ class GLRenderer:
         self.gl: GLDevice = device()
         self._framebuffer()
         lit, water = look.ambient < 1.0, any(b > 0.0 for b in look.attenuation_per_m)
-        self._programs = (
+        self._programs = (  # by `_kind`: objects, planes, the seabed
             self.gl.scene_program(lit, water, False, True),
+            self.gl.scene_program(lit, water, False, False),
             self.gl.scene_program(lit, water, look.sediment > 0.0, False),
         )
         self._uniforms = self._uniform_values()
@@ -208,15 +209,15 @@ class GLRenderer:
             raise ValueError(f"a primitive's pose must be a 4x4 transform, got shapes {shapes}")
         parts[:, :4, :] = (self.T_camera_base @ poses).transpose(0, 2, 1)  # columns
         parts[:, 4, :3] = [p.rgb for p in primitives]
-        parts[:, 4, 3] = [_is_sediment(p.name) for p in primitives]
+        parts[:, 4, 3] = [_kind(p) for p in primitives]
         return parts
 
     def _draw_scene(self, primitives: Sequence[Primitive], parts: np.ndarray, mask) -> None:
         """Draw the primitives where the (n,) bool ``mask`` is set."""
-        grainy = parts[:, 4, 3] > 0.5
+        kinds = parts[:, 4, 3]
         # Objects first, the seabed last: what it would shade under them fails the depth test.
-        for program, group in zip(self._programs, (mask & ~grainy, mask & grainy), strict=True):
-            index = np.flatnonzero(group)
+        for kind, program in enumerate(self._programs):
+            index = np.flatnonzero(mask & (kinds == kind))
             if len(index) == 0:
                 continue
             self._use(program)
@@ -269,5 +270,10 @@ class StillLayer:
         return moving
 
 
-def _is_sediment(name: str) -> bool:
-    return any(name == n or name.startswith(f"{n}_") for n in SEDIMENT_NAMES)
+def _kind(primitive: Primitive) -> int:
+    """0: an object, lit at its vertices; 1: a plane, lit per pixel (one large quad);
+    2: the seabed, a plane with grain (named in `SEDIMENT_NAMES`)."""
+    if primitive.shape != "plane":
+        return 0
+    name = primitive.name
+    return 2 if any(name == n or name.startswith(f"{n}_") for n in SEDIMENT_NAMES) else 1
