@@ -28,8 +28,7 @@ from typing import Any
 
 import can
 
-from protocol.client import Transmitter
-from protocol.messages import EStop, EStopSource, ValveCommand
+from protocol.messages import ValveCommand
 
 from ..app import checked_teleop, make_limits, open_streams, plan_from_state
 from ..assist import Plan, Target, make_target
@@ -41,40 +40,13 @@ from ..kinematics import ArmKinematics
 from ..vision import Camera, PoseEstimate, Taps, estimate_pose
 from .messages import LoopGone, PlanInfo, Snapshot, raise_error
 from .server import hang_up
+from .station_bus import StationBus
 from .view import LoopView, gone_view, view_of
 
 log = logging.getLogger("uw3hil.backend.loop")
 RECONNECT_S = 0.1
 HEARTBEAT_S = 0.1
 POLL_S = 0.02
-
-
-class StationBus:
-    """The station's own CAN connection: it sends e-stops and reads nothing (what
-    arrives is drained, so the bus never queues frames for it)."""
-
-    def __init__(self, bus: can.BusABC) -> None:
-        self.bus = bus
-        self.tx = Transmitter(bus)
-        self._lock = threading.Lock()
-        self._closing = threading.Event()
-        self._thread = threading.Thread(target=self._drain, name="station-can", daemon=True)
-        self._thread.start()
-
-    def estop(self) -> None:
-        with self._lock:
-            self.tx.send(EStop(EStopSource.BACKEND))
-
-    def _drain(self) -> None:
-        while not self._closing.wait(POLL_S):
-            with contextlib.suppress(Exception), self._lock:
-                while self.bus.recv(0.0) is not None:
-                    pass
-
-    def close(self) -> None:
-        self._closing.set()
-        self._thread.join(timeout=1.0)
-        self.bus.shutdown()
 
 
 @dataclass
@@ -349,7 +321,7 @@ class LoopClient:
         while not self._closing.is_set():
             try:
                 conn = Client(self.address, family="AF_UNIX", authkey=self._authkey)
-            except (OSError, EOFError) as exc:
+            except Exception as exc:  # no loop there yet, or one with another key
                 self._note_gone(f"not connected ({type(exc).__name__})", None)
                 self._closing.wait(RECONNECT_S)
                 continue

@@ -17,14 +17,31 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
+import enum
 import os
 import secrets
 import signal
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from protocol.e2e import Verdict
+from protocol.messages import (
+    ActuatorState,
+    ControllerState,
+    ControllerStatus,
+    ControlMode,
+    FaultCode,
+    GripperState,
+    Request,
+    RequestResult,
+)
 
 from ..control.controllers import AssistResult
 from ..control.hardware import ArmState
-from ..control.supervisor import Activity, Event, Mode
+from ..control.supervisor import Event
 from ..errors import BackendError, BusFault, NotFound, NotReady, Unreachable, WrongMode
 
 AUTHKEY_ENV = "UW3HIL_LOOP_AUTHKEY"
@@ -68,10 +85,13 @@ class Snapshot:
     seq: int
     time: float
     pid: int
-    state: ArmState | None
-    rx_errors: dict
-    mode: Mode
-    activity: Activity
+    state: tuple | None
+    """The `ArmState`, packed (`pack_state`): plain values pickle several times faster
+    than dataclasses of enums, and the loop's interpreter pays for every snapshot."""
+    rx_errors: dict[str, int]
+    """Rejected frames by `Verdict` name."""
+    mode: str
+    activity: str
     holding_tool: bool
     fault: str | None
     pending_plan: bool
@@ -87,6 +107,68 @@ class Snapshot:
     events_reset: bool = False
     """True on a connection's first snapshot: ``events`` is the whole list."""
     extra: dict = field(default_factory=dict)
+
+
+# The enumerations of the packed dataclasses, by field; every other field is plain.
+ENUM_FIELDS: dict[type, dict[str, type]] = {
+    ControllerStatus: {
+        "state": ControllerState,
+        "mode": ControlMode,
+        "request_result": RequestResult,
+        "last_request": Request,
+        "fault_code": FaultCode,
+    },
+    GripperState: {"jaw_state": ActuatorState, "tool_state": ActuatorState},
+}
+
+
+def _pack(obj: Any) -> tuple | None:
+    if obj is None:
+        return None
+    return tuple(int(v) if isinstance(v, enum.Enum) else v for v in vars(obj).values())
+
+
+def _unpack(kind: type, values: tuple | None) -> Any:
+    if values is None:
+        return None
+    enums = ENUM_FIELDS[kind]
+    names = [f.name for f in dataclasses.fields(kind)]
+    return kind(*(enums[n](v) if n in enums else v for n, v in zip(names, values, strict=True)))
+
+
+def pack_state(state: ArmState | None) -> tuple | None:
+    if state is None:
+        return None
+    return (
+        state.q.tolist(),
+        state.qdot.tolist(),
+        _pack(state.status),
+        _pack(state.gripper),
+        state.feedback_age_s,
+        state.fault,
+    )
+
+
+def unpack_state(packed: tuple | None) -> ArmState | None:
+    if packed is None:
+        return None
+    q, qdot, status, gripper, age, fault = packed
+    return ArmState(
+        np.array(q),
+        np.array(qdot),
+        _unpack(ControllerStatus, status),
+        _unpack(GripperState, gripper),
+        age,
+        fault,
+    )
+
+
+def pack_rx_errors(counts: dict[Verdict, int]) -> dict[str, int]:
+    return {verdict.name: n for verdict, n in counts.items()}
+
+
+def unpack_rx_errors(counts: dict[str, int]) -> dict[Verdict, int]:
+    return {Verdict[name]: n for name, n in counts.items()}
 
 
 def error_reply(ident: int, exc: Exception) -> tuple:

@@ -24,7 +24,7 @@ from ..app import Backend
 from ..config import LoopConfig
 from ..control.supervisor import Activity, Event, Mode
 from ..errors import NotReady
-from .messages import AssistInfo, PlanInfo, Snapshot, error_reply
+from .messages import AssistInfo, PlanInfo, Snapshot, error_reply, pack_rx_errors, pack_state
 
 log = logging.getLogger("uw3hil.backend.loop")
 ALWAYS = frozenset({"stop", "estop"})
@@ -45,10 +45,10 @@ def take_snapshot(backend: Backend, seq: int, last: Event | None = None) -> Snap
             seq=seq,
             time=backend.clock(),
             pid=os.getpid(),
-            state=backend.manager.state,
-            rx_errors=backend.hardware.client.rx_errors,
-            mode=supervisor.mode,
-            activity=supervisor.activity,
+            state=pack_state(backend.manager.state),
+            rx_errors=pack_rx_errors(backend.hardware.client.rx_errors),
+            mode=supervisor.mode.value,
+            activity=supervisor.activity.value,
             holding_tool=supervisor.holding_tool,
             fault=supervisor.fault,
             pending_plan=supervisor.pending_plan is not None,
@@ -161,10 +161,10 @@ class LoopServer:
         while not self._closing.is_set():
             try:
                 conn = self.listener.accept()
-            except OSError:
+            except Exception as exc:  # a failed handshake must not end the accepting
                 if self._closing.is_set():
                     return
-                log.warning("a connection to the loop's socket failed its handshake")
+                log.warning("a connection to the loop's socket was refused: %r", exc)
                 continue
             with self._lock:
                 old, self._current = self._current, conn

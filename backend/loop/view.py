@@ -18,7 +18,7 @@ from ..control.hardware import ArmState
 from ..control.limits import JointLimits
 from ..control.supervisor import Activity, Event, Mode
 from ..kinematics import ArmKinematics
-from .messages import AssistInfo, Snapshot
+from .messages import AssistInfo, Snapshot, unpack_rx_errors, unpack_state
 
 
 @dataclass(frozen=True)
@@ -121,8 +121,8 @@ class LoopView:
 
 def view_of(snapshot: Snapshot, events: Sequence[Event], static: dict[str, Any]) -> LoopView:
     supervisor = SupervisorView(
-        mode=snapshot.mode,
-        activity=snapshot.activity,
+        mode=Mode(snapshot.mode),
+        activity=Activity(snapshot.activity),
         holding_tool=snapshot.holding_tool,
         fault=snapshot.fault,
         pending_plan=True if snapshot.pending_plan else None,
@@ -132,9 +132,9 @@ def view_of(snapshot: Snapshot, events: Sequence[Event], static: dict[str, Any])
         enable_pending=snapshot.enable_pending,
     )
     return LoopView(
-        state=snapshot.state,
+        state=unpack_state(snapshot.state),
         supervisor=supervisor,
-        hardware=HardwareView(ClientView(dict(snapshot.rx_errors))),
+        hardware=HardwareView(ClientView(unpack_rx_errors(snapshot.rx_errors))),
         runner=RunnerView(StatsView(snapshot.lateness_s, snapshot.overruns, snapshot.cycles)),
         snapshot=snapshot,
         **static,
@@ -148,7 +148,7 @@ def gone_view(
     restarted loop needs Enable / reset as well); mode, tool possession and the last
     result as the loop last said."""
     supervisor = SupervisorView(
-        mode=last.mode if last else Mode.TELEOP,
+        mode=Mode(last.mode) if last else Mode.TELEOP,
         activity=Activity.HOLD,
         holding_tool=last.holding_tool if last else False,
         fault=f"the control loop is gone: {why}",
@@ -162,7 +162,7 @@ def gone_view(
     return LoopView(
         state=None,
         supervisor=supervisor,
-        hardware=HardwareView(ClientView(dict(last.rx_errors) if last else {})),
+        hardware=HardwareView(ClientView(unpack_rx_errors(last.rx_errors) if last else {})),
         runner=RunnerView(StatsView((), overruns, cycles)),
         health=("gone", why),
         snapshot=None,

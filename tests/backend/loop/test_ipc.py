@@ -10,6 +10,7 @@ import secrets
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from multiprocessing import AuthenticationError
 from multiprocessing.connection import Client
 from pathlib import Path
 
@@ -229,3 +230,19 @@ def test_a_command_past_its_expiry_is_refused_but_a_stop_is_obeyed(rig: IpcRig) 
     assert rig.backend.supervisor.mode == Mode.TELEOP
     assert replies[2][2] == "ok"
     assert any(e.text.startswith("late stop") for e in rig.backend.supervisor.events)
+
+
+def test_a_wrong_key_is_refused_and_the_loop_still_serves_its_station(rig: IpcRig) -> None:
+    with pytest.raises(AuthenticationError):
+        Client(rig.server.address, family="AF_UNIX", authkey=b"not the key")
+    connections = rig.server.connections
+    rig.client.close()
+    again = LoopClient(
+        rig.server.address, rig.client._authkey, rig.client.config, rig.buses[2], None
+    )
+    again.start(streams=False)
+    try:
+        assert wait_for(lambda: again.alive, 2.0), again.view().health
+        assert rig.server.connections == connections + 1
+    finally:
+        again.close()

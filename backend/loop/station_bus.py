@@ -1,0 +1,41 @@
+"""The station's own CAN connection, for stops that must not wait on the loop process."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+
+import can
+
+from protocol.client import Transmitter
+from protocol.messages import EStop, EStopSource
+
+DRAIN_S = 0.02
+
+
+class StationBus:
+    """The station's own CAN connection: it sends e-stops and reads nothing (what
+    arrives is drained, so the bus never queues frames for it)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.tx = Transmitter(bus)
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._drain, name="station-can", daemon=True)
+        self._thread.start()
+
+    def estop(self) -> None:
+        with self._lock:
+            self.tx.send(EStop(EStopSource.BACKEND))
+
+    def _drain(self) -> None:
+        while not self._closing.wait(DRAIN_S):
+            with contextlib.suppress(Exception), self._lock:
+                while self.bus.recv(0.0) is not None:
+                    pass
+
+    def close(self) -> None:
+        self._closing.set()
+        self._thread.join(timeout=1.0)
+        self.bus.shutdown()
