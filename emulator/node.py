@@ -231,8 +231,20 @@ class EmulatorNode:
                 log.exception("emulator cycle failed; latching FAULT")
                 self._jump_to(now)
                 self.controller.fault(FaultCode.INTERNAL, now)
-            self._planned = now + period if period else self._next_wake()
+                self._skip_grids(now)
+            wake = self._next_wake()
+            if wake <= now:  # never a busy loop, whatever went wrong
+                wake = now + self.physics_dt
+            self._planned = now + period if period else wake
             return self._planned
+
+    def _skip_grids(self, now: float) -> None:
+        """The feedback and slow frames' next times after ``now``, none sent."""
+        due = now + SAME_INSTANT_S
+        if due >= self._next_feedback:
+            self._next_feedback = _next(self._next_feedback, due, 1 / self.config.feedback_rate_hz)
+        if due >= self._next_slow:
+            self._next_slow = _next(self._next_slow, due, 1 / self.config.slow_rate_hz)
 
     def _check_stall(self, now: float) -> None:
         """A wake-up this late against the schedule means the loop stalled."""
@@ -409,16 +421,20 @@ class EmulatorNode:
             )
 
     def write(self, now: float) -> None:
+        """Frames due by ``now``; grids whose times differ by a rounding are one instant
+        (the slow frames' every tenth feedback time), sent on one wake-up."""
         elapsed = self.elapsed(now)
+        due = now + SAME_INSTANT_S
         if self.controller.state == ControllerState.BOOT and self.faults.boot_delay():
+            self._skip_grids(now)
             return  # a delayed boot is silent
         status = self.status()
         came_to_rest = self.plant.stopping and self.plant.at_rest and not self._was_at_rest
         self._was_at_rest = self.plant.at_rest
-        if now >= self._next_feedback or came_to_rest:  # a stop is confirmed at once
-            if now >= self._next_feedback:
+        if due >= self._next_feedback or came_to_rest:  # a stop is confirmed at once
+            if due >= self._next_feedback:
                 self._next_feedback = _next(
-                    self._next_feedback, now, 1 / self.config.feedback_rate_hz
+                    self._next_feedback, due, 1 / self.config.feedback_rate_hz
                 )
             if self.controller.state != ControllerState.BOOT:
                 for message in (self.positions(), self.velocities(), self.gripper_state()):
@@ -427,11 +443,11 @@ class EmulatorNode:
         elif status != self._last_status:
             self._send(status, now, elapsed)
         self._last_status = status
-        if now >= self._next_slow:
-            self._next_slow = _next(self._next_slow, now, 1 / self.config.slow_rate_hz)
+        if due >= self._next_slow:
+            self._next_slow = _next(self._next_slow, due, 1 / self.config.slow_rate_hz)
             self._send(self.rx_errors(), now, elapsed)
             self._send(self.heartbeat(), now, elapsed)
-        for msg in self.faults.due(now):
+        for msg in self.faults.due(due):
             self._transmit(msg)
 
     # -- what goes out ----------------------------------------------------------------------

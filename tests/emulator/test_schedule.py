@@ -247,3 +247,29 @@ def test_the_per_cycle_loop_is_the_fixed_rate_runner(make_harness):
     node = make_harness(loop="per_cycle").node
     assert isinstance(node.runner, FixedRateRunner)
     assert node.runner.period == pytest.approx(1 / node.config.internal_rate_hz)
+
+
+def test_a_silent_boot_delay_sleeps_on_the_feedback_grid(make_harness):
+    d = Driver(make_harness(faults=["boot-delay=0.5"]))
+    start = d.node.start_time
+    d.run_until(start + 0.4)
+    assert d.node.controller.state == ControllerState.BOOT and not d.sent
+    assert len(d.wakes) <= 0.4 * d.node.config.feedback_rate_hz + 2
+    d.run_until(start + 0.8)
+    assert d.node.controller.state == ControllerState.DISABLED
+    boot_end = d.node.controller.boot_until
+    assert abs(d.times("UW3_Status")[0] - boot_end) < 1e-9  # announced at its instant
+
+
+def test_a_failing_cycle_latches_fault_without_spinning(driver, monkeypatch):
+    d = driver
+    start = enabled(d)
+
+    def broken(*_):
+        raise RuntimeError("simulated defect")
+
+    monkeypatch.setattr(d.node, "status", broken)
+    n = len(d.wakes)
+    d.run_until(start + 0.5)
+    assert d.node.controller.fault_code.name == "INTERNAL"
+    assert len(d.wakes) - n <= 0.2 * d.node.config.feedback_rate_hz + 2
