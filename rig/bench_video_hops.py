@@ -32,6 +32,7 @@ HOPS = (
     "relayed_to_page",
     "page_to_drawn",
 )
+SPLITS = ("page_to_decoded",)  # part of page_to_drawn: the decode alone
 WINDOW_S = 5.0
 CAMERAS = ("left", "right")
 
@@ -60,7 +61,7 @@ def page_figures(page: Any, drawn_before: dict[str, int], span_s: float) -> dict
     """The hop and glass percentiles since `reset_page_stats`, over ``span_s`` seconds."""
     seen = page.evaluate(READ_JS)
     figures: dict[str, float | int] = {}
-    for hop in HOPS:
+    for hop in HOPS + SPLITS:
         samples = seen["video"]["hops_ms"].get(hop) or []
         for q in (50, 95):
             value = float(np.percentile(samples, q)) if samples else float("nan")

@@ -66,6 +66,7 @@ export class LatestDecoder {
     try {
       // Off the main thread: the browser decodes the JPEG while the page goes on.
       const bitmap = await createImageBitmap(new Blob([frame.jpeg], { type: "image/jpeg" }));
+      frame.decodedAt = Date.now();
       if (frameAgeMs(frame) > this.maxAgeMs()) {
         bitmap.close();
         this.onStale(frame, "decoded");

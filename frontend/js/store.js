@@ -16,10 +16,11 @@ export const HOPS = [
   "relayed_to_page", // backend -> this page's WebSocket handler
   "page_to_drawn", // decoded, then drawn at the next animation frame
 ];
+const SPLITS = ["page_to_decoded"]; // part of page_to_drawn: the decode alone
 
 function newVideoStats() {
   return {
-    hops_ms: Object.fromEntries(HOPS.map((hop) => [hop, []])),
+    hops_ms: Object.fromEntries([...HOPS, ...SPLITS].map((hop) => [hop, []])),
     received: 0, // frames that reached the page
     stale: { arrival: 0, decoded: 0, draw: 0 }, // dropped for age, and where
     superseded: 0, // a newer frame of the camera came before this one was drawn
@@ -68,9 +69,10 @@ export function recordHops(frame, drawnAt) {
     received_to_relayed: ms(relay, frame.backendTime),
     relayed_to_page: frame.receivedAt - relay * 1000,
     page_to_drawn: drawnAt - frame.receivedAt,
+    page_to_decoded: frame.decodedAt - frame.receivedAt,
   };
   const hops = app.stats.video.hops_ms;
-  for (const hop of HOPS) if (Number.isFinite(values[hop])) keep(hops[hop], values[hop]);
+  for (const hop of [...HOPS, ...SPLITS]) if (Number.isFinite(values[hop])) keep(hops[hop], values[hop]);
 }
 
 const listeners = new Map();

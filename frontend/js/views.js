@@ -15,7 +15,8 @@ export class View {
   constructor(name, canvas) {
     this.name = name;
     this.canvas = canvas;
-    this.ctx = canvas.getContext("2d");
+    // Opaque: every pixel is the camera's, so the compositor need not blend the canvas.
+    this.ctx = canvas.getContext("2d", { alpha: false });
     this.wrap = canvas.parentElement;
     this.width = canvas.width;
     this.height = canvas.height;
