@@ -10,7 +10,7 @@ A client that acknowledges frames (``{"type": "video", "ack": true}``, then a
 ``frame_ack`` per frame, as the page does) has at most one frame per camera in flight:
 the next one, the newest, is sent once the last is acknowledged, so no buffer between
 here and its screen can fill with old frames. Others get each frame once the previous
-send has been taken by the transport.
+send has been taken by the transport. The frames' side of a client: `video.VideoOut`.
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import math
-import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -33,55 +31,17 @@ from pydantic import ValidationError
 from ..control.supervisor import Activity
 from ..errors import BackendError
 from ..vision.stream import StreamFrame
+from . import video
 from .errors import describe_validation, error_kind
 from .models import TeleopIn
 from .security import Principal, origin_allowed, websocket_credentials
 from .station import COMMANDS, Station
+from .video import VideoOut, parse_frame_ack, video_options
 
 log = logging.getLogger("uw3hil.backend.ws")
 
-FRAME_HEADER = struct.Struct(">4sBBHIdd")  # docs/api.md: magic, version, camera, seq, times
-FRAME_TIMES = struct.Struct(">dd")  # version 2 adds: served by the camera, received here
-FRAME_MAGIC, FRAME_VERSION, FRAME_VERSION_TIMED = b"UW3F", 1, 2
-CAMERA_INDEX = {"left": 0, "right": 1}
 MAX_REPLIES = 32  # acks and errors a client has not yet taken; older ones are dropped
 COMMAND_TYPES = ("teleop", "stop", "estop", "video", "frame_ack", "ping")
-VIDEO_OPTIONS = ("enabled", "ack", "timings")
-# A frame not acknowledged this long is taken as lost and the newest is sent anyway. The
-# socket is reliable, so this only keeps a page that missed one from freezing for good.
-ACK_TIMEOUT_S = 2.0
-_ACK_MAX_CHARS = 200  # a frame_ack is ~60 characters; longer text is not one
-
-
-def pack_frame(frame: StreamFrame, timed: bool = False, relay_time: float | None = None) -> bytes:
-    """The binary message of ``frame`` (docs/api.md); ``timed``: header version 2, which
-    adds when the camera served the frame (NaN if it does not say) and when it arrived."""
-    header = FRAME_HEADER.pack(
-        FRAME_MAGIC,
-        FRAME_VERSION_TIMED if timed else FRAME_VERSION,
-        CAMERA_INDEX[frame.camera],
-        0,
-        frame.sequence & 0xFFFFFFFF,
-        frame.capture_time,
-        time.time() if relay_time is None else relay_time,
-    )
-    if timed:
-        served = math.nan if frame.served_time is None else frame.served_time
-        header += FRAME_TIMES.pack(served, frame.received_time)
-    return header + frame.jpeg
-
-
-def parse_frame_ack(text: str) -> tuple[str, int] | None:
-    """(camera, sequence) of a well-formed ``frame_ack`` message, else None."""
-    if len(text) > _ACK_MAX_CHARS or "frame_ack" not in text:
-        return None
-    with contextlib.suppress(ValueError):
-        data = json.loads(text)
-        if isinstance(data, dict) and data.get("type") == "frame_ack":
-            camera, sequence = data.get("camera"), data.get("sequence")
-            if camera in CAMERA_INDEX and type(sequence) is int:
-                return camera, sequence
-    return None
 
 
 def _refuse_constant(name: str) -> Any:
@@ -124,25 +84,12 @@ def _is_stop(text: str) -> bool:
 
 class Client:
     def __init__(
-        self,
-        websocket: WebSocket,
-        principal: Principal,
-        rate: float,
-        max_frame_age_s: float = 0.5,
-        clock: Callable[[], float] = time.monotonic,
+        self, websocket: WebSocket, principal: Principal, rate: float, max_frame_age_s: float
     ) -> None:
         self.websocket, self.principal = websocket, principal
         self.budget = MessageBudget(rate)
-        self.video = True
-        self.acks = False  # the client acknowledges every frame (frame_ack)
-        self.timed = False  # header version 2: the hop times up to this relay
-        self.max_frame_age_s = max_frame_age_s
-        self.clock = clock
+        self.video = VideoOut(max_frame_age_s)
         self.state: str | None = None
-        self.frames: dict[str, StreamFrame] = {}
-        self.in_flight: dict[str, tuple[int, float]] = {}  # camera -> (sequence, sent at)
-        self.frames_sent = 0
-        self.frames_stale = 0  # dropped for age, never sent
         self.replies: deque[str] = deque(maxlen=MAX_REPLIES)
         self.wake = asyncio.Event()
 
@@ -150,21 +97,10 @@ class Client:
         self.replies.append(json.dumps(message))
         self.wake.set()
 
-    def set_video(self, enabled: bool, acks: bool | None, timed: bool | None) -> None:
-        self.video = enabled
-        self.acks = self.acks if acks is None else acks
-        self.timed = self.timed if timed is None else timed
-        self.frames.clear()
-        self.in_flight.clear()
-        self.wake.set()
-
     def acknowledge(self, camera: str, sequence: int) -> bool:
-        """The client has the frame in flight on ``camera``: the next may go. False for
-        any other frame (late, after the timeout, or never sent)."""
-        sent = self.in_flight.get(camera)
-        if sent is None or sent[0] != sequence:
+        """A frame_ack; True (and the sender woken) when it was of the frame in flight."""
+        if not self.video.acknowledge(camera, sequence):
             return False
-        del self.in_flight[camera]
         self.wake.set()
         return True
 
@@ -176,46 +112,17 @@ class Client:
             state, self.state = self.state, None
             if state is not None:
                 await self.websocket.send_text(state)
-            await self._send_frames()
+            await self.video.send(self.websocket.send_bytes)
 
     async def _wait(self) -> None:
         """Until woken, or until the oldest unacknowledged frame times out."""
-        now = self.clock()
-        for camera, (_, at) in list(self.in_flight.items()):
-            if now - at >= ACK_TIMEOUT_S:
-                del self.in_flight[camera]  # lost: do not wait for it any longer
-        if self.acks and self.in_flight:
-            oldest = min(at for _, at in self.in_flight.values())
-            timeout = max(0.0, oldest + ACK_TIMEOUT_S - self.clock())
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self.wake.wait(), timeout)
-        else:
+        limit = self.video.wait_limit()
+        if limit is None:
             await self.wake.wait()
+        else:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.wake.wait(), limit)
         self.wake.clear()
-
-    async def _send_frames(self) -> None:
-        for name in list(self.frames):
-            if self.acks and not self._may_send(name):
-                continue  # stays in its slot; a newer frame replaces it meanwhile
-            frame = self.frames.pop(name, None)
-            if frame is None or not self.video:
-                continue
-            if time.time() - frame.capture_time > self.max_frame_age_s:
-                self.frames_stale += 1
-                continue
-            if self.acks:  # before the send: an ack may come back while it is awaited
-                self.in_flight[name] = (frame.sequence, self.clock())
-            await self.websocket.send_bytes(pack_frame(frame, self.timed))
-            self.frames_sent += 1
-
-    def _may_send(self, camera: str) -> bool:
-        sent = self.in_flight.get(camera)
-        if sent is None:
-            return True
-        if self.clock() - sent[1] < ACK_TIMEOUT_S:
-            return False
-        del self.in_flight[camera]  # lost (see _wait)
-        return True
 
 
 class Hub:
@@ -250,10 +157,8 @@ class Hub:
 
     def _publish_frame(self, frame: StreamFrame) -> None:
         for client in self.clients:
-            if client.video:
-                client.frames[frame.camera] = frame
-                if not (client.acks and frame.camera in client.in_flight):
-                    client.wake.set()  # else the ack wakes it, and this frame waits
+            if client.video.offer(frame):
+                client.wake.set()  # else the ack wakes it, and this frame waits
 
     async def _push_state(self) -> None:
         period = 1.0 / self.station.config.state_rate_hz
@@ -302,7 +207,7 @@ class Hub:
                 "ws_max_message_bytes": station.config.ws_max_message_bytes,
                 "ws_max_messages_per_s": station.config.ws_max_messages_per_s,
                 "video_max_frame_age_s": max_age_s,
-                "video_ack_timeout_s": ACK_TIMEOUT_S,
+                "video_ack_timeout_s": video.ACK_TIMEOUT_S,
             },
         }
         await websocket.send_text(json.dumps(hello))
@@ -365,7 +270,7 @@ class Hub:
     @staticmethod
     def _frame_acked(client: Client, text: str) -> bool:
         """A frame_ack of the frame in flight: handled here, at once and for free."""
-        if not client.acks:
+        if not client.video.acks:
             return False
         ack = parse_frame_ack(text)
         return ack is not None and client.acknowledge(*ack)
@@ -440,20 +345,9 @@ class Hub:
 
     @staticmethod
     def _video(client: Client, fields: dict) -> str:
-        enabled = fields.get("enabled")
-        options = {k: fields.get(k) for k in VIDEO_OPTIONS[1:]}
-        if (
-            not isinstance(enabled, bool)
-            or not set(fields) <= set(VIDEO_OPTIONS)
-            or any(v is not None and not isinstance(v, bool) for v in options.values())
-        ):
-            raise ValueError(
-                'video takes "enabled": true or false, and optionally "ack" and "timings"'
-                " (true or false)"
-            )
-        client.set_video(enabled, options["ack"], options["timings"])
-        flags = [name for name, on in (("ack", client.acks), ("timings", client.timed)) if on]
-        return f"video {'on' if enabled else 'off'}" + (f" ({', '.join(flags)})" if flags else "")
+        client.video.configure(*video_options(fields))
+        client.wake.set()
+        return client.video.describe()
 
 
 def _error(ident: Any, kind: str, detail: str) -> dict:

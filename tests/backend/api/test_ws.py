@@ -30,7 +30,7 @@ from starlette.testclient import WebSocketDenialResponse
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
-from backend.api import ws as ws_module
+from backend.api import video as video_module
 from backend.api.app import create_app
 from backend.config import StreamsConfig
 from emulator.video.frames import LatestFrame
@@ -705,7 +705,7 @@ def ask_for_acks(client: WsClient, ident: str = "acks") -> None:
 def test_an_acking_client_has_one_frame_per_camera_in_flight(
     api: Api, source: CameraSource, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 60.0)
+    monkeypatch.setattr(video_module, "ACK_TIMEOUT_S", 60.0)
     with open_ws(api, "viewer") as (client, hello):
         assert hello["limits"]["video_max_frame_age_s"] == MAX_FRAME_AGE_S
         ask_for_acks(client)
@@ -732,7 +732,7 @@ def test_an_acking_client_has_one_frame_per_camera_in_flight(
 def test_a_client_that_stops_acknowledging_holds_back_no_other(
     api: Api, source: CameraSource, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 60.0)
+    monkeypatch.setattr(video_module, "ACK_TIMEOUT_S", 60.0)
     with open_ws(api, "viewer") as (stuck, _), open_ws(api, "op") as (brisk, _):
         ask_for_acks(stuck)
         ask_for_acks(brisk, "brisk")
@@ -756,7 +756,7 @@ def test_a_client_that_stops_acknowledging_holds_back_no_other(
 def test_a_frame_never_acknowledged_is_given_up_after_the_timeout(
     api: Api, source: CameraSource, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(video_module, "ACK_TIMEOUT_S", 0.2)
     with open_ws(api, "viewer") as (client, hello):
         assert hello["limits"]["video_ack_timeout_s"] == 0.2
         ask_for_acks(client)
@@ -885,7 +885,7 @@ def test_an_acking_client_that_pauses_finds_one_old_frame_per_camera_then_the_ne
     whatever the buffers could hold, only the frame in flight per camera waits in them
     while it does not read (and the one it was reading when it stopped). Older means
     older than the newest frame the backend had when the client read again."""
-    monkeypatch.setattr(ws_module, "ACK_TIMEOUT_S", 60.0)
+    monkeypatch.setattr(video_module, "ACK_TIMEOUT_S", 60.0)
     source.pool = source.large
     try:
         with served(api) as port:
