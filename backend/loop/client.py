@@ -83,6 +83,7 @@ class LoopClient:
         self._ever_connected = False
         self._loop_events: deque[Event] = deque(maxlen=200)
         self._own_events: deque[Event] = deque(maxlen=50)
+        self._merged: list[Event] | None = None
         self._pending: dict[int, _Call] = {}
         self._ids = itertools.count(1)
         self._outbox: queue.Queue = queue.Queue()
@@ -125,8 +126,10 @@ class LoopClient:
         }
         with self._lock:
             snapshot, why = self._snapshot, self._alive_why()
-            events = sorted([*self._loop_events, *self._own_events], key=lambda e: e.time)
-        events = events[-200:]
+            if self._merged is None:  # both kinds of events by time, made once per change
+                merged = sorted([*self._loop_events, *self._own_events], key=lambda e: e.time)
+                self._merged = merged[-200:]
+            events = self._merged
         if why is None and snapshot is not None:
             return view_of(snapshot, events, static)
         return gone_view(why or "no state yet", snapshot, events, static)
@@ -351,7 +354,9 @@ class LoopClient:
                 self._snapshot, self._received_at = snapshot, time.monotonic()
                 if snapshot.events_reset:
                     self._loop_events.clear()
-                self._loop_events.extend(snapshot.events)
+                if snapshot.events_reset or snapshot.events:
+                    self._loop_events.extend(snapshot.events)
+                    self._merged = None
         elif message[0] == "reply":
             call = self._pending.pop(message[1], None)
             if call is not None:
@@ -390,3 +395,4 @@ class LoopClient:
     def _own_event(self, kind: str, text: str) -> None:
         with self._lock:
             self._own_events.append(Event(time.monotonic(), kind, text))
+            self._merged = None
