@@ -1,5 +1,9 @@
 """The camera figures for `uw3hil bench`: both streams read by the backend's camera
-client from a real emulator process (rendering in its camera process)."""
+client from a real emulator process (rendering in its camera process).
+
+``video_cpu_percent`` is the camera process's CPU (100 % = one core) while both cameras
+stream: what rendering, encoding and serving cost; the emulator's own process is
+reported beside it (``emulator_cpu_percent_streaming``)."""
 
 from __future__ import annotations
 
@@ -19,18 +23,25 @@ CAMERAS = ("left", "right")
 
 
 def _cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process and its children that still run, s."""
-    tick = os.sysconf("SC_CLK_TCK")
-    total = 0.0
+    """User + system CPU time of one process (all its threads), s; 0 if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _camera_pid(emulator_pid: int) -> int | None:
+    """The emulator's camera process: its spawned child (not multiprocessing's tracker)."""
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
             continue
-        this, parent = int(stat.parent.name), int(fields[1])
-        if this == pid or parent == pid:
-            total += (int(fields[11]) + int(fields[12])) / tick
-    return total
+        if parent == emulator_pid and b"spawn_main" in cmdline:
+            return int(stat.parent.name)
+    return None
 
 
 def video_figures(seconds: float = 8.0) -> dict:
@@ -56,12 +67,17 @@ def video_figures(seconds: float = 8.0) -> dict:
             while any(s.status != "live" for s in streams) and time.monotonic() < deadline:
                 client.poll(0.05)
             start_frames = [s.frames_received for s in streams]
-            start_cpu, start = _cpu_seconds(rig.emulator.pid), time.monotonic()
+            camera = _camera_pid(rig.emulator.pid)
+            if camera is None:
+                raise RuntimeError("the emulator has no camera process")
+            start = time.monotonic()
+            start_cpu = _cpu_seconds(camera), _cpu_seconds(rig.emulator.pid)
             latencies.clear()
             jitter.clear()
             client.wait_for(lambda c: False, seconds)
             span = time.monotonic() - start
-            cpu = (_cpu_seconds(rig.emulator.pid) - start_cpu) / span * 100
+            cpu = (_cpu_seconds(camera) - start_cpu[0]) / span * 100
+            emulator_cpu = (_cpu_seconds(rig.emulator.pid) - start_cpu[1]) / span * 100
             fps = {
                 s.name: round((s.frames_received - f0) / span, 1)
                 for s, f0 in zip(streams, start_frames, strict=True)
@@ -74,7 +90,8 @@ def video_figures(seconds: float = 8.0) -> dict:
     return {
         "video_fps": fps,
         "video_latency_ms_p95": round(float(np.percentile(latencies, 95)) * 1000, 2),
-        "video_cpu_percent": round(cpu, 1),
+        "video_cpu_percent": round(cpu, 1),  # the camera process alone: render, encode, serve
+        "emulator_cpu_percent_streaming": round(emulator_cpu, 1),
         "emulator_cycle_jitter_ms_p99_streaming": round(float(np.median(jitter)) * 1000, 3),
         "emulator_cycle_jitter_ms_p99_streaming_worst_window": round(max(jitter) * 1000, 3),
         "emulator_loop_overruns_streaming": heartbeat.loop_overruns if heartbeat else None,

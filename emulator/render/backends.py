@@ -50,7 +50,7 @@ def choose(preference: str | None = None) -> Choice:
         raise ValueError(f"{RENDERER_ENV}={asked!r}: expected one of auto, gl, numpy")
     wanted = _CHOICES[asked]
     if wanted == NUMPY:
-        return Choice(NUMPY, f"asked for ({RENDERER_ENV}={asked})")
+        return Choice(NUMPY, "asked for")
     why_not = gl_unavailable()
     if why_not is None:
         from .gl_device import device
@@ -58,7 +58,7 @@ def choose(preference: str | None = None) -> Choice:
         how = "asked for" if wanted == GL else "available"
         return Choice(GL, f"{how}: {device().name}")
     if wanted == GL:
-        raise RuntimeError(f"the GL renderer was asked for ({RENDERER_ENV}={asked}): {why_not}")
+        raise RuntimeError(f"the GL renderer was asked for ({asked!r}): {why_not}")
     return Choice(NUMPY, f"fallback: {why_not}")
 
 

@@ -15,7 +15,7 @@ toward the lamps' direction; radial vignetting. Then seeded Gaussian sensor nois
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 
 import cv2
@@ -159,6 +159,16 @@ class Backdrop:
     background: np.ndarray
     gain: np.ndarray | None
     offset: np.ndarray | None
+    gain_u8: np.ndarray | None = field(init=False, repr=False)
+    offset_u8: np.ndarray | None = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # 8-bit copies for `finish` (gain in 1/255): integer arithmetic is the fast path.
+        fixed = self.gain is not None and self.offset is not None
+        gain8 = np.round(255.0 * self.gain).astype(np.uint8) if fixed else None
+        offset8 = np.round(self.offset).astype(np.uint8) if fixed else None
+        object.__setattr__(self, "gain_u8", gain8)
+        object.__setattr__(self, "offset_u8", offset8)
 
 
 def backdrop(look: UnderwaterLook, lens: Lens, R_base_camera: np.ndarray) -> Backdrop:
@@ -203,26 +213,34 @@ class SensorNoise:
         rng = np.random.default_rng([seed, NOISE_STREAM])
         shape = (height + NOISE_PAD_PX, width + NOISE_PAD_PX, 3)
         self.bank = rng.standard_normal(shape, dtype=np.float32) * np.float32(sigma)
+        self.bank_i16 = np.round(self.bank).astype(np.int16)  # whole 8-bit units, for `finish`
 
     def window(self, time_s: float) -> np.ndarray:
         """The noise of the frame at ``time_s`` (H, W, 3) float32 (a view of the bank)."""
+        dy, dx = self._offset(time_s)
+        return self.bank[dy : dy + self.height, dx : dx + self.width]
+
+    def window_i16(self, time_s: float) -> np.ndarray:
+        """`window` rounded to whole 8-bit units, (H, W, 3) int16 (a view of the bank)."""
+        dy, dx = self._offset(time_s)
+        return self.bank_i16[dy : dy + self.height, dx : dx + self.width]
+
+    def _offset(self, time_s: float) -> tuple[int, int]:
         rng = np.random.default_rng([self.seed, NOISE_STREAM, time_key(time_s)])
         dy, dx = rng.integers(0, NOISE_PAD_PX + 1, size=2)
-        return self.bank[dy : dy + self.height, dx : dx + self.width]
+        return int(dy), int(dx)
 
 
 def finish(
     image: np.ndarray, backdrop: Backdrop, noise: SensorNoise | None, time_s: float
 ) -> np.ndarray:
-    """Veil and vignetting (one gain and offset map), then noise, back to uint8 BGR."""
-    gain, offset = backdrop.gain, backdrop.offset
-    if gain is None and noise is None:
-        return image
-    if gain is None:
-        out = image.astype(np.float32)
+    """Veil and vignetting (one gain and offset map), then noise, in 8-bit arithmetic
+    (each step rounds and saturates); ``image`` (H, W, 3) uint8 BGR is not changed."""
+    if backdrop.gain_u8 is None:
+        out = image
     else:
-        out = cv2.multiply(image, gain, dtype=cv2.CV_32F)
-        cv2.add(out, offset, dst=out)
+        out = cv2.multiply(image, backdrop.gain_u8, scale=1.0 / 255.0)
+        cv2.add(out, backdrop.offset_u8, dst=out)
     if noise is None:
-        return cv2.add(out, 0.0, dtype=cv2.CV_8U)
-    return cv2.add(out, noise.window(time_s), dtype=cv2.CV_8U)  # rounds, saturates
+        return out
+    return cv2.add(out, noise.window_i16(time_s), dtype=cv2.CV_8U)
