@@ -40,6 +40,7 @@ STILL_SPEED_RAD_S = 1e-3  # the plant's speed is exactly zero once the controlle
 MOVING_SPEED_RAD_S = 0.02
 NOTHING_MOVES_S = 1.5
 TIMEOUT_S = 20.0
+STARTUP_TIMEOUT_S = 60.0  # generous: a loaded machine imports SciPy and OpenCV slowly
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, period: float = 0.02) -> Any:
@@ -115,7 +116,7 @@ def backend(rig: Rig, tmp_path: Path) -> Iterator[Backend]:
     try:
         made.start_loop()
         made.start_station(port)
-        wait_for_http(f"{made.api_url}/api/v1/health", made.started, TIMEOUT_S)
+        wait_for_http(f"{made.api_url}/api/v1/health", made.started, STARTUP_TIMEOUT_S)
         yield made
     finally:
         for child in made.started:  # a stopped loop cannot end on SIGTERM
@@ -140,7 +141,8 @@ def _reset_controller(rig: Rig) -> None:
 def api(backend: Backend) -> Iterator[httpx.Client]:
     headers = {"Authorization": f"Bearer {TOKEN}"}
     with httpx.Client(base_url=f"{backend.api_url}/api/v1", headers=headers, timeout=10) as c:
-        assert wait_for(lambda: loop_status(c) == "running", TIMEOUT_S), c.get("/state").text
+        running = wait_for(lambda: loop_status(c) == "running", STARTUP_TIMEOUT_S)
+        assert running, c.get("/state").text
         yield c
 
 
@@ -168,6 +170,22 @@ def start_assisted_motion(api: httpx.Client, backend: Backend) -> None:
     ok(api.post("/go", json={}))
     moving = wait_for(lambda: backend.speed() > MOVING_SPEED_RAD_S, 10.0)
     assert moving, "the assisted motion did not start"
+
+
+def ws_state(backend: Backend) -> dict:
+    """The first state message of a fresh WebSocket connection."""
+    from websockets.sync.client import connect
+
+    url = backend.api_url.replace("http", "ws", 1) + "/api/v1/ws"
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    with connect(url, additional_headers=headers, max_size=None) as ws:
+        ws.send('{"type": "video", "enabled": false}')
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            message = ws.recv(timeout=5.0)
+            if isinstance(message, str) and (data := json.loads(message))["type"] == "state":
+                return data
+    raise AssertionError("no state message on the WebSocket")
 
 
 def time_to_rest(backend: Backend, since: float) -> tuple[float, float]:
@@ -205,9 +223,11 @@ def test_a_killed_loop_stops_the_arm_is_reported_and_nothing_resumes(
     assert "control loop" in state["hint"]
     refused = api.post("/go", json={})
     assert refused.status_code == 409, refused.text
+    pushed = ws_state(backend)  # the page's WebSocket says so too
+    assert pushed["loop"]["status"] == "gone" and pushed["fault"] == state["fault"]
 
     backend.start_loop()  # the same socket and key, as an operator would restart it
-    assert wait_for(lambda: loop_status(api) == "running", TIMEOUT_S)
+    assert wait_for(lambda: loop_status(api) == "running", STARTUP_TIMEOUT_S)
     backend.assert_nothing_moves()
     state = api.get("/state").json()
     assert state["activity"] == "hold" and state["pending_plan"] is False
@@ -274,7 +294,7 @@ def test_uw3hil_backend_starts_both_and_fails_when_one_dies(
         assert pids, f"uw3hil backend exited with {launcher.wait()} before starting both"
         drain = threading.Thread(target=launcher.stderr.read, daemon=True)
         drain.start()  # the children log to this pipe too: it must never fill
-        wait_for_http(f"http://127.0.0.1:{port}/api/v1/health", [launcher], TIMEOUT_S)
+        wait_for_http(f"http://127.0.0.1:{port}/api/v1/health", [launcher], STARTUP_TIMEOUT_S)
         os.kill(pids[0] if victim == "loop" else launcher.pid, signal.SIGKILL)
         code = launcher.wait(timeout=TIMEOUT_S)
         assert code == (1 if victim == "loop" else -signal.SIGKILL)
