@@ -1,12 +1,14 @@
 """The GL camera renderer: a z-buffered pinhole view on the CPU's OpenGL, then the lens.
 
-Pipeline per frame: the primitives' matrices and colours into one uniform block
-(their meshes are uploaded once per scene composition); one draw call of the scene into
-a 4x multisampled framebuffer (depth tested; per pixel: Lambert lit by the lamps' cone
-with distance falloff, seabed grain, attenuation toward the water colour, then veil and
-vignetting); the water behind it (one triangle at the far depth); the marine snow as
-blended point sprites, depth tested against the scene; resolve, read back (BGR); the
-calibrated plumb_bob distortion as one `cv2.remap`; sensor noise. With Mesa this runs on
+Pipeline per frame: the primitives' matrices and colours into one uniform block (their
+meshes are uploaded once per scene composition); a copy of the still layer (what has not
+moved, and the water behind it, see `StillLayer`) into the frame's target, a pinhole
+view at 2 x 2 samples per pixel; what moved, depth tested (objects lit at their
+vertices, planes per pixel: Lambert in the lamps' cone with distance falloff, the
+seabed's grain, attenuation toward the water colour); the marine snow as blended point
+sprites, depth tested against the scene; read back (BGRA); the calibrated plumb_bob
+distortion as one `cv2.remap`, which also averages the supersamples; veil, vignetting
+and sensor noise as the NumPy renderer's (`underwater.finish`). With Mesa this runs on
 llvmpipe, so it needs no GPU, only EGL (libEGL, libgl1-mesa-dri).
 """
 
@@ -212,7 +214,9 @@ class GLRenderer:
         parts[:, 4, 3] = [_kind(p) for p in primitives]
         return parts
 
-    def _draw_scene(self, primitives: Sequence[Primitive], parts: np.ndarray, mask) -> None:
+    def _draw_scene(
+        self, primitives: Sequence[Primitive], parts: np.ndarray, mask: np.ndarray
+    ) -> None:
         """Draw the primitives where the (n,) bool ``mask`` is set."""
         kinds = parts[:, 4, 3]
         # Objects first, the seabed last: what it would shade under them fails the depth test.
