@@ -72,7 +72,6 @@ def start_cameras(node: EmulatorNode, config: EmulatorConfig, cameras: Cameras):
         jpeg_quality=video.jpeg_quality,
         host=video.host,
         port=video.port,
-        max_frame_age_s=video.max_frame_age_s,
     )
     publisher = ScenePublisher(node, process.publish, rate_hz=2 * video.fps)
     publisher.start()

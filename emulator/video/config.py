@@ -6,9 +6,6 @@ from pydantic import Field
 
 from protocol.config import Section
 
-# A frame this old since its capture is no use to an operator steering an arm by it.
-DEFAULT_MAX_FRAME_AGE_S = 0.5
-
 
 class VideoConfig(Section):
     """How the emulator renders and serves its cameras (MJPEG over HTTP)."""
@@ -20,9 +17,3 @@ class VideoConfig(Section):
         "127.0.0.1", description="address the streams bind; loopback, they are unauthenticated"
     )
     port: int = Field(8090, ge=0, le=65535, description="TCP port of the streams; 0 = any free")
-    max_frame_age_s: float = Field(
-        DEFAULT_MAX_FRAME_AGE_S,
-        gt=0.0,
-        le=10.0,
-        description="a frame older than this since capture is not streamed, s",
-    )

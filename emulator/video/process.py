@@ -42,7 +42,6 @@ import numpy as np
 
 from protocol.timing import go_normal
 
-from .config import DEFAULT_MAX_FRAME_AGE_S
 from .frames import LatestFrame
 from .server import MjpegServer
 
@@ -145,11 +144,14 @@ class CameraProcess:
         jpeg_quality: int,
         host: str = "127.0.0.1",
         port: int = 0,
-        max_frame_age_s: float | None = DEFAULT_MAX_FRAME_AGE_S,
+        max_frame_age_s: float | None = None,
     ) -> CameraProcess:
         """Spawn the child and wait until it serves; `port` and `cameras` are then set.
 
-        ``max_frame_age_s``: the server does not stream a frame older than this (None: any).
+        ``max_frame_age_s``: the server does not stream a frame older than this. None (the
+        rig's way): every newest frame is streamed, however late, so that a renderer that
+        falls behind shows as late frames, which the backend and the page drop, and not as
+        a stalled camera, which the backend would reconnect to.
         """
         if self._process is not None:
             raise RuntimeError("CameraProcess already started")

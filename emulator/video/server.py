@@ -14,7 +14,8 @@ quietly, and the producer never waits for anyone.
 No queue on the way out: the kernel's send buffer is bounded (``send_buffer_bytes``) and
 a part is written only once the previous one has left it for the client
 (``TCP_NOTSENT_LOWAT``), so what is written next is always the newest frame, never one
-that waited behind another. A frame older than ``max_frame_age_s`` is not streamed.
+that waited behind another. A frame older than ``max_frame_age_s`` (when given) is not
+streamed.
 """
 
 from __future__ import annotations
