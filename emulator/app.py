@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     stopped = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopped.set())
-    # The receive thread must hand the GIL to the control loop within its period.
+    # The receive thread must hand the GIL to the control loop promptly (a physics step).
     sys.setswitchinterval(min(sys.getswitchinterval(), 1.0 / config.internal_rate_hz))
     try:
         node = EmulatorNode(bus, config)
@@ -105,10 +105,11 @@ def run(args: argparse.Namespace) -> int:
         gc.freeze()  # start-up objects never need collecting; keeps GC pauses short
         node.start()
         log.info(
-            "UW3 emulator running on %s (%.0f Hz internal, %.0f Hz feedback)",
+            "UW3 emulator running on %s (%.0f Hz physics, %.0f Hz feedback, %s loop)",
             describe_bus(args),
             config.internal_rate_hz,
             config.feedback_rate_hz,
+            config.loop,
         )
         while not stopped.wait(0.5):
             if camera_process is not None and not camera_process.alive:

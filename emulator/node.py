@@ -36,12 +36,10 @@ from protocol.messages import (
     ControlMode,
     FaultCode,
     GripperState,
-    Heartbeat,
     JointPositions,
     JointVelocities,
     Request,
     RequestResult,
-    RxErrorCounts,
     ValveCommand,
 )
 from protocol.timing import FixedRateRunner, ScheduledRunner
@@ -51,14 +49,13 @@ from .config import EmulatorConfig
 from .controller import Controller
 from .faults import Faults, FaultSpec
 from .gripper import Actuator
-from .outgoing import FrameEncoder
+from .outgoing import FrameEncoder, Reports
 from .plant import Plant
 from .world.meshes import SceneState
 from .world.world import World
 
 log = logging.getLogger(__name__)
 
-PROTOCOL_VERSION = 1
 WORLD_PERIOD_S = 0.01  # grasps are judged at 100 Hz: the jaw moves 0.5 mm per step
 WAKE_FRAMES = ("UW3_EStop", "UW3_ControlRequest")  # event frames: answered at once
 SAME_INSTANT_S = 1e-9  # event times this close to a physics tick are that tick
@@ -66,7 +63,7 @@ FAULT_MASKS = ("stuck", "encoder")
 FEEDBACK_FRAMES = (JointPositions, JointVelocities, GripperState, ControllerStatus)
 
 
-class EmulatorNode:
+class EmulatorNode(Reports):
     def __init__(
         self,
         bus: can.BusABC,
@@ -449,82 +446,6 @@ class EmulatorNode:
             self._send(self.heartbeat(), now, elapsed)
         for msg in self.faults.due(due):
             self._transmit(msg)
-
-    # -- what goes out ----------------------------------------------------------------------
-    def positions(self) -> JointPositions:
-        q = self.plant.measured_positions()
-        if self.controller.encoder_failed.any():
-            q = np.where(self.controller.encoder_failed, self._frozen_reported(), q)
-        return JointPositions(tuple(q))
-
-    def _frozen_reported(self) -> np.ndarray:
-        p = self.plant
-        return np.where(
-            p.continuous,
-            (self._frozen + math.pi) % (2 * math.pi) - math.pi,
-            np.clip(self._frozen, p.lower, p.upper),
-        )
-
-    def velocities(self) -> JointVelocities:
-        return JointVelocities(tuple(self.plant.measured_velocities()))
-
-    def gripper_state(self) -> GripperState:
-        return GripperState(self.jaw.state, self.jaw.opening, self.tool.state, self.tool.opening)
-
-    def status(self) -> ControllerStatus:
-        c = self.controller
-        return ControllerStatus(
-            state=c.state,
-            mode=c.mode,
-            request_result=c.request_result,
-            last_request=c.last_request,
-            fault_code=c.fault_code,
-            cmd_echo_a=self.echo["A"],
-            cmd_echo_b=self.echo["B"],
-            request_echo=self.echo["request"],
-            joint_faults=tuple(bool(f) for f in c.encoder_failed),
-            jaw_fault=self.jaw.failed,
-            tool_fault=self.tool.failed,
-            at_min=tuple(bool(f) for f in self.plant.at_min),
-            at_max=tuple(bool(f) for f in self.plant.at_max),
-        )
-
-    def rx_errors(self) -> RxErrorCounts:
-        n = self.receiver.counts
-        return RxErrorCounts(
-            crc=n[Verdict.CRC],
-            unknown_id=n[Verdict.UNKNOWN_ID],
-            repeated=n[Verdict.REPEATED],
-            sequence=n[Verdict.SEQUENCE],
-            length=n[Verdict.LENGTH],
-            range=self.range_errors,
-        )
-
-    def heartbeat(self) -> Heartbeat:
-        stats = self.runner.stats
-        return Heartbeat(
-            self.controller.state,
-            PROTOCOL_VERSION,
-            self.elapsed(self.clock()),
-            stats.percentile(99),
-            stats.overruns,
-        )
-
-    def _send(self, message, now: float, elapsed: float) -> None:
-        for name, signals in message.frames().items():
-            counter = self._tx_counters.get(name, -1) + 1
-            self._tx_counters[name] = counter % 16
-            msg = self.encoder.encode(name, signals, counter)
-            for out in self.faults.outgoing(msg, now, elapsed):
-                self._transmit(out)
-
-    def _transmit(self, msg: can.Message) -> None:
-        try:
-            self.bus.send(msg)
-        except Exception as exc:  # a full queue or a lost server must not stop the loop
-            self.tx_errors += 1
-            if self.tx_errors == 1 or self.tx_errors % 1000 == 0:
-                log.warning("CAN send failed (%d so far): %s", self.tx_errors, exc)
 
 
 def _next(deadline: float, now: float, period: float) -> float:

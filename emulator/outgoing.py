@@ -1,4 +1,5 @@
-"""The controller's outgoing frames, encoded for the price of a few hundred a second.
+"""The controller's outgoing frames: what they say (`Reports`, the node's side of them)
+and how they are encoded for the price of a few hundred a second (`FrameEncoder`).
 
 `Codec.encode` checks every signal twice (its own messages, then cantools' strict mode)
 and computes the CRC through a generic library: about 250 us a frame, a sixth of a core
@@ -12,15 +13,39 @@ same `EncodeError` as ever. Tests check both paths give identical frames.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import can
+import numpy as np
 from cantools.database.can import Message
 
 from protocol.codec import E2E_SIGNALS, Codec, data_id_of
-from protocol.e2e import COUNTER_MODULO
+from protocol.e2e import COUNTER_MODULO, E2EReceiver, Verdict
+from protocol.messages import (
+    ControllerStatus,
+    GripperState,
+    Heartbeat,
+    JointPositions,
+    JointVelocities,
+    RxErrorCounts,
+)
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from protocol.timing import FixedRateRunner, ScheduledRunner
+
+    from .controller import Controller
+    from .faults import Faults
+    from .gripper import Actuator
+    from .plant import Plant
+
+log = logging.getLogger("emulator.node")
+PROTOCOL_VERSION = 1
 
 
 def _crc8_table(poly: int = 0x2F) -> tuple[int, ...]:
@@ -105,3 +130,100 @@ class FrameEncoder:
         data[1] = (data[1] & 0xF0) | (counter % COUNTER_MODULO)
         data[0] = crc8_autosar(data, spec.data_id)
         return can.Message(arbitration_id=spec.message.frame_id, is_extended_id=False, data=data)
+
+
+class Reports:
+    """The frames the controller sends, built from the node's state, and their way out:
+    alive counters, the encoder, the outgoing-frame faults, the bus. `EmulatorNode`'s."""
+
+    bus: can.BusABC
+    clock: Callable[[], float]
+    plant: Plant
+    controller: Controller
+    jaw: Actuator
+    tool: Actuator
+    receiver: E2EReceiver
+    faults: Faults
+    encoder: FrameEncoder
+    runner: ScheduledRunner | FixedRateRunner
+    echo: dict[str, int]
+    range_errors: int
+    tx_errors: int
+    start_time: float
+    _tx_counters: dict[str, int]
+    _frozen: np.ndarray
+
+    def positions(self) -> JointPositions:
+        q = self.plant.measured_positions()
+        if self.controller.encoder_failed.any():
+            q = np.where(self.controller.encoder_failed, self._frozen_reported(), q)
+        return JointPositions(tuple(q))
+
+    def _frozen_reported(self) -> np.ndarray:
+        p = self.plant
+        return np.where(
+            p.continuous,
+            (self._frozen + math.pi) % (2 * math.pi) - math.pi,
+            np.clip(self._frozen, p.lower, p.upper),
+        )
+
+    def velocities(self) -> JointVelocities:
+        return JointVelocities(tuple(self.plant.measured_velocities()))
+
+    def gripper_state(self) -> GripperState:
+        return GripperState(self.jaw.state, self.jaw.opening, self.tool.state, self.tool.opening)
+
+    def status(self) -> ControllerStatus:
+        c = self.controller
+        return ControllerStatus(
+            state=c.state,
+            mode=c.mode,
+            request_result=c.request_result,
+            last_request=c.last_request,
+            fault_code=c.fault_code,
+            cmd_echo_a=self.echo["A"],
+            cmd_echo_b=self.echo["B"],
+            request_echo=self.echo["request"],
+            joint_faults=tuple(bool(f) for f in c.encoder_failed),
+            jaw_fault=self.jaw.failed,
+            tool_fault=self.tool.failed,
+            at_min=tuple(bool(f) for f in self.plant.at_min),
+            at_max=tuple(bool(f) for f in self.plant.at_max),
+        )
+
+    def rx_errors(self) -> RxErrorCounts:
+        n = self.receiver.counts
+        return RxErrorCounts(
+            crc=n[Verdict.CRC],
+            unknown_id=n[Verdict.UNKNOWN_ID],
+            repeated=n[Verdict.REPEATED],
+            sequence=n[Verdict.SEQUENCE],
+            length=n[Verdict.LENGTH],
+            range=self.range_errors,
+        )
+
+    def heartbeat(self) -> Heartbeat:
+        stats = self.runner.stats
+        return Heartbeat(
+            self.controller.state,
+            PROTOCOL_VERSION,
+            self.clock() - self.start_time,
+            stats.percentile(99),
+            stats.overruns,
+        )
+
+    def _send(self, message, now: float, elapsed: float) -> None:
+        for name, signals in message.frames().items():
+            counter = self._tx_counters.get(name, -1) + 1
+            self._tx_counters[name] = counter % 16
+            msg = self.encoder.encode(name, signals, counter)
+            for out in self.faults.outgoing(msg, now, elapsed):
+                self._transmit(out)
+
+    def _transmit(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except Exception as exc:  # a full queue or a lost server must not stop the loop
+            self.tx_errors += 1
+            if self.tx_errors == 1 or self.tx_errors % 1000 == 0:
+                log.warning("CAN send failed (%d so far): %s", self.tx_errors, exc)
