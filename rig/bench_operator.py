@@ -483,4 +483,9 @@ def operator_figures(workdir: Path | None = None) -> dict:
 
         _progress(f"under load: {LOAD_VIEWERS} viewers and GET /state at 10 Hz")
         figures |= load_figures(rig, page, "bench-operator", "bench-viewer", clients)
+        from .bench_station import station_stress_figures
+
+        _progress("station stress: 20 viewers, a slow client, 10 MB bodies")
+        operator, viewer = tokens["bench-operator"].token, tokens["bench-viewer"].token
+        figures |= station_stress_figures(rig.api_url, operator, viewer, seconds=20.0)
     return figures

@@ -190,7 +190,8 @@ def cameras_status_out(backend: Backend) -> dict:
 
 def loop_out(backend: Backend) -> dict:
     """The loop's health and its wake-up lateness over its window (1 s of cycles):
-    p50, p99 and the largest, ms."""
+    p50, p99 and the largest, ms; and the oldest its joint feedback has been at a cycle
+    since the feedback first came (the longest gap it saw), ms."""
     stats = backend.runner.stats
     samples = stats.samples()  # a copy: the loop thread appends while this reads
     status, detail = backend.loop_health()
@@ -207,6 +208,7 @@ def loop_out(backend: Backend) -> dict:
         "jitter_ms_max": ms(100),
         "overruns": stats.overruns,
         "cycles": stats.cycles,
+        "feedback_age_ms_max": finite(backend.hardware.feedback_age_max_s * 1000, 1),
     }
 
 

@@ -102,6 +102,8 @@ class Snapshot:
     """The runner's wake-up lateness over its window (1 s of cycles), s."""
     overruns: int
     cycles: int
+    feedback_age_max_s: float = 0.0
+    """The oldest the joint feedback has been at a cycle since it first came, s."""
     events: tuple[Event, ...] = ()
     """The supervisor's events since the previous snapshot sent on this connection."""
     events_reset: bool = False

@@ -58,6 +58,7 @@ def take_snapshot(backend: Backend, seq: int, last: Event | None = None) -> Snap
             lateness_s=tuple(stats.samples()),
             overruns=stats.overruns,
             cycles=stats.cycles,
+            feedback_age_max_s=backend.hardware.feedback_age_max_s,
             events=events,
             events_reset=reset,
         )

@@ -82,6 +82,7 @@ class ClientView:
 @dataclass(frozen=True)
 class HardwareView:
     client: ClientView
+    feedback_age_max_s: float = 0.0
 
 
 @dataclass
@@ -134,7 +135,9 @@ def view_of(snapshot: Snapshot, events: Sequence[Event], static: dict[str, Any])
     return LoopView(
         state=unpack_state(snapshot.state),
         supervisor=supervisor,
-        hardware=HardwareView(ClientView(unpack_rx_errors(snapshot.rx_errors))),
+        hardware=HardwareView(
+            ClientView(unpack_rx_errors(snapshot.rx_errors)), snapshot.feedback_age_max_s
+        ),
         runner=RunnerView(StatsView(snapshot.lateness_s, snapshot.overruns, snapshot.cycles)),
         snapshot=snapshot,
         **static,
@@ -162,7 +165,10 @@ def gone_view(
     return LoopView(
         state=None,
         supervisor=supervisor,
-        hardware=HardwareView(ClientView(unpack_rx_errors(last.rx_errors) if last else {})),
+        hardware=HardwareView(
+            ClientView(unpack_rx_errors(last.rx_errors) if last else {}),
+            last.feedback_age_max_s if last else 0.0,
+        ),
         runner=RunnerView(StatsView((), overruns, cycles)),
         health=("gone", why),
         snapshot=None,
