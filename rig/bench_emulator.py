@@ -23,6 +23,7 @@ from pathlib import Path
 
 from protocol.client import UW3Client
 from protocol.messages import Heartbeat, MotionCommand
+from protocol.timing import realtime
 
 from .processes import remote_rig
 
@@ -30,6 +31,7 @@ PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ROLL_SPEED = 0.3  # rad/s on the continuous wrist roll: moves for ever, never on a stop
 SWAY_SPEED = 0.05  # rad/s amplitude on joint 1, reversing every 2 s
 LOOP_ENV = "UW3HIL_EMULATOR__LOOP"
+STREAM_PRIORITY = 10  # the emulator's and the backend's own
 
 
 def _process_cpu_s(pid: int) -> float:
@@ -63,13 +65,16 @@ def _command(t: float) -> MotionCommand:
 
 
 def _stream(client: UW3Client, seconds: float) -> None:
-    """The command pair every 10 ms on absolute deadlines, polling feedback between."""
-    start = deadline = time.monotonic()
-    while deadline < start + seconds:
-        client.command(_command(deadline - start))
-        deadline += PERIOD_S
-        while (left := deadline - time.monotonic()) > 0:
-            client.poll(min(left, 0.002))
+    """The command pair every 10 ms on absolute deadlines, polling feedback between; at
+    real-time priority where allowed, as a backend's loop runs (on a loaded machine an
+    ordinary thread is late enough to trip the 100 ms watchdog)."""
+    with realtime(STREAM_PRIORITY, "the bench's command stream"):
+        start = deadline = time.monotonic()
+        while deadline < start + seconds:
+            client.command(_command(deadline - start))
+            deadline += PERIOD_S
+            while (left := deadline - time.monotonic()) > 0:
+                client.poll(min(left, 0.002))
 
 
 @contextlib.contextmanager
