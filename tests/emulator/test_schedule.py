@@ -273,3 +273,18 @@ def test_a_failing_cycle_latches_fault_without_spinning(driver, monkeypatch):
     d.run_until(start + 0.5)
     assert d.node.controller.fault_code.name == "INTERNAL"
     assert len(d.wakes) - n <= 0.2 * d.node.config.feedback_rate_hz + 2
+
+
+def test_late_bursty_commands_within_the_timeout_never_trip_the_watchdog(driver):
+    """Commands delayed 0 .. 80 ms on their way (in order, in bursts): every gap between
+    receive times stays under 100 ms, so the arm keeps moving, whenever the loop wakes."""
+    d = driver
+    start = enabled(d)
+    rng = np.random.default_rng(3)
+    arrived = start + 0.31
+    for k in range(200):
+        arrived = max(arrived, start + 0.31 + 0.01 * k + float(rng.uniform(0.0, 0.08)))
+        d.at(arrived, MotionCommand((C, 0, 0, 0, 0, 0)))
+    d.run_until(start + 0.31 + 2.0)
+    assert d.node.controller.state == ControllerState.ENABLED
+    assert d.truth()["joint_speeds_rad_s"][0] > 0.9 * C
