@@ -26,6 +26,7 @@ from protocol.cameras import CameraCalibration
 from .distortion import DistortionMap
 from .geometry import MAX_EDGE_M, Primitive
 from .gl_device import GLDevice, device
+from .gl_lens import LensPass
 from .gl_meshes import composition
 from .gl_shaders import MAX_PARTS
 from .projection import Lens
@@ -72,6 +73,7 @@ class GLRenderer:
         antialias: bool = True,
         max_edge_m: float = MAX_EDGE_M,
         supersample: int = SUPERSAMPLE,
+        gpu_lens: bool = True,
     ) -> None:
         self.calibration = calibration
         self.look = look = UnderwaterLook() if look is None else look
@@ -108,6 +110,11 @@ class GLRenderer:
         self._noise = (
             SensorNoise(calibration.height, calibration.width, sigma, seed) if sigma > 0 else None
         )
+        self._lens = (
+            LensPass(self.gl, self.distortion, self._colour, self.backdrop, self._noise)
+            if gpu_lens
+            else None
+        )
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -117,7 +124,10 @@ class GLRenderer:
     def _framebuffer(self) -> None:
         """The frame's target, and the still layer it starts from (`StillLayer`)."""
         ctx, size = self.gl.ctx, (self.pinhole.width, self.pinhole.height)
-        colour = ctx.renderbuffer(size, components=4)
+        # A texture, so that the lens pass samples it (bilinear, clamped at the edges).
+        self._colour = colour = ctx.texture(size, 4)
+        colour.filter = moderngl.LINEAR, moderngl.LINEAR
+        colour.repeat_x = colour.repeat_y = False
         depth = ctx.depth_renderbuffer(size)
         self._target = ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
         still = (ctx.renderbuffer(size, components=4), ctx.depth_renderbuffer(size))
@@ -196,9 +206,16 @@ class GLRenderer:
             self._draw_scene(primitives, parts, moving)
         if self._snow is not None:
             self._draw_snow(time_s)
-        self._target.read_into(self._pinhole_image, components=4, alignment=1)
-        image = cv2.cvtColor(self.distortion.apply(self._pinhole_image), cv2.COLOR_BGRA2BGR)
+        if self._lens is not None:
+            return self._lens.run(time_s)
+        image = cv2.cvtColor(self.distortion.apply(self.pinhole_image()), cv2.COLOR_BGRA2BGR)
         return finish(image, self.backdrop, self._noise, time_s)
+
+    def pinhole_image(self) -> np.ndarray:
+        """The last frame's pinhole view before the lens (h, w, 4) uint8 BGRA (a buffer
+        reused from frame to frame)."""
+        self._target.read_into(self._pinhole_image, components=4, alignment=1)
+        return self._pinhole_image
 
     def _parts(self, primitives: Sequence[Primitive]) -> np.ndarray:
         """Per primitive: camera <- primitive (4 columns) and the colour, (n, 5, 4) float32."""

@@ -13,6 +13,7 @@ from collections import OrderedDict
 from typing import Any
 
 import moderngl
+import numpy as np
 
 from . import gl_shaders as shaders
 from .gl_meshes import Composition, layout
@@ -39,6 +40,13 @@ class GLDevice:
             vertex_shader=shaders.source(shaders.SNOW_VERTEX),
             fragment_shader=shaders.source(shaders.SNOW_FRAGMENT),
         )
+        self.lens = ctx.program(
+            vertex_shader=shaders.source(shaders.LENS_VERTEX),
+            fragment_shader=shaders.source(shaders.LENS_FRAGMENT),
+        )
+        # One triangle that covers the whole viewport: the lens pass's fragments.
+        self._screen_vbo = ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
+        self.screen = ctx.vertex_array(self.lens, [(self._screen_vbo, "2f", "in_position")])
         self._layouts: OrderedDict[tuple, tuple[Any, Any]] = OrderedDict()
         # The primitives' matrices and colours (5 vec4 each): a uniform block, since a
         # texture fetch per vertex costs llvmpipe more than the rest of the vertex stage.

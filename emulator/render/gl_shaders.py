@@ -214,3 +214,44 @@ def scene_program(lit: bool, water: bool, sediment: bool, vertex_light: bool) ->
 def source(body: str) -> str:
     """A complete shader source."""
     return VERSION + body
+
+
+# The lens and the look, one full-screen pass at the camera's resolution: each pixel reads
+# where its ray falls in the pinhole view (the precomputed distortion map), samples the
+# supersampled view there bilinearly (which also averages the supersamples), then applies
+# veil and vignetting and adds the sensor noise in 8-bit steps, as `underwater.finish`.
+LENS_VERTEX = """
+in vec2 in_position;
+void main() {
+    gl_Position = vec4(in_position, 0.0, 1.0);
+}
+"""
+
+LENS_FRAGMENT = """
+uniform sampler2D u_pinhole;     // the pinhole view, BGRA, bilinear, clamped at its edges
+uniform sampler2D u_map;         // per pixel: where its ray falls in the pinhole view, px
+uniform sampler2D u_look;        // per pixel: veil offset (bgr) and gain (a), 8-bit units / 255
+uniform sampler2D u_noise;       // the noise bank, whole 8-bit units (bgr)
+uniform vec2 u_pinhole_size;     // px
+uniform ivec2 u_noise_offset;    // this frame's window of the bank
+uniform int u_veil;              // veil and vignetting on (0/1)
+uniform int u_noisy;             // noise on (0/1)
+out vec4 f_colour;
+void main() {
+    ivec2 pixel = ivec2(gl_FragCoord.xy);
+    vec2 at = texelFetch(u_map, pixel, 0).xy;
+    vec3 c = texture(u_pinhole, (at + 0.5) / u_pinhole_size).rgb;
+    if (u_veil != 0 || u_noisy != 0) {
+        c = floor(c * 255.0 + 0.5);
+        if (u_veil != 0) {
+            vec4 veil = floor(texelFetch(u_look, pixel, 0) * 255.0 + 0.5);
+            c = min(floor(c * veil.a / 255.0 + 0.5) + veil.rgb, 255.0);
+        }
+        if (u_noisy != 0) {
+            c = clamp(c + texelFetch(u_noise, pixel + u_noise_offset, 0).rgb, 0.0, 255.0);
+        }
+        c /= 255.0;
+    }
+    f_colour = vec4(c, 1.0);
+}
+"""

@@ -217,15 +217,16 @@ class SensorNoise:
 
     def window(self, time_s: float) -> np.ndarray:
         """The noise of the frame at ``time_s`` (H, W, 3) float32 (a view of the bank)."""
-        dy, dx = self._offset(time_s)
+        dy, dx = self.offset(time_s)
         return self.bank[dy : dy + self.height, dx : dx + self.width]
 
     def window_i16(self, time_s: float) -> np.ndarray:
         """`window` rounded to whole 8-bit units, (H, W, 3) int16 (a view of the bank)."""
-        dy, dx = self._offset(time_s)
+        dy, dx = self.offset(time_s)
         return self.bank_i16[dy : dy + self.height, dx : dx + self.width]
 
-    def _offset(self, time_s: float) -> tuple[int, int]:
+    def offset(self, time_s: float) -> tuple[int, int]:
+        """Where the frame at ``time_s`` takes its window of the bank: (rows, columns)."""
         rng = np.random.default_rng([self.seed, NOISE_STREAM, time_key(time_s)])
         dy, dx = rng.integers(0, NOISE_PAD_PX + 1, size=2)
         return int(dy), int(dx)
