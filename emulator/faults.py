@@ -142,6 +142,8 @@ class Faults:
     def outgoing(self, msg: can.Message, now: float, elapsed: float) -> list[can.Message]:
         """Frames to put on the bus now: ``msg`` (perhaps dropped, corrupted or held
         back) and any held-back frames that are due."""
+        if not self.specs and not self._delayed:
+            return [msg]  # nothing injected, nothing held back: the frame as it is
         if not self.active("silence", elapsed) and not self._dropped(elapsed):
             msg = self._corrupted(msg, elapsed)
             delay = sum(s.value for s in self.active("delay", elapsed))
