@@ -32,17 +32,23 @@ CAMERA_NAMES = ("left", "right")
 
 
 def renderer_config(
-    scene: SceneConfig, cameras: Cameras, look: UnderwaterLook, renderer: str | None = None
+    scene: SceneConfig,
+    cameras: Cameras,
+    look: UnderwaterLook,
+    renderer: str | None = None,
+    options: Mapping[str, Any] | None = None,
 ) -> dict:
     """The picklable config the camera process rebuilds everything from.
 
-    ``renderer``: "auto", "gl" or "numpy" (default: ``UW3HIL_RENDERER``, else auto).
+    ``renderer``: "auto", "gl" or "numpy" (default: ``UW3HIL_RENDERER``, else auto);
+    ``options``: keyword arguments of the renderer's class (benchmarks compare variants).
     """
     return {
         "scene": scene.model_dump(),
         "cameras": cameras.model_dump(),
         "look": look.model_dump(),
         "renderer": renderer,
+        "options": dict(options or {}),
     }
 
 
@@ -54,12 +60,13 @@ def make_renderers(
     look = UnderwaterLook.model_validate(config["look"])
     robot = load_robot()
     choice = choose(config.get("renderer"))
+    options = config.get("options") or {}
     if not log.isEnabledFor(logging.INFO):
         log.setLevel(logging.INFO)  # the camera process logs warnings only; this line counts
     say = log.info if choice.backend == "gl-egl" else log.warning
     say("camera renderer: %s (%s)", choice.backend, choice.reason)
     renderers = {
-        name: make_renderer(choice.backend, getattr(cameras, name), look, seed=i)
+        name: make_renderer(choice.backend, getattr(cameras, name), look, i, **options)
         for i, name in enumerate(CAMERA_NAMES)
     }
     cache: dict[str, Any] = {"key": None, "primitives": None}

@@ -33,8 +33,11 @@ def _measure_all(frames: int) -> dict:
     chosen = choose().backend
     figures = {"render_backend": chosen}
     main = _measure(chosen, frames)
-    fallback = main if chosen == NUMPY else _measure(NUMPY, frames)
-    for prefix, times in (("render", main), ("render_fallback", fallback)):
+    runs = [("render", main)]
+    if chosen != NUMPY:  # the lens and the look as a GL pass (llvmpipe: costs more)
+        runs.append(("render_gl_gpu_lens", _measure(chosen, frames, {"gpu_lens": True})))
+    runs.append(("render_fallback", main if chosen == NUMPY else _measure(NUMPY, frames)))
+    for prefix, times in runs:
         wall, cpu = times
         figures[f"{prefix}_ms_p50"] = round(float(np.percentile(wall, 50)), 2)
         figures[f"{prefix}_ms_p95"] = round(float(np.percentile(wall, 95)), 2)
@@ -59,8 +62,11 @@ def _states(frames: int) -> list[dict]:
     return states
 
 
-def _measure(backend: str, frames: int) -> tuple[list[float], list[float]]:
-    """Wall and CPU time (ms) of each camera frame rendered with ``backend``."""
+def _measure(
+    backend: str, frames: int, options: dict | None = None
+) -> tuple[list[float], list[float]]:
+    """Wall and CPU time (ms) of each camera frame rendered with ``backend`` (and the
+    renderer's keyword ``options``)."""
     import cv2
 
     from emulator.cameras import make_renderers, renderer_config
@@ -71,7 +77,9 @@ def _measure(backend: str, frames: int) -> tuple[list[float], list[float]]:
     config = load_section("emulator", EmulatorConfig)
     cameras = load_section("cameras", Cameras)
     wanted = "gl" if backend != "numpy" else "numpy"
-    names, render = make_renderers(renderer_config(config.scene, cameras, config.look, wanted))
+    names, render = make_renderers(
+        renderer_config(config.scene, cameras, config.look, wanted, options)
+    )
     params = [int(cv2.IMWRITE_JPEG_QUALITY), JPEG_QUALITY]
     wall, cpu = [], []
     for i, state in enumerate(_states(frames + WARM_UP)):

@@ -60,6 +60,9 @@ class GLRenderer:
     and averaged down (area coverage: edges stay smooth, blob centroids sub-pixel), as
     llvmpipe's multisampling costs several times more. ``max_edge_m`` is accepted for
     the same signature and not needed: straight edges are bent by the lens afterwards.
+    ``gpu_lens``: apply the lens and the look as a GL pass (`gl_lens.LensPass`) instead of
+    `cv2.remap` and `finish`; on llvmpipe that pass costs several times more CPU than
+    OpenCV (its sampling at arbitrary positions is slow), so it is off by default.
     """
 
     backend = "gl-egl"
@@ -73,7 +76,7 @@ class GLRenderer:
         antialias: bool = True,
         max_edge_m: float = MAX_EDGE_M,
         supersample: int = SUPERSAMPLE,
-        gpu_lens: bool = True,
+        gpu_lens: bool = False,
     ) -> None:
         self.calibration = calibration
         self.look = look = UnderwaterLook() if look is None else look
@@ -132,6 +135,10 @@ class GLRenderer:
         self._target = ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
         still = (ctx.renderbuffer(size, components=4), ctx.depth_renderbuffer(size))
         self._still = ctx.framebuffer(color_attachments=[still[0]], depth_attachment=still[1])
+        # When nothing moved, a frame is the still colour under the snow, depth tested
+        # against the still depth itself (the snow writes none): only the colour is copied.
+        self._still_colour = ctx.framebuffer(color_attachments=[still[0]])
+        self._over_still = ctx.framebuffer(color_attachments=[colour], depth_attachment=still[1])
         self._layer = StillLayer()
         # Read back as BGRA: llvmpipe copies four channels, converts three.
         self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 4), np.uint8)
@@ -200,12 +207,17 @@ class GLRenderer:
             self._background.render(moderngl.TRIANGLES)
             ctx.depth_func = "<"
             self._layer.stale = False
-        ctx.copy_framebuffer(self._target, self._still)  # colour and depth
-        self._target.use()
         if moving.any():
+            ctx.copy_framebuffer(self._target, self._still)  # colour and depth
+            target = self._target
+            target.use()
             self._draw_scene(primitives, parts, moving)
+        else:
+            ctx.copy_framebuffer(self._colour, self._still_colour)  # a quarter of the bytes
+            target = self._over_still
+            target.use()
         if self._snow is not None:
-            self._draw_snow(time_s)
+            self._draw_snow(target, time_s)
         if self._lens is not None:
             return self._lens.run(time_s)
         image = cv2.cvtColor(self.distortion.apply(self.pinhole_image()), cv2.COLOR_BGRA2BGR)
@@ -247,16 +259,16 @@ class GLRenderer:
                 self.gl.parts.write(parts[index[start : start + MAX_PARTS]].tobytes())
                 self.gl.scene_vao(program, key[start : start + MAX_PARTS]).render()
 
-    def _draw_snow(self, time_s: float) -> None:
+    def _draw_snow(self, target: moderngl.Framebuffer, time_s: float) -> None:
         ctx = self.gl.ctx
         data = np.column_stack([self._snow.positions(time_s), self._snow_particles])
         self._snow_vbo.write(data.astype("f4").tobytes())
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        self._target.depth_mask = False  # translucent: they hide nothing
+        target.depth_mask = False  # translucent: they hide nothing
         self._use(self.gl.snow)
         self._snow_vao.render(moderngl.POINTS, vertices=len(data))
-        self._target.depth_mask = True
+        target.depth_mask = True
         ctx.disable(moderngl.BLEND)
 
 

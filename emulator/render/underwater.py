@@ -214,6 +214,10 @@ class SensorNoise:
         shape = (height + NOISE_PAD_PX, width + NOISE_PAD_PX, 3)
         self.bank = rng.standard_normal(shape, dtype=np.float32) * np.float32(sigma)
         self.bank_i16 = np.round(self.bank).astype(np.int16)  # whole 8-bit units, for `finish`
+        # Its positive and negative parts as uint8: two saturating uint8 operations give
+        # exactly the saturated int16 sum (only one part is non-zero per element), ~8x faster.
+        self.bank_up = np.clip(self.bank_i16, 0, 255).astype(np.uint8)
+        self.bank_down = np.clip(-self.bank_i16, 0, 255).astype(np.uint8)
 
     def window(self, time_s: float) -> np.ndarray:
         """The noise of the frame at ``time_s`` (H, W, 3) float32 (a view of the bank)."""
@@ -224,6 +228,12 @@ class SensorNoise:
         """`window` rounded to whole 8-bit units, (H, W, 3) int16 (a view of the bank)."""
         dy, dx = self.offset(time_s)
         return self.bank_i16[dy : dy + self.height, dx : dx + self.width]
+
+    def windows_u8(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """`window_i16`'s positive and negative parts, (H, W, 3) uint8 each (views)."""
+        dy, dx = self.offset(time_s)
+        rows, cols = slice(dy, dy + self.height), slice(dx, dx + self.width)
+        return self.bank_up[rows, cols], self.bank_down[rows, cols]
 
     def offset(self, time_s: float) -> tuple[int, int]:
         """Where the frame at ``time_s`` takes its window of the bank: (rows, columns)."""
@@ -244,4 +254,6 @@ def finish(
         cv2.add(out, backdrop.offset_u8, dst=out)
     if noise is None:
         return out
-    return cv2.add(out, noise.window_i16(time_s), dtype=cv2.CV_8U)
+    up, down = noise.windows_u8(time_s)
+    out = cv2.add(out, up)  # = saturate(out + window_i16), exactly
+    return cv2.subtract(out, down, dst=out)

@@ -1,0 +1,113 @@
+"""The GL renderer's lens pass on the GPU against OpenCV: the same pinhole view, warped by
+`cv2.remap` with the same precomputed map and finished by `underwater.finish`."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from emulator.render.underwater import UnderwaterLook, finish
+
+from .conftest import STRONG, Part, facing, gl_missing, point_at_pixel, translation
+from .test_gl import scene_with_a_moving_box
+
+needs_gl = pytest.mark.skipif(gl_missing() is not None, reason=f"GL: {gl_missing()}")
+
+# The sampler's bilinear weights (llvmpipe: 1/256) are finer than cv2.remap's (1/32): on a
+# hard edge of contrast c a pixel may differ by up to c/32 (< 8 units); elsewhere by 1.
+EDGE_MAX_DIFF = 8
+MEAN_MAX_DIFF = 0.05  # 8-bit units over the whole image
+FLAT_SHARE = 0.99  # pixels within 1 unit of OpenCV's
+
+
+def busy_scene(calibration) -> list[Part]:
+    """Edges everywhere, to the corners (where the distortion is largest)."""
+    parts = scene_with_a_moving_box(calibration, 0.1)
+    us, vs = np.meshgrid(np.linspace(20, 620, 9), np.linspace(20, 460, 7))
+    for i, (u, v) in enumerate(zip(us.ravel(), vs.ravel(), strict=True)):
+        centre = point_at_pixel(calibration, (u, v), 1.0 + 0.05 * (i % 5))
+        rgb = ((i * 37) % 255 / 255, (i * 91) % 255 / 255, (i * 53) % 255 / 255)
+        parts.append(Part("box", (0.04, 0.03, 0.02), facing(calibration, centre), rgb))
+    parts.append(Part("cylinder", (0.02, 3.0), translation((1.2, -0.2, -0.5)), (1, 1, 1)))
+    return parts
+
+
+def cpu_lens(renderer, look: UnderwaterLook, time_s: float) -> np.ndarray:
+    """The last frame's pinhole view through cv2.remap and `finish`: the CPU's result."""
+    warped = cv2.cvtColor(renderer.distortion.apply(renderer.pinhole_image()), cv2.COLOR_BGRA2BGR)
+    return finish(warped, renderer.backdrop, renderer._noise, time_s)
+
+
+def assert_close(gpu: np.ndarray, cpu: np.ndarray) -> None:
+    diff = np.abs(gpu.astype(int) - cpu.astype(int))
+    assert diff.max() <= EDGE_MAX_DIFF
+    assert diff.mean() < MEAN_MAX_DIFF
+    assert (diff <= 1).mean() > FLAT_SHARE
+
+
+@needs_gl
+@pytest.mark.parametrize("camera", ["left", "strong"])
+def test_the_gpu_lens_is_cv2_remap_of_the_same_pinhole_view(rig_cameras, camera):
+    from emulator.render.gl import GLRenderer
+
+    calibration = {"left": rig_cameras.left, "strong": STRONG}[camera]
+    look = UnderwaterLook.plain()
+    renderer = GLRenderer(calibration, look, gpu_lens=True)
+    gpu = renderer.render(busy_scene(calibration))
+    cpu = cpu_lens(renderer, look, 0.0)
+    assert (cpu != cpu[0, 0]).any(axis=2).mean() > 0.2  # there is something to compare
+    assert_close(gpu, cpu)
+
+
+@needs_gl
+def test_the_gpu_look_is_finish_of_the_same_image(rig_cameras):
+    from emulator.render.gl import GLRenderer
+
+    calibration, look = rig_cameras.left, UnderwaterLook()  # veil, vignetting, noise, snow
+    renderer = GLRenderer(calibration, look, seed=4, gpu_lens=True)
+    for time_s in (0.0, 0.35):  # each frame its own window of the noise
+        gpu = renderer.render(busy_scene(calibration), time_s)
+        assert_close(gpu, cpu_lens(renderer, look, time_s))
+
+
+@needs_gl
+def test_the_gpu_and_cpu_lens_paths_give_the_same_plain_flat_colours(rig_cameras):
+    from emulator.render.gl import GLRenderer
+
+    calibration = rig_cameras.left
+    parts = scene_with_a_moving_box(calibration, 0.0)
+    gpu = GLRenderer(calibration, UnderwaterLook.plain(), gpu_lens=True).render(parts)
+    cpu = GLRenderer(calibration, UnderwaterLook.plain()).render(parts)
+    box = np.round(255 * np.array(parts[-1].rgb[::-1]))
+    assert np.abs(gpu[240, 300] - box).max() <= 1 and np.abs(cpu[240, 300] - box).max() <= 1
+    assert_close(gpu, cpu)
+
+
+@needs_gl
+def test_a_frame_where_nothing_moved_is_the_frame_a_fresh_renderer_gives(rig_cameras):
+    from emulator.render.gl import GLRenderer
+
+    calibration, look = rig_cameras.left, UnderwaterLook()  # snow depth tested, noise
+    parts = busy_scene(calibration)
+    kept = GLRenderer(calibration, look, seed=5)
+    kept.render(parts, 0.0)
+    assert not kept._layer.moving(parts, kept._parts(parts)).any()  # the still path is taken
+    again = kept.render(parts, 0.4)  # the still layer's colour and its own depth
+    fresh = GLRenderer(calibration, look, seed=5).render(parts, 0.4)
+    np.testing.assert_array_equal(again, fresh)
+    assert (again != kept.render(parts, 0.45)).any()  # snow and noise still change
+
+
+def test_finish_adds_the_noise_exactly_as_saturated_int16(rig_cameras):
+    from emulator.render.projection import Lens
+    from emulator.render.underwater import SensorNoise, backdrop
+
+    calibration = rig_cameras.left
+    look = UnderwaterLook(noise_sigma=20.0)  # large: many sums saturate at 0 and 255
+    drop = backdrop(look, Lens(calibration), calibration.R_base_camera())
+    noise = SensorNoise(calibration.height, calibration.width, look.noise_sigma, seed=1)
+    image = np.random.default_rng(2).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    veiled = cv2.add(cv2.multiply(image, drop.gain_u8, scale=1.0 / 255.0), drop.offset_u8)
+    expected = np.clip(veiled.astype(int) + noise.window_i16(0.7), 0, 255)
+    np.testing.assert_array_equal(finish(image, drop, noise, 0.7), expected)
