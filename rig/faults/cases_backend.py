@@ -247,8 +247,11 @@ def backend_crash(rig: FaultRig) -> Result:
     with truth:
         teleop = jog(rig, truth, api)
         try:
+            # The loop process is what commands the arm: killed, nothing feeds the
+            # controller's watchdog (the launcher then ends the station and exits).
+            loop = rig.loop_pid()
             killed = time.monotonic()
-            os.kill(rig.backend.pid, signal.SIGKILL)
+            os.kill(loop, signal.SIGKILL)
             rig.backend.wait()
             time.sleep(REST_DEADLINE_S / 5 + OBSERVE_S)
         finally:
@@ -306,7 +309,7 @@ BACKEND_CASES = [
     ),
     Case(
         "backend-crash",
-        "kill -9 the backend during a jog",
+        "kill -9 the backend's control loop process during a jog",
         f"emulator watchdog stops the arm by itself within {WATCHDOG_BUDGET_MS:.0f} ms; latched",
         "backend",
         backend_crash,

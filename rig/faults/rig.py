@@ -285,17 +285,34 @@ class FaultRig:
     def ws_url(self) -> str:
         return self.rig.ws_url()
 
+    def loop_pid(self) -> int:
+        """The backend's control loop process (`uw3hil backend-loop`, a child of the
+        backend's launcher)."""
+        for pid in _children(self.backend.pid):
+            with contextlib.suppress(OSError):
+                if b"backend-loop" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    return pid
+        raise RuntimeError("the backend has no control loop process")
+
     def camera_pid(self) -> int | None:
         """The emulator's camera process (a multiprocessing child), by the parent's pid."""
         emulator = self.rig.emulator
         if emulator is None:
             return None
-        for task in Path(f"/proc/{emulator.pid}/task").iterdir():
-            for pid in (task / "children").read_text().split():
-                with contextlib.suppress(OSError):
-                    if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
-                        return int(pid)
+        for pid in _children(emulator.pid):
+            with contextlib.suppress(OSError):
+                if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    return pid
         return None
+
+
+def _children(pid: int) -> list[int]:
+    """The processes ``pid`` started that still run (from /proc)."""
+    return [
+        int(child)
+        for task in Path(f"/proc/{pid}/task").iterdir()
+        for child in (task / "children").read_text().split()
+    ]
 
 
 def rig_options(kind: str, workdir: Path) -> RigOptions:
