@@ -125,7 +125,7 @@ def measure(seconds: float = 10.0, loop: str | None = None) -> dict:
         "emulator_cpu_percent": round(cpu, 1),
         "emulator_wakeups_per_s": round(wakeups, 1),
         "emulator_cycle_cpu_percent": cycle_cpu,
-        "emulator_loop_overruns": heartbeat.loop_overruns if heartbeat else None,
+        "emulator_cost_overruns": heartbeat.loop_overruns if heartbeat else None,
         "emulator_lateness_ms_p99": (
             round(heartbeat.cycle_jitter_p99_s * 1000, 3) if heartbeat else None
         ),
