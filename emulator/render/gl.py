@@ -29,6 +29,7 @@ from .gl_device import GLDevice, device
 from .gl_lens import LensPass
 from .gl_meshes import composition
 from .gl_shaders import MAX_PARTS
+from .gl_snow import SnowProbe
 from .projection import Lens
 from .snow import HALO, MAX_RADIUS_PX, MIN_RADIUS_PX, SNOW_RGB, MarineSnow
 from .underwater import (
@@ -109,6 +110,9 @@ class GLRenderer:
                 self.gl.snow, [(self._snow_vbo, "3f 2f", "in_position", "in_particle")]
             )
             self._snow_particles = np.column_stack([self._snow.size, self._snow.brightness])
+            size = (self.pinhole.width, self.pinhole.height)
+            projection = self._uniforms["u_projection"]
+            self._probe = SnowProbe(self.gl, look.marine_snow, projection, size)
         sigma = look.noise_sigma
         self._noise = (
             SensorNoise(calibration.height, calibration.width, sigma, seed) if sigma > 0 else None
@@ -131,15 +135,18 @@ class GLRenderer:
         self._colour = colour = ctx.texture(size, 4)
         colour.filter = moderngl.LINEAR, moderngl.LINEAR
         colour.repeat_x = colour.repeat_y = False
-        depth = ctx.depth_renderbuffer(size)
+        # Depth textures, so that the snow's probe reads them (`gl_snow`).
+        self._depth = depth = _depth_texture(ctx, size)
         self._target = ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
-        still = (ctx.renderbuffer(size, components=4), ctx.depth_renderbuffer(size))
+        self._still_depth = _depth_texture(ctx, size)
+        still = (ctx.renderbuffer(size, components=4), self._still_depth)
         self._still = ctx.framebuffer(color_attachments=[still[0]], depth_attachment=still[1])
         # When nothing moved, a frame is the still colour under the snow, depth tested
         # against the still depth itself (the snow writes none): only the colour is copied.
         self._still_colour = ctx.framebuffer(color_attachments=[still[0]])
         self._over_still = ctx.framebuffer(color_attachments=[colour], depth_attachment=still[1])
         self._layer = StillLayer()
+        self._lensed = None
         # Read back as BGRA: llvmpipe copies four channels, converts three.
         self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 4), np.uint8)
 
@@ -207,6 +214,34 @@ class GLRenderer:
             self._background.render(moderngl.TRIANGLES)
             ctx.depth_func = "<"
             self._layer.stale = False
+            self._lensed: np.ndarray | None = None
+        if self._lens is not None:
+            return self._gpu_frame(primitives, parts, moving, time_s)
+        if moving.any():
+            ctx.copy_framebuffer(self._target, self._still)  # colour and depth
+            self._target.use()
+            self._draw_scene(primitives, parts, moving)
+            image, depth = self._lens_corrected(self._target), self._depth
+        else:  # nothing moved: the still layer's lens-corrected image, kept until it changes
+            if self._lensed is None:
+                self._lensed = self._lens_corrected(self._still)
+            image, depth = self._lensed.copy(), self._still_depth
+        if self._snow is not None:
+            hidden = self._probe.unhidden
+            self._snow.draw(image, time_s, self.antialias, lambda p: hidden(depth, p))
+        return finish(image, self.backdrop, self._noise, time_s)
+
+    def _lens_corrected(self, framebuffer: moderngl.Framebuffer) -> np.ndarray:
+        """The pinhole view of ``framebuffer`` through the lens, (H, W, 3) uint8 BGR."""
+        framebuffer.read_into(self._pinhole_image, components=4, alignment=1)
+        return cv2.cvtColor(self.distortion.apply(self._pinhole_image), cv2.COLOR_BGRA2BGR)
+
+    def _gpu_frame(
+        self, primitives: Sequence[Primitive], parts: np.ndarray, moving: np.ndarray, time_s: float
+    ) -> np.ndarray:
+        """The frame with the lens and the look as a GL pass (``gpu_lens``): the snow drawn
+        into the pinhole view as point sprites, depth tested per fragment."""
+        ctx = self.gl.ctx
         if moving.any():
             ctx.copy_framebuffer(self._target, self._still)  # colour and depth
             target = self._target
@@ -218,10 +253,7 @@ class GLRenderer:
             target.use()
         if self._snow is not None:
             self._draw_snow(target, time_s)
-        if self._lens is not None:
-            return self._lens.run(time_s)
-        image = cv2.cvtColor(self.distortion.apply(self.pinhole_image()), cv2.COLOR_BGRA2BGR)
-        return finish(image, self.backdrop, self._noise, time_s)
+        return self._lens.run(time_s)
 
     def pinhole_image(self) -> np.ndarray:
         """The last frame's pinhole view before the lens (h, w, 4) uint8 BGRA (a buffer
@@ -301,6 +333,13 @@ class StillLayer:
             self._still_key = still_key
             self.stale = True
         return moving
+
+
+def _depth_texture(ctx: moderngl.Context, size: tuple[int, int]) -> moderngl.Texture:
+    texture = ctx.depth_texture(size)
+    texture.compare_func = ""  # read as depth values, not compared
+    texture.filter = moderngl.NEAREST, moderngl.NEAREST
+    return texture
 
 
 def _kind(primitive: Primitive) -> int:

@@ -40,6 +40,10 @@ class GLDevice:
             vertex_shader=shaders.source(shaders.SNOW_VERTEX),
             fragment_shader=shaders.source(shaders.SNOW_FRAGMENT),
         )
+        self.snow_probe = ctx.program(
+            vertex_shader=shaders.source(shaders.SNOW_PROBE_VERTEX),
+            fragment_shader=shaders.source(shaders.SNOW_PROBE_FRAGMENT),
+        )
         self.lens = ctx.program(
             vertex_shader=shaders.source(shaders.LENS_VERTEX),
             fragment_shader=shaders.source(shaders.LENS_FRAGMENT),

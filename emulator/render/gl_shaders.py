@@ -255,3 +255,32 @@ void main() {
     f_colour = vec4(c, 1.0);
 }
 """
+
+# Which marine-snow particles nothing nearer hides: one point per particle, at pixel
+# (its index, 0) of a one-row target, compares the particle's window depth with the
+# scene's depth at the pinhole pixel of its centre (the depth buffer as a texture).
+SNOW_PROBE_VERTEX = """
+uniform mat4 u_projection;
+uniform sampler2D u_depth;
+uniform vec2 u_size;         // the pinhole view, px
+uniform float u_probes;      // width of the one-row target
+in vec3 in_position;         // camera frame, m
+out float v_unhidden;
+void main() {
+    vec4 clip = u_projection * vec4(in_position, 1.0);
+    vec3 ndc = clip.xyz / clip.w;
+    ivec2 pixel = clamp(ivec2(floor((ndc.xy * 0.5 + 0.5) * u_size)), ivec2(0), ivec2(u_size) - 1);
+    float scene = texelFetch(u_depth, pixel, 0).r;
+    v_unhidden = ndc.z * 0.5 + 0.5 < scene ? 1.0 : 0.0;
+    gl_PointSize = 1.0;
+    gl_Position = vec4((float(gl_VertexID) + 0.5) / u_probes * 2.0 - 1.0, 0.0, 0.0, 1.0);
+}
+"""
+
+SNOW_PROBE_FRAGMENT = """
+in float v_unhidden;
+out vec4 f_colour;
+void main() {
+    f_colour = vec4(v_unhidden, 0.0, 0.0, 1.0);
+}
+"""

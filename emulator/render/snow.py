@@ -5,12 +5,14 @@ positions are a pure function of (seed, time): a steady drift (sinking, plus a s
 current) with a per-particle velocity and a slow wobble, wrapped around the box so the
 count in the box stays constant (about 40 % are in view at once). They are drawn with the
 true lens as soft dots (a faint halo and a brighter core, antialiased) over the scene.
-Limitation: there is no depth test, so the box ends nearer than the arm's work area.
+The NumPy renderer has no depth test (the box ends nearer than the arm's work area);
+the GL renderer hides a particle whose centre lies behind the scene (`unhidden`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -59,12 +61,24 @@ class MarineSnow:
         moved += WOBBLE_M * np.sin(self.omega * time_s + self.phase)
         return self.lo + np.mod(moved - self.lo, self.span)
 
-    def draw(self, image: np.ndarray, time_s: float, antialias: bool = True) -> None:
-        """Paint the particles in view onto ``image`` (H, W, 3) uint8 BGR, in place."""
+    def draw(
+        self,
+        image: np.ndarray,
+        time_s: float,
+        antialias: bool = True,
+        unhidden: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        """Paint the particles in view onto ``image`` (H, W, 3) uint8 BGR, in place.
+
+        ``unhidden``: given the particles in view (M, 3), camera frame, m, the (M,) bool
+        mask of those that nothing nearer hides (default: all).
+        """
         p = self.positions(time_s)
         xmin, xmax, ymin, ymax = self.lens.visible
         x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
         seen = (x > xmin) & (x < xmax) & (y > ymin) & (y < ymax)
+        if unhidden is not None and seen.any():
+            seen[seen] = unhidden(p[seen])
         p = p[seen]
         if len(p) == 0:
             return

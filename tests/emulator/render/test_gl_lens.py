@@ -111,3 +111,21 @@ def test_finish_adds_the_noise_exactly_as_saturated_int16(rig_cameras):
     veiled = cv2.add(cv2.multiply(image, drop.gain_u8, scale=1.0 / 255.0), drop.offset_u8)
     expected = np.clip(veiled.astype(int) + noise.window_i16(0.7), 0, 255)
     np.testing.assert_array_equal(finish(image, drop, noise, 0.7), expected)
+
+
+@needs_gl
+def test_snow_behind_the_scene_is_hidden_and_in_front_of_it_is_seen(rig_cameras):
+    from emulator.render.gl import GLRenderer
+
+    calibration = rig_cameras.left
+    depth_m = 0.7  # inside the snow's box (0.2 .. 1.2 m)
+    centre = point_at_pixel(calibration, (calibration.cx, calibration.cy), depth_m)
+    wall = Part("plane", (6.0, 6.0), facing(calibration, centre), (0.5, 0.5, 0.5))
+    renderer = GLRenderer(calibration, UnderwaterLook(marine_snow=800), seed=6)
+    renderer.render([wall], 0.0)
+    particles = renderer._snow.positions(0.0)
+    clear = np.abs(particles[:, 2] - depth_m) > 1e-3  # the wall is the plane z = depth_m
+    seen = renderer._probe.unhidden(renderer._still_depth, particles[clear])
+    expected = particles[clear, 2] < depth_m
+    assert 0.2 < expected.mean() < 0.8
+    np.testing.assert_array_equal(seen, expected)
