@@ -141,3 +141,15 @@ class DistortionMap:
             dst=out,
             borderMode=cv2.BORDER_REPLICATE,
         )
+
+    def apply_rect(self, pinhole_image: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:
+        """`apply` for the image rectangle rows r0:r1, columns c0:c1 only (each pixel of the
+        remap depends on its own map entry alone, so it is that part of `apply`'s result)."""
+        r0, r1, c0, c1 = rect
+        return cv2.remap(
+            pinhole_image,
+            self._map1[r0:r1, c0:c1],
+            self._map2[r0:r1, c0:c1],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )

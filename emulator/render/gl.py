@@ -26,6 +26,7 @@ from protocol.cameras import CameraCalibration
 from .distortion import DistortionMap
 from .geometry import MAX_EDGE_M, Primitive
 from .gl_device import GLDevice, device
+from .gl_dirty import DirtyRegion
 from .gl_lens import LensPass
 from .gl_meshes import composition
 from .gl_shaders import MAX_PARTS
@@ -117,6 +118,7 @@ class GLRenderer:
         self._noise = (
             SensorNoise(calibration.height, calibration.width, sigma, seed) if sigma > 0 else None
         )
+        self._dirty = DirtyRegion(self.distortion, NEAR_M)
         self._lens = (
             LensPass(self.gl, self.distortion, self._colour, self.backdrop, self._noise)
             if gpu_lens
@@ -217,15 +219,19 @@ class GLRenderer:
             self._lensed: np.ndarray | None = None
         if self._lens is not None:
             return self._gpu_frame(primitives, parts, moving, time_s)
-        if moving.any():
+        if self._lensed is None:  # the still layer's lens-corrected image, kept until it changes
+            self._lensed = self._lens_corrected(self._still)
+        image, depth = self._lensed.copy(), self._still_depth
+        if moving.any():  # what moved drawn over the layer, and only its region bent anew
             ctx.copy_framebuffer(self._target, self._still)  # colour and depth
             self._target.use()
             self._draw_scene(primitives, parts, moving)
-            image, depth = self._lens_corrected(self._target), self._depth
-        else:  # nothing moved: the still layer's lens-corrected image, kept until it changes
-            if self._lensed is None:
-                self._lensed = self._lens_corrected(self._still)
-            image, depth = self._lensed.copy(), self._still_depth
+            r0, r1, c0, c1 = rect = self._dirty.rect(primitives, parts, moving)
+            if r1 > r0 and c1 > c0:
+                self._target.read_into(self._pinhole_image, components=4, alignment=1)
+                patch = self.distortion.apply_rect(self._pinhole_image, rect)
+                image[r0:r1, c0:c1] = cv2.cvtColor(patch, cv2.COLOR_BGRA2BGR)
+            depth = self._depth
         if self._snow is not None:
             hidden = self._probe.unhidden
             self._snow.draw(image, time_s, self.antialias, lambda p: hidden(depth, p))

@@ -129,3 +129,28 @@ def test_snow_behind_the_scene_is_hidden_and_in_front_of_it_is_seen(rig_cameras)
     expected = particles[clear, 2] < depth_m
     assert 0.2 < expected.mean() < 0.8
     np.testing.assert_array_equal(seen, expected)
+
+
+@needs_gl
+@pytest.mark.parametrize("pixel", [(320, 240), (30, 25), (610, 455)])
+def test_a_moved_box_is_bent_anew_wherever_it_changes_the_image(pixel):
+    from emulator.render.gl import GLRenderer
+
+    calibration = STRONG  # the largest distortion: the corners bend most
+    look = UnderwaterLook.plain()
+
+    def scene(shift_px: float) -> list[Part]:
+        centre = point_at_pixel(calibration, (pixel[0] + shift_px, pixel[1]), 1.0)
+        post = point_at_pixel(calibration, (320, 100), 1.5)
+        return [
+            Part("box", (0.3, 0.3, 0.3), facing(calibration, post), (0.2, 0.2, 0.9)),
+            Part("box", (0.08, 0.06, 0.05), facing(calibration, centre), (0.9, 0.9, 0.2)),
+        ]
+
+    kept = GLRenderer(calibration, look)
+    first = kept.render(scene(0.0))
+    moved = kept.render(scene(6.0))  # the still layer holds the post only
+    rect = kept._dirty.rect(scene(6.0), kept._parts(scene(6.0)), np.array([False, True]))
+    assert (rect[1] - rect[0]) * (rect[3] - rect[2]) < 0.2 * 640 * 480  # a part only
+    np.testing.assert_array_equal(moved, GLRenderer(calibration, look).render(scene(6.0)))
+    assert (moved != first).any()
