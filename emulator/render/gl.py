@@ -1,15 +1,19 @@
 """The GL camera renderer: a z-buffered pinhole view on the CPU's OpenGL, then the lens.
 
 Pipeline per frame: the primitives' matrices and colours into one uniform block (their
-meshes are uploaded once per scene composition); a copy of the still layer (what has not
-moved, and the water behind it, see `StillLayer`) into the frame's target, a pinhole
-view at 2 x 2 samples per pixel; what moved, depth tested (objects lit at their
-vertices, planes per pixel: Lambert in the lamps' cone with distance falloff, the
-seabed's grain, attenuation toward the water colour); the marine snow as blended point
-sprites, depth tested against the scene; read back (BGRA); the calibrated plumb_bob
-distortion as one `cv2.remap`, which also averages the supersamples; veil, vignetting
-and sensor noise as the NumPy renderer's (`underwater.finish`). With Mesa this runs on
-llvmpipe, so it needs no GPU, only EGL (libEGL, libgl1-mesa-dri).
+meshes are uploaded once per scene composition); what has not moved, and the water
+behind it, is the still layer (see `StillLayer`), a pinhole view at 2 x 2 samples per
+pixel drawn once, colour and depth, and its lens-corrected image is kept. When nothing
+moved, a frame starts from a copy of that image; else what moved is drawn, depth
+tested, over a copy of the layer (objects lit at their vertices, planes per pixel:
+Lambert in the lamps' cone with distance falloff, the seabed's grain, attenuation
+toward the water colour), read back (BGRA) and only the image region it can change
+(`gl_dirty.DirtyRegion`) is bent anew: the calibrated plumb_bob distortion as
+`cv2.remap`, which also averages the supersamples. Then the marine snow (depth tested
+through `gl_snow.SnowProbe`), veil, vignetting and sensor noise as the NumPy
+renderer's (`underwater.finish`). With Mesa this runs on llvmpipe, so it needs no GPU,
+only EGL (libEGL, libgl1-mesa-dri). ``gpu_lens`` does the lens and the look in a GL pass
+instead (`gl_lens`), which costs more on llvmpipe.
 """
 
 from __future__ import annotations
