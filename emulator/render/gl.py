@@ -155,6 +155,7 @@ class GLRenderer:
         self._lensed = None
         # Read back as BGRA: llvmpipe copies four channels, converts three.
         self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 4), np.uint8)
+        self._still_pinhole = np.empty_like(self._pinhole_image)
 
     def _uniform_values(self) -> dict[str, bytes]:
         """Every uniform of the programs for this camera and look, as raw floats."""
@@ -225,26 +226,43 @@ class GLRenderer:
             return self._gpu_frame(primitives, parts, moving, time_s)
         if self._lensed is None:  # the still layer's lens-corrected image, kept until it changes
             self._lensed = self._lens_corrected(self._still)
-        image, depth = self._lensed.copy(), self._still_depth
-        if moving.any():  # what moved drawn over the layer, and only its region bent anew
-            ctx.copy_framebuffer(self._target, self._still)  # colour and depth
-            self._target.use()
+        image, box = self._lensed.copy(), (0, 0, 0, 0)
+        if moving.any():  # what moved drawn over the layer, only its region read and bent
+            box = self._dirty.pinhole_box(primitives, parts, moving)
+            self.gl.copy_rect(self._target, self._still, box)
             self._draw_scene(primitives, parts, moving)
-            r0, r1, c0, c1 = rect = self._dirty.rect(primitives, parts, moving)
-            if r1 > r0 and c1 > c0:
-                self._target.read_into(self._pinhole_image, components=4, alignment=1)
-                patch = self.distortion.apply_rect(self._pinhole_image, rect)
-                image[r0:r1, c0:c1] = cv2.cvtColor(patch, cv2.COLOR_BGRA2BGR)
-            depth = self._depth
+            self._bend_region(image, box)
         if self._snow is not None:
-            hidden = self._probe.unhidden
-            self._snow.draw(image, time_s, self.antialias, lambda p: hidden(depth, p))
+            probe, still, frame = self._probe, self._still_depth, self._depth
+            unhidden = lambda p: probe.unhidden(still, p, frame, box)  # noqa: E731
+            self._snow.draw(image, time_s, self.antialias, unhidden)
         return finish(image, self.backdrop, self._noise, time_s)
 
     def _lens_corrected(self, framebuffer: moderngl.Framebuffer) -> np.ndarray:
-        """The pinhole view of ``framebuffer`` through the lens, (H, W, 3) uint8 BGR."""
-        framebuffer.read_into(self._pinhole_image, components=4, alignment=1)
-        return cv2.cvtColor(self.distortion.apply(self._pinhole_image), cv2.COLOR_BGRA2BGR)
+        """The still layer through the lens, (H, W, 3) uint8 BGR; its pinhole view is kept."""
+        framebuffer.read_into(self._still_pinhole, components=4, alignment=1)
+        return cv2.cvtColor(self.distortion.apply(self._still_pinhole), cv2.COLOR_BGRA2BGR)
+
+    def _bend_region(self, image: np.ndarray, box: tuple[int, int, int, int]) -> None:
+        """Put the frame's pinhole ``box`` through the lens into ``image``, in place: the
+        image rectangle its taps reach is remapped from the still layer's pinhole view
+        with the box read back over it (and put back afterwards)."""
+        x0, y0, x1, y1 = box
+        r0, r1, c0, c1 = rect = self._dirty.rect(box)
+        if x1 <= x0 or y1 <= y0 or r1 <= r0 or c1 <= c0:
+            return
+        region = self._still_pinhole[y0:y1, x0:x1]
+        kept = region.copy()
+        drawn = np.empty_like(kept)
+        self._target.read_into(
+            drawn, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, alignment=1
+        )
+        region[...] = drawn
+        try:
+            patch = self.distortion.apply_rect(self._still_pinhole, rect)
+        finally:
+            region[...] = kept
+        image[r0:r1, c0:c1] = cv2.cvtColor(patch, cv2.COLOR_BGRA2BGR)
 
     def _gpu_frame(
         self, primitives: Sequence[Primitive], parts: np.ndarray, moving: np.ndarray, time_s: float

@@ -8,6 +8,8 @@ per scene composition and program, see `gl_meshes.layout`); all GL calls come fr
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import threading
 from collections import OrderedDict
 from typing import Any
@@ -19,6 +21,8 @@ from . import gl_shaders as shaders
 from .gl_meshes import Composition, layout
 
 GL_VERSION = 330
+GL_READ_FRAMEBUFFER, GL_DRAW_FRAMEBUFFER = 0x8CA8, 0x8CA9
+GL_COLOR_BUFFER_BIT, GL_DEPTH_BUFFER_BIT, GL_NEAREST = 0x4000, 0x100, 0x2600
 MAX_LAYOUTS = 16  # scene compositions kept uploaded (the emulator's scene has one)
 
 _lock = threading.Lock()
@@ -57,6 +61,19 @@ class GLDevice:
         self.parts = ctx.buffer(reserve=5 * 16 * shaders.MAX_PARTS)
         self.parts.bind_to_uniform_block(0)
         ctx.enable(moderngl.PROGRAM_POINT_SIZE)
+        self._blit = _gl_blit()
+
+    def copy_rect(
+        self, dst: moderngl.Framebuffer, src: moderngl.Framebuffer, box: tuple[int, int, int, int]
+    ) -> None:
+        """Copy colour and depth of pixels x0:x1, y0:y1 (``box``) from ``src`` to ``dst``
+        (moderngl copies whole framebuffers only). Leaves ``dst`` bound."""
+        x0, y0, x1, y1 = box
+        bind, blit = self._blit
+        bind(GL_READ_FRAMEBUFFER, src.glo)
+        bind(GL_DRAW_FRAMEBUFFER, dst.glo)
+        blit(x0, y0, x1, y1, x0, y0, x1, y1, GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT, GL_NEAREST)
+        dst.use()  # and moderngl's idea of the bound framebuffer with it
 
     def scene_program(
         self, lit: bool, water: bool, sediment: bool, vertex_light: bool
@@ -95,6 +112,26 @@ class GLDevice:
             old_vao.release()
             old_vbo.release()
         return vao
+
+
+def _gl_blit() -> tuple[Any, Any]:
+    """glBindFramebuffer and glBlitFramebuffer of the current EGL context."""
+    egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+    egl.eglGetProcAddress.restype = ctypes.c_void_p
+    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+    functions = []
+    for name, signature in (
+        (b"glBindFramebuffer", ctypes.CFUNCTYPE(None, ctypes.c_uint, ctypes.c_uint)),
+        (
+            b"glBlitFramebuffer",
+            ctypes.CFUNCTYPE(None, *[ctypes.c_int] * 8, ctypes.c_uint, ctypes.c_uint),
+        ),
+    ):
+        address = egl.eglGetProcAddress(name)
+        if not address:
+            raise RuntimeError(f"EGL has no {name.decode()}")
+        functions.append(signature(address))
+    return functions[0], functions[1]
 
 
 def device() -> GLDevice:

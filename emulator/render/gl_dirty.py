@@ -19,9 +19,10 @@ from .geometry import Primitive
 from .gl_meshes import triangles
 
 STEP_PX = 4  # the map's decimation for the search
-TAP_PX = 2.0  # bilinear taps reach one pixel beyond a sample, and a pixel of rounding
+TAP_PX = 1.0  # bilinear taps reach one pixel beyond a sample
 
-Rect = tuple[int, int, int, int]  # rows r0:r1, columns c0:c1
+Rect = tuple[int, int, int, int]  # image rows r0:r1, columns c0:c1
+Box = tuple[int, int, int, int]  # pinhole pixels x0:x1, y0:y1
 
 
 class DirtyRegion:
@@ -43,13 +44,28 @@ class DirtyRegion:
         )
         self._reach = float(gradient) * STEP_PX * math.sqrt(2.0) + TAP_PX
 
-    def rect(self, primitives: Sequence[Primitive], parts: np.ndarray, moved: np.ndarray) -> Rect:
-        """The image rectangle that holds every pixel the ``moved`` primitives can change
-        (the whole image when one of them reaches the near plane)."""
-        h, w = self.shape
-        box = self._pinhole_box(primitives, parts, np.flatnonzero(moved))
+    def pinhole_box(
+        self, primitives: Sequence[Primitive], parts: np.ndarray, moved: np.ndarray
+    ) -> Box:
+        """The pinhole pixels x0:x1, y0:y1 that the ``moved`` primitives can cover (their
+        bounding boxes' projection and a pixel of rounding; the whole view when one of
+        them reaches the near plane)."""
+        width, height = self.pinhole.width, self.pinhole.height
+        box = self._projected_box(primitives, parts, np.flatnonzero(moved))
         if box is None:
-            return 0, h, 0, w
+            return 0, 0, width, height
+        x0, y0, x1, y1 = box
+        return (
+            int(np.clip(math.floor(x0) - 1, 0, width)),
+            int(np.clip(math.floor(y0) - 1, 0, height)),
+            int(np.clip(math.ceil(x1) + 2, 0, width)),
+            int(np.clip(math.ceil(y1) + 2, 0, height)),
+        )
+
+    def rect(self, box: Box) -> Rect:
+        """The image rectangle that holds every pixel whose bilinear taps can fall in the
+        pinhole ``box`` (pixels x0:x1, y0:y1)."""
+        h, w = self.shape
         x0, y0, x1, y1 = box
         r = self._reach
         hit = (
@@ -65,7 +81,7 @@ class DirtyRegion:
         c0, c1 = max(0, (cols[0] - 1) * STEP_PX), min(w, (cols[-1] + 1) * STEP_PX + 1)
         return r0, r1, c0, c1
 
-    def _pinhole_box(
+    def _projected_box(
         self, primitives: Sequence[Primitive], parts: np.ndarray, index: np.ndarray
     ) -> tuple[float, float, float, float] | None:
         """The pinhole-pixel box (x0, y0, x1, y1) of the primitives' bounding boxes, or None

@@ -261,7 +261,9 @@ void main() {
 # scene's depth at the pinhole pixel of its centre (the depth buffer as a texture).
 SNOW_PROBE_VERTEX = """
 uniform mat4 u_projection;
-uniform sampler2D u_depth;
+uniform sampler2D u_depth;        // the frame's depth, inside u_box
+uniform sampler2D u_still_depth;  // the still layer's, elsewhere
+uniform ivec4 u_box;         // x0, y0, x1, y1 (exclusive): where the frame was drawn
 uniform vec2 u_size;         // the pinhole view, px
 uniform float u_probes;      // width of the one-row target
 in vec3 in_position;         // camera frame, m
@@ -270,7 +272,8 @@ void main() {
     vec4 clip = u_projection * vec4(in_position, 1.0);
     vec3 ndc = clip.xyz / clip.w;
     ivec2 pixel = clamp(ivec2(floor((ndc.xy * 0.5 + 0.5) * u_size)), ivec2(0), ivec2(u_size) - 1);
-    float scene = texelFetch(u_depth, pixel, 0).r;
+    bool drawn = all(greaterThanEqual(pixel, u_box.xy)) && all(lessThan(pixel, u_box.zw));
+    float scene = drawn ? texelFetch(u_depth, pixel, 0).r : texelFetch(u_still_depth, pixel, 0).r;
     v_unhidden = ndc.z * 0.5 + 0.5 < scene ? 1.0 : 0.0;
     gl_PointSize = 1.0;
     gl_Position = vec4((float(gl_VertexID) + 0.5) / u_probes * 2.0 - 1.0, 0.0, 0.0, 1.0);

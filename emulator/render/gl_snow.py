@@ -14,7 +14,7 @@ import numpy as np
 
 from .gl_device import GLDevice
 
-DEPTH_UNIT = 0
+DEPTH_UNIT, STILL_UNIT = 0, 1
 
 
 class SnowProbe:
@@ -33,14 +33,25 @@ class SnowProbe:
             "u_probes": np.float32(max(count, 1)).tobytes(),
         }
 
-    def unhidden(self, depth: moderngl.Texture, points: np.ndarray) -> np.ndarray:
-        """The (M,) bool mask of camera-frame ``points`` (M, 3), m, in front of ``depth``."""
+    def unhidden(
+        self,
+        still: moderngl.Texture,
+        points: np.ndarray,
+        frame: moderngl.Texture | None = None,
+        box: tuple[int, int, int, int] = (0, 0, 0, 0),
+    ) -> np.ndarray:
+        """The (M,) bool mask of camera-frame ``points`` (M, 3), m, in front of the scene:
+        its depth is ``frame``'s in the pinhole ``box`` (x0, y0, x1, y1), ``still``'s
+        elsewhere."""
         n = len(points)
         self.vbo.write(np.ascontiguousarray(points, "f4").tobytes())
         for name, value in self._uniforms.items():
             self.program[name].write(value)
         self.program["u_depth"].value = DEPTH_UNIT
-        depth.use(DEPTH_UNIT)
+        self.program["u_still_depth"].value = STILL_UNIT
+        self.program["u_box"].value = box
+        (still if frame is None else frame).use(DEPTH_UNIT)
+        still.use(STILL_UNIT)
         self.target.use()
         self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
         self.vao.render(moderngl.POINTS, vertices=n)

@@ -150,7 +150,8 @@ def test_a_moved_box_is_bent_anew_wherever_it_changes_the_image(pixel):
     kept = GLRenderer(calibration, look)
     first = kept.render(scene(0.0))
     moved = kept.render(scene(6.0))  # the still layer holds the post only
-    rect = kept._dirty.rect(scene(6.0), kept._parts(scene(6.0)), np.array([False, True]))
+    box = kept._dirty.pinhole_box(scene(6.0), kept._parts(scene(6.0)), np.array([False, True]))
+    rect = kept._dirty.rect(box)
     assert (rect[1] - rect[0]) * (rect[3] - rect[2]) < 0.2 * 640 * 480  # a part only
     np.testing.assert_array_equal(moved, GLRenderer(calibration, look).render(scene(6.0)))
     assert (moved != first).any()
