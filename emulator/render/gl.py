@@ -152,7 +152,7 @@ class GLRenderer:
         self._still_colour = ctx.framebuffer(color_attachments=[still[0]])
         self._over_still = ctx.framebuffer(color_attachments=[colour], depth_attachment=still[1])
         self._layer = StillLayer()
-        self._lensed = None
+        self._lensed: np.ndarray | None = None
         # Read back as BGRA: llvmpipe copies four channels, converts three.
         self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 4), np.uint8)
         self._still_pinhole = np.empty_like(self._pinhole_image)
@@ -214,14 +214,7 @@ class GLRenderer:
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.BLEND)
         if self._layer.stale:
-            self._still.use()
-            self._still.clear(depth=1.0)
-            self._draw_scene(primitives, parts, ~moving)
-            ctx.depth_func = "<="  # the water only where nothing was drawn
-            self._background.render(moderngl.TRIANGLES)
-            ctx.depth_func = "<"
-            self._layer.stale = False
-            self._lensed: np.ndarray | None = None
+            self._draw_still(primitives, parts, ~moving)
         if self._lens is not None:
             return self._gpu_frame(primitives, parts, moving, time_s)
         if self._lensed is None:  # the still layer's lens-corrected image, kept until it changes
@@ -237,6 +230,20 @@ class GLRenderer:
             unhidden = lambda p: probe.unhidden(still, p, frame, box)  # noqa: E731
             self._snow.draw(image, time_s, self.antialias, unhidden)
         return finish(image, self.backdrop, self._noise, time_s)
+
+    def _draw_still(
+        self, primitives: Sequence[Primitive], parts: np.ndarray, still: np.ndarray
+    ) -> None:
+        """Draw the still layer anew: the ``still`` primitives and the water behind them."""
+        ctx = self.gl.ctx
+        self._still.use()
+        self._still.clear(depth=1.0)
+        self._draw_scene(primitives, parts, still)
+        ctx.depth_func = "<="  # the water only where nothing was drawn
+        self._background.render(moderngl.TRIANGLES)
+        ctx.depth_func = "<"
+        self._layer.stale = False
+        self._lensed = None  # its lens-corrected image, made when first needed
 
     def _lens_corrected(self, framebuffer: moderngl.Framebuffer) -> np.ndarray:
         """The still layer through the lens, (H, W, 3) uint8 BGR; its pinhole view is kept."""
