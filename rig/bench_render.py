@@ -33,7 +33,7 @@ def _measure_all(frames: int) -> dict:
     chosen = choose().backend
     figures = {"render_backend": chosen}
     main = _measure(chosen, frames)
-    runs = [("render", main)]
+    runs = [("render", main), ("render_still", _measure(chosen, frames, still=True))]
     if chosen != NUMPY:  # the lens and the look as a GL pass (llvmpipe: costs more)
         runs.append(("render_gl_gpu_lens", _measure(chosen, frames, {"gpu_lens": True})))
     runs.append(("render_fallback", main if chosen == NUMPY else _measure(NUMPY, frames)))
@@ -45,8 +45,9 @@ def _measure_all(frames: int) -> dict:
     return figures
 
 
-def _states(frames: int) -> list[dict]:
-    """The arm sweeping its shoulder and elbow, at the video rate."""
+def _states(frames: int, still: bool = False) -> list[dict]:
+    """The arm sweeping its shoulder and elbow, at the video rate (``still``: at rest, as
+    while an operator looks at the screen: only the snow and the noise change)."""
     from emulator.config import EmulatorConfig
     from emulator.world import geometry as geo
     from emulator.world.meshes import SceneState
@@ -57,16 +58,17 @@ def _states(frames: int) -> list[dict]:
     states = []
     for i in range(frames):
         t = i / FPS
-        q = (0.3 * math.sin(0.4 * t), 0.35 + 0.1 * math.sin(0.3 * t), -1.0, 0.6, 0.0, 0.2)
+        t_arm = 0.0 if still else t
+        q = (0.3 * math.sin(0.4 * t_arm), 0.35 + 0.1 * math.sin(0.3 * t_arm), -1.0, 0.6, 0.0, 0.2)
         states.append(SceneState(t, q, 0.03, 1.0, tool).to_dict())
     return states
 
 
 def _measure(
-    backend: str, frames: int, options: dict | None = None
+    backend: str, frames: int, options: dict | None = None, still: bool = False
 ) -> tuple[list[float], list[float]]:
     """Wall and CPU time (ms) of each camera frame rendered with ``backend`` (and the
-    renderer's keyword ``options``)."""
+    renderer's keyword ``options``; ``still``: the arm at rest)."""
     import cv2
 
     from emulator.cameras import make_renderers, renderer_config
@@ -82,7 +84,7 @@ def _measure(
     )
     params = [int(cv2.IMWRITE_JPEG_QUALITY), JPEG_QUALITY]
     wall, cpu = [], []
-    for i, state in enumerate(_states(frames + WARM_UP)):
+    for i, state in enumerate(_states(frames + WARM_UP, still)):
         for name in names:
             start, start_cpu = time.perf_counter(), time.process_time()
             cv2.imencode(".jpg", render(state, name), params)
