@@ -808,6 +808,7 @@ def served(api: Api) -> Iterator[int]:
         ws_per_message_deflate=False,
         log_level="warning",
         access_log=False,
+        timeout_graceful_shutdown=2,  # a refused handshake's connection must not hold it
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
@@ -818,6 +819,9 @@ def served(api: Api) -> Iterator[int]:
     finally:
         server.should_exit = True
         thread.join(timeout=5.0)
+        if thread.is_alive():  # still waiting on a connection: end it now
+            server.force_exit = True
+            thread.join(timeout=5.0)
 
 
 def kernel_buffer_limit() -> int:
