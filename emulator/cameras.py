@@ -17,6 +17,7 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import cv2
 import numpy as np
 
 from protocol.cameras import Cameras
@@ -59,6 +60,9 @@ def make_renderers(
     cameras = Cameras.model_validate(config["cameras"])
     look = UnderwaterLook.model_validate(config["look"])
     robot = load_robot()
+    # One OpenCV thread: on these 640x480 operations its pool costs more CPU (waking and
+    # joining workers on every call) than it saves, and the process's CPU is the budget.
+    cv2.setNumThreads(1)
     choice = choose(config.get("renderer"))
     options = config.get("options") or {}
     if not log.isEnabledFor(logging.INFO):
