@@ -227,10 +227,10 @@ class LoopClient:
         )
 
     def set_mode(self, mode: Mode) -> None:
-        self._call("set_mode", mode.value)
+        self._call("set_mode", mode.value, fresh=True)
 
     def set_tool_possession(self, holding_tool: bool) -> None:
-        self._call("set_tool_possession", bool(holding_tool))
+        self._call("set_tool_possession", bool(holding_tool), fresh=True)
 
     def teleop(
         self,
@@ -264,18 +264,21 @@ class LoopClient:
             self.limits,
             self.config,
         )
-        self._call("store_plan", plan)
+        self._call("store_plan", plan, fresh=True)
         return plan
 
     def forget_plan(self) -> None:
         with contextlib.suppress(LoopGone):  # a gone loop has no plan either
-            self._call("forget_plan")
+            self._call("forget_plan", fresh=True)
 
     def go(self) -> PlanInfo:
-        return self._call("go")
+        return self._call("go", fresh=True)
 
     # -- the connection -----------------------------------------------------------------------
-    def _call(self, op: str, *args: Any, timeout: float | None = None) -> Any:
+    def _call(self, op: str, *args: Any, timeout: float | None = None, fresh: bool = False) -> Any:
+        """``op`` in the loop; its result, or the domain error it raised. With ``fresh``,
+        returns only once a snapshot taken after it has come, so that whatever the caller
+        reads next (the mode a plan is checked against, say) already shows the change."""
         timeout = self.loop_config.command_timeout_s if timeout is None else timeout
         with self._lock:
             why, conn = self._alive_why(), self._conn
@@ -292,6 +295,8 @@ class LoopClient:
             raise LoopGone(f"the control loop did not answer {op} within {timeout * 1000:.0f} ms")
         _, _, outcome, *rest = call.reply
         if outcome == "ok":
+            if fresh and len(rest) > 1:
+                self._wait_for_snapshot_after(rest[1], timeout)
             return rest[0]
         if outcome == "gone":
             raise LoopGone(f"the control loop is gone: {rest[0]}")
@@ -334,6 +339,14 @@ class LoopClient:
             with contextlib.suppress(OSError):
                 conn.close()
             self._note_gone(why, conn)
+
+    def _wait_for_snapshot_after(self, seq: int, timeout: float) -> None:
+        def newer(client: LoopClient) -> bool:
+            snapshot = client._snapshot
+            return snapshot is None or snapshot.seq > seq  # None: reconnected meanwhile
+
+        if not self.wait(newer, timeout):
+            raise LoopGone(f"no state from the control loop within {timeout * 1000:.0f} ms")
 
     def _read(self, conn: Connection) -> str:
         while not self._closing.is_set():

@@ -213,7 +213,9 @@ class LoopServer:
             try:
                 if op not in ALWAYS and time.monotonic() > expires:
                     raise NotReady(f"{op} arrived after the station had given up on it")
-                reply = ("reply", ident, "ok", self.operations.run(op, args))
+                result = self.operations.run(op, args)
+                # With the number of the last snapshot begun: the next one shows the change.
+                reply = ("reply", ident, "ok", result, self._seq)
             except Exception as exc:
                 reply = error_reply(ident, exc)
             try:

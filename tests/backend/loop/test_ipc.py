@@ -124,6 +124,20 @@ def test_commands_take_effect_and_refusals_come_back_as_domain_errors(rig: IpcRi
     assert rig.backend.supervisor.activity == Activity.TELEOP
 
 
+def test_what_a_command_changed_is_in_the_view_when_it_returns(rig: IpcRig) -> None:
+    """A plan is checked against the mode the station sees: a mode switch must show there
+    before the call returns, not one snapshot later."""
+    client = rig.client
+    for _ in range(20):
+        for mode in (Mode.ASSIST, Mode.TELEOP):
+            client.set_mode(mode)
+            assert client.supervisor.mode == mode
+        client.set_tool_possession(True)
+        assert client.supervisor.holding_tool
+        client.set_tool_possession(False)
+        assert not client.supervisor.holding_tool
+
+
 def test_events_reach_the_station_once_each(rig: IpcRig) -> None:
     client = rig.client
     client.set_tool_possession(True)
