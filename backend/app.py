@@ -35,6 +35,16 @@ from .vision.stream import CameraStream
 ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
 
 
+def wait_until(predicate: Callable[[], bool], timeout: float, poll_s: float = 0.005) -> bool:
+    """Whether ``predicate`` became true within ``timeout`` s (polled every ``poll_s``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
+
+
 def load_cameras(config: BackendConfig, path: str | None = None) -> Cameras:
     """The calibration the backend believes: its own override, else the rig's cameras."""
     return config.cameras or load_section("cameras", Cameras, path)
@@ -181,12 +191,7 @@ class Backend:
         return None if state is None else self.kinematics.fk(state.q)
 
     def wait(self, predicate: Callable[[Backend], bool], timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self):
-                return True
-            time.sleep(0.005)
-        return predicate(self)
+        return wait_until(lambda: predicate(self), timeout)
 
     # -- operations -----------------------------------------------------------------------------
     def enable(self, timeout: float = 3.0) -> bool:

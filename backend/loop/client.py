@@ -30,7 +30,7 @@ import can
 
 from protocol.messages import ValveCommand
 
-from ..app import checked_teleop, make_limits, open_streams, plan_from_state
+from ..app import checked_teleop, make_limits, open_streams, plan_from_state, wait_until
 from ..assist import Plan, Target, make_target
 from ..config import BackendConfig
 from ..control.supervisor import Event, Mode
@@ -179,12 +179,7 @@ class LoopClient:
         return self.view().tcp_pose()
 
     def wait(self, predicate: Callable[[LoopClient], bool], timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self):
-                return True
-            time.sleep(0.005)
-        return predicate(self)
+        return wait_until(lambda: predicate(self), timeout)
 
     # -- stop and e-stop: never waiting on the loop --------------------------------------------
     def estop(self) -> None:
