@@ -89,9 +89,12 @@ class LatenessStats:
         self.worst_s = max(self.worst_s, lateness_s)
 
     def percentile(self, q: float) -> float:
-        return float(np.percentile(self._samples, q)) if self._samples else 0.0
+        samples = self.samples()
+        return float(np.percentile(samples, q)) if samples else 0.0
 
     def samples(self) -> list[float]:
+        # list() of a deque runs in C without letting another thread in: a copy that the
+        # loop thread, appending meanwhile, cannot break (iterating it in Python could).
         return list(self._samples)
 
 
@@ -110,13 +113,8 @@ class TimedLatenessStats(LatenessStats):
         while self._timed and self._timed[0][0] < now - self.window_s:
             self._timed.popleft()
 
-    def percentile(self, q: float) -> float:
-        if not self._timed:
-            return 0.0
-        return float(np.percentile([lateness for _, lateness in self._timed], q))
-
     def samples(self) -> list[float]:
-        return [lateness for _, lateness in self._timed]
+        return [lateness for _, lateness in list(self._timed)]  # a copy first, as above
 
 
 Scheduled = Callable[[float], float]

@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from protocol.timing import go_realtime, realtime
+from protocol.timing import TimedLatenessStats, go_realtime, realtime
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_getscheduler"), reason="no POSIX scheduling on this OS"
@@ -167,3 +167,32 @@ def test_timed_lateness_window_forgets_old_samples():
     stats.add_at(1.6, 0.001, False)
     assert stats.percentile(100) == pytest.approx(0.001)  # the 9 ms one left the window
     assert stats.overruns == 1 and stats.cycles == 101
+
+
+def test_lateness_stats_can_be_read_while_the_loop_adds_to_them() -> None:
+    """The harness and the heartbeat read the stats from other threads than the loop's."""
+    stats = TimedLatenessStats(window_s=1e9)
+    done = threading.Event()
+    errors: list[BaseException] = []
+
+    def add() -> None:
+        for k in range(200_000):
+            stats.add_at(float(k), 1e-4, overrun=False)
+        done.set()
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # hand the GIL over as often as possible
+    try:
+        writer = threading.Thread(target=add)
+        writer.start()
+        while not done.is_set():
+            try:
+                stats.percentile(99)
+            except RuntimeError as exc:  # "deque mutated during iteration"
+                errors.append(exc)
+                break
+        writer.join()
+    finally:
+        sys.setswitchinterval(switch)
+    assert not errors, errors
+    assert stats.cycles == 200_000
