@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- UW3 7-function manipulator, default model (DESIGN.md "The arm") until real UW3 data
+<!-- UW3 7-function manipulator, default model (docs/emulator.md) until real UW3 data
      replaces it. Six revolute joints (Titan-like order) and a parallel jaw; about 2.05 m
      reach. All joint frames coincide with their parent link frame at zero angles, so the
      stretched arm lies along base x. Units: metres, radians, rad/s (m and m/s for the jaw).

@@ -30,7 +30,7 @@ OBJECTS = {  # approach axes well off the cameras' viewing rays, normals off the
     "P2": object_pose([1.60, -0.20, -0.95], [-0.2, 0.3, -0.93], [0.8, 0.55, 0.0]),
     "P3": object_pose([1.25, 0.05, -0.60], [0.5, -0.3, -0.81], [0.7, 0.6, 0.3]),
 }
-# Paper, Table 1 (as restated in PAPER.md): ranges over its three points of the average-
+# Paper, Table 1 (Cho et al. 2021): ranges over its three points of the average-
 # and max-absolute error, translation in mm, orientation in degrees.
 PAPER = {
     "translation, worst axis": ("27.0-36.7", "60.9-70.6"),

@@ -1,8 +1,8 @@
 """Forward kinematics and the geometric Jacobian of the UW3 arm, read from `uw3.urdf`.
 
 The chain runs from `base_link` through the six revolute/continuous arm joints to the TCP
-(the fixed joint `tcp_fixed`, DESIGN.md "The arm"). Lengths in metres, angles in radians,
-poses as 4x4 homogeneous transforms of the child frame in the base frame.
+(the fixed joint `tcp_fixed`; the default arm: docs/emulator.md). Lengths in metres,
+angles in radians, poses as 4x4 homogeneous transforms of the child frame in the base frame.
 
 `fk_and_jacobian` runs in every control cycle (the WDLS step, paper eqs. 7-10), so the
 chain is walked in plain Python floats: for 3x3 rotations, per-call numpy overhead

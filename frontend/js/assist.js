@@ -8,7 +8,7 @@ import { showError, showMessage } from "./message.js";
 import { describeRefusal, planReason, goReason } from "./reasons.js";
 
 // Display hints only (the backend decides what it refuses): a wide ray gap or a shallow
-// plane angle make the estimate less trustworthy (PAPER.md, eqs. 2-3).
+// plane angle make the estimate less trustworthy (the paper, eqs. 2-3; docs/assistance.md).
 const RAY_GAP_WARN_MM = 30;
 const PLANE_ANGLE_WARN_DEG = 10;
 

@@ -14,7 +14,7 @@ from protocol.urdf import Joint, Origin, Robot
 from .reference import reference_fk, reference_frames
 
 FK_TOL = 1e-12  # m and rotation-matrix entries: same arithmetic, different order
-LINK_LENGTHS_M = (0.15, 0.80, 0.70, 0.10, 0.15, 0.15)  # DESIGN.md "The arm", and the TCP
+LINK_LENGTHS_M = (0.15, 0.80, 0.70, 0.10, 0.15, 0.15)  # the default arm (uw3.urdf), and the TCP
 REACH_M = sum(LINK_LENGTHS_M)  # 2.05
 
 # FK is defined for any angle; the limits only matter to the solver.
