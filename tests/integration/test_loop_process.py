@@ -30,7 +30,15 @@ from emulator.config import EmulatorConfig
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ControllerState, Request
-from rig.processes import Rig, free_port, remote_rig, spawn, stop_all, wait_for_http
+from rig.processes import (
+    TOLERANT_SETTINGS,
+    Rig,
+    free_port,
+    remote_rig,
+    spawn,
+    stop_all,
+    wait_for_http,
+)
 from rig.scenes import DEFAULT_OBJECT, ideal_taps
 
 pytestmark = pytest.mark.processes
@@ -106,7 +114,9 @@ def rig() -> Iterator[Rig]:
 def backend(rig: Rig, tmp_path: Path) -> Iterator[Backend]:
     port = free_port()
     tokens = f'[{{name = "op", role = "operator", token = "{TOKEN}"}}]'
-    env = {
+    # Tolerant of feedback gaps: a loaded CI machine must not latch a stale-feedback
+    # fault in the middle of a test whose subject is the processes, not timing.
+    env = TOLERANT_SETTINGS | {
         AUTHKEY_ENV: secrets.token_hex(32),
         "UW3HIL_BACKEND__API__TOKENS": tokens,
         "UW3HIL_BACKEND__API__AUDIT_DB": f'"{tmp_path / "audit.sqlite3"}"',
@@ -169,7 +179,7 @@ def start_assisted_motion(api: httpx.Client, backend: Backend) -> None:
     assert preview["duration_s"] >= 3.0, "the arm is already near the goal"
     ok(api.post("/go", json={}))
     moving = wait_for(lambda: backend.speed() > MOVING_SPEED_RAD_S, 10.0)
-    assert moving, "the assisted motion did not start"
+    assert moving, f"the assisted motion did not start: {api.get('/state').text}"
 
 
 def ws_state(backend: Backend) -> dict:
