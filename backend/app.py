@@ -205,11 +205,12 @@ class Backend:
     def stop(self, reason: str = "stop") -> None:
         with self.manager.lock:
             self.supervisor.stop(reason)
+            self.manager.send_requests()  # the controller's HOLD now, not at the next cycle
 
     def estop(self) -> None:
         with self.manager.lock:
             self.supervisor.estop()
-            self.manager._send_requests()  # at once, not at the next cycle
+            self.manager.send_requests()  # at once, not at the next cycle
 
     def set_mode(self, mode: Mode) -> None:
         with self.manager.lock:

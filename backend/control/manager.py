@@ -37,7 +37,7 @@ class ControlManager:
             try:
                 self.state = state = self.hardware.read(now)
                 demand = self.supervisor.update(state, now, period)
-                self._send_requests()
+                self.send_requests()
                 if not state.valid:
                     demand = Demand.zero()
                 demand = self.limits.enforce(demand, state.q, self.command, period)
@@ -53,7 +53,9 @@ class ControlManager:
             except Exception as exc:
                 log.error("cannot send the command: %s", exc)
 
-    def _send_requests(self) -> None:
+    def send_requests(self) -> None:
+        """What the supervisor has asked of the controller, on the bus now: each cycle,
+        and at once for a stop, which must not wait for the next one."""
         outbox, self.supervisor.outbox = self.supervisor.outbox, []
         for request in outbox:
             if request == "estop":

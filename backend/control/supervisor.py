@@ -88,8 +88,11 @@ class Supervisor:
         self.holding_tool = holding_tool
 
     def stop(self, reason: str = "stop") -> None:
-        """Always accepted: end any motion, hold where the arm comes to rest."""
+        """Always accepted: end any motion, hold where the arm comes to rest. The
+        controller's HOLD is asked for at once, from the last state seen."""
         self._switch(reason)
+        if self.last_state is not None:
+            self._drive_controller_mode(self.last_state, self.now)
 
     def estop(self) -> None:
         self.outbox.append("estop")

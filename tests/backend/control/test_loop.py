@@ -11,8 +11,8 @@ from backend.config import BackendConfig
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, WrongMode
 from emulator.config import EmulatorConfig
-from protocol.codec import load_database
-from protocol.messages import ControllerState, ValveCommand
+from protocol.codec import Codec, load_database
+from protocol.messages import ControllerState, ControlMode, Request, ValveCommand
 
 STILL_RAD = 1e-4  # the arm's truth moves less than this while "still"
 J1 = (0.1, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -75,6 +75,22 @@ def test_stop_ends_teleop_at_once_and_nothing_resumes(loop):
     loop.run(1.0)
     assert np.allclose(loop.q_true, rest, atol=STILL_RAD)
     assert loop.backend.activity == Activity.HOLD
+
+
+def test_stop_asks_the_controller_for_hold_at_once_not_at_the_next_cycle(loop):
+    loop.enable()
+    teleop_for(loop, J1, 0.3)
+    cycles = loop.backend.manager.cycles
+    loop.backend.stop()
+    codec = Codec()
+    frames = []
+    while (msg := loop.emulator_bus.recv(0)) is not None:
+        frames.append(codec.decode(msg))
+    assert loop.backend.manager.cycles == cycles, "a cycle ran: the test proves nothing"
+    requests = [f.signals for f in frames if f.name == "UW3_ControlRequest"]
+    assert requests, [f.name for f in frames]
+    assert requests[-1]["Request"] == Request.SET_MODE
+    assert requests[-1]["Mode"] == ControlMode.HOLD
 
 
 def test_stale_feedback_faults_one_loop_period_after_the_derived_limit(loop):
