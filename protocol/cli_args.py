@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import can
 
@@ -25,8 +26,9 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def bus_from_args(args: argparse.Namespace) -> can.BusABC:
-    return open_bus(args.interface, args.channel)
+def bus_from_args(args: argparse.Namespace, **options: Any) -> can.BusABC:
+    """The bus the arguments name; ``options`` go to python-can (``can_filters``, say)."""
+    return open_bus(args.interface, args.channel, **options)
 
 
 def describe_bus(args: argparse.Namespace) -> str:

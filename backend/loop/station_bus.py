@@ -11,11 +11,16 @@ from protocol.client import Transmitter
 from protocol.messages import EStop, EStopSource
 
 DRAIN_S = 0.02
+RECEIVE_NOTHING = [{"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF, "extended": True}]
+"""Receive filters that pass no frame of this protocol (only an extended 0x1FFFFFFF): the
+station only sends. Applied where the frames are queued (the bus server for `remote`, the
+kernel for `socketcan`), so the bus does not copy every feedback frame to the station."""
 
 
 class StationBus:
-    """The station's own CAN connection: it sends e-stops and reads nothing (what
-    arrives is drained, so the bus never queues frames for it)."""
+    """The station's own CAN connection: it sends e-stops and reads nothing. Opened with
+    `RECEIVE_NOTHING`; whatever an interface delivers despite it is drained, so the bus
+    never queues frames for it."""
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus

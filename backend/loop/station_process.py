@@ -20,6 +20,7 @@ from ..config import BackendConfig
 from .client import LoopClient
 from .messages import authkey_from_env, end_with_parent
 from .process import add_loop_socket_argument
+from .station_bus import RECEIVE_NOTHING
 
 log = logging.getLogger("uw3hil.backend.station")
 
@@ -44,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from ..api.server import build_station, serve  # FastAPI only where it is served
 
     cameras = load_cameras(config, args.config)
-    client = LoopClient(args.loop_socket, authkey_from_env(), config, bus_from_args(args), cameras)
+    bus = bus_from_args(args, can_filters=RECEIVE_NOTHING)
+    client = LoopClient(args.loop_socket, authkey_from_env(), config, bus, cameras)
     station = build_station(client, api)  # refuses a configuration without tokens
     client.start()
     try:
