@@ -77,9 +77,10 @@ def make_renderers(
 
     def render(state: Mapping[str, Any], camera: str) -> np.ndarray:
         scene_state = SceneState.from_dict(dict(state))
-        # Both cameras draw the same world: build its primitives once per state.
-        if cache["key"] != scene_state.time_s:
-            cache["key"] = scene_state.time_s
+        # Both cameras draw the same world, and a still arm the same solids frame after
+        # frame (only the snow and the noise move): build them once per pose.
+        if cache["key"] != scene_state.pose():
+            cache["key"] = scene_state.pose()
             cache["primitives"] = primitives_for(scene, robot, scene_state)
         return renderers[camera].render(cache["primitives"], scene_state.time_s)
 

@@ -84,6 +84,10 @@ class SceneState:
     def tool_matrix(self) -> np.ndarray:
         return np.array(self.tool_pose, dtype=float)
 
+    def pose(self) -> tuple:
+        """Everything but the time: two states with equal poses have the same solids."""
+        return (self.joint_positions, self.jaw_m, self.tool_opening, self.tool_pose)
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "time_s": self.time_s,

@@ -144,3 +144,34 @@ def test_the_render_factory_says_which_renderer_runs(monkeypatch, caplog):
     lines = [r.getMessage() for r in caplog.records if "camera renderer" in r.getMessage()]
     assert lines == ["camera renderer: numpy (fallback: moderngl cannot be imported (x))"]
     assert list(names) == ["left", "right"]
+
+
+def test_a_changed_pose_is_drawn_anew_and_an_unchanged_one_as_before():
+    """The camera process keeps the scene's solids while the pose stays the same; any
+    change of pose (here the jaw alone) must still be drawn. Oracle: a renderer that
+    has drawn nothing before."""
+    from emulator.cameras import make_renderers, renderer_config
+    from emulator.config import EmulatorConfig
+    from emulator.world import geometry as geo
+    from emulator.world.meshes import SceneState
+    from protocol.cameras import Cameras
+    from protocol.config import load_section
+
+    config = load_section("emulator", EmulatorConfig)
+    cameras = load_section("cameras", Cameras)
+    made = renderer_config(config.scene, cameras, config.look, "numpy")
+    tool = geo.initial_tool_pose(config.scene)
+    q = (0.0, 0.5, -1.2, 0.7, 0.0, 0.0)  # the jaw in the left camera's view
+    first = SceneState(1.0, q, 0.0, 1.0, tool).to_dict()
+    wide = SceneState(1.05, q, 0.04, 1.0, tool).to_dict()  # only the jaw differs
+    later = SceneState(1.10, q, 0.04, 1.0, tool).to_dict()  # only the time differs
+
+    _, kept = make_renderers(made)
+    kept(first, "left")
+    after_jaw, after_time = kept(wide, "left"), kept(later, "left")
+    _, fresh = make_renderers(made)
+    assert np.array_equal(after_jaw, fresh(wide, "left"))
+    assert np.array_equal(after_time, fresh(later, "left"))
+    closed = SceneState(1.05, q, 0.0, 1.0, tool).to_dict()
+    _, other = make_renderers(made)
+    assert not np.array_equal(other(closed, "left"), after_jaw), "the jaw is not in view"
