@@ -328,10 +328,12 @@ class Hub:
                 lambda: station.teleop(body.velocities_rad_s, body.jaw, body.tool),
             )
             return "commanded"
-        if kind in ("stop", "estop"):
-            action = station.stop if kind == "stop" else station.estop
-            station.execute(who, "ws", kind, None, lambda: action(who))
-            return "stopped: holding" if kind == "stop" else "e-stop sent"
+        if kind == "stop":  # as POST /stop: an escalated stop says what was done instead
+            instead = station.execute(who, "ws", kind, None, lambda: station.stop(who))
+            return instead or "stopped: holding"
+        if kind == "estop":
+            station.execute(who, "ws", kind, None, lambda: station.estop(who))
+            return "e-stop sent"
         if kind == "video":
             return self._video(client, fields)
         if kind == "frame_ack":

@@ -198,6 +198,23 @@ def ws_state(backend: Backend) -> dict:
     raise AssertionError("no state message on the WebSocket")
 
 
+def ws_command(backend: Backend, kind: str) -> dict:
+    """The answer to one command sent on a fresh WebSocket connection."""
+    from websockets.sync.client import connect
+
+    url = backend.api_url.replace("http", "ws", 1) + "/api/v1/ws"
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    with connect(url, additional_headers=headers, max_size=None) as ws:
+        ws.send('{"type": "video", "enabled": false}')
+        ws.send(json.dumps({"type": kind, "id": "probe"}))
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            message = ws.recv(timeout=5.0)
+            if isinstance(message, str) and (data := json.loads(message)).get("id") == "probe":
+                return data
+    raise AssertionError(f"no answer to {kind} on the WebSocket")
+
+
 def time_to_rest(backend: Backend, since: float) -> tuple[float, float]:
     """From the emulator's time ``since`` to its first truth sample at rest, s, and the
     longest gap between the samples taken (the resolution of that figure), s."""
@@ -250,15 +267,18 @@ def test_a_killed_loop_stops_the_arm_is_reported_and_nothing_resumes(
     assert wait_for(lambda: backend.speed() > 0.01, 2.0), "the restarted loop cannot move it"
 
 
-@pytest.mark.parametrize("command", ["stop", "estop"])
+@pytest.mark.parametrize("command", ["stop", "estop", "ws stop"])
 def test_stop_and_estop_reach_the_arm_with_the_loop_stopped(
     backend: Backend, api: httpx.Client, command: str
 ) -> None:
     start_assisted_motion(api, backend)
     os.kill(backend.loop.pid, signal.SIGSTOP)  # hung: its socket stays open
     try:
-        answer = ok(api.post(f"/{command}", json={}))
-        if command == "stop":
+        if command == "ws stop":
+            answer = ws_command(backend, "stop")
+        else:
+            answer = ok(api.post(f"/{command}", json={}))
+        if command != "estop":  # the stop says what was done instead of a hold
             assert answer["detail"].startswith("e-stop sent"), answer
         # Only the station's own frame can put the controller in ESTOP: the loop is
         # stopped, and its absence alone ends in WATCHDOG.
