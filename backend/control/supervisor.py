@@ -77,6 +77,7 @@ class Supervisor:
     _last_request_at: float = -math.inf
     _last_mode_request_at: float = -math.inf
     _holding_goal: bool = False
+    _estopped: bool = False
 
     # -- what the operator asks for ---------------------------------------------------------
     def set_mode(self, mode: Mode) -> None:
@@ -97,10 +98,13 @@ class Supervisor:
     def estop(self) -> None:
         self.outbox.append("estop")
         self._switch("e-stop")
+        # Nothing moves until Enable, even before the controller's status says ESTOP.
+        self._estopped = True
 
     def enable(self) -> None:
         """Clear a latched fault and bring the controller to ENABLED (reset if needed)."""
         self.fault = None
+        self._estopped = False
         self._enable_since = self.now
         self._last_request_at = -math.inf
         self._event("enable", "enable requested")
@@ -250,6 +254,8 @@ class Supervisor:
     def _require_ready(self) -> None:
         if self.fault is not None:
             raise NotReady(f"faulted: {self.fault}; enable to clear it")
+        if self._estopped:
+            raise NotReady("e-stop sent: press Enable / reset to recover")
         state = self.last_state
         status = state.status if state else None
         if status is None or not state.valid:

@@ -93,6 +93,20 @@ def test_stop_asks_the_controller_for_hold_at_once_not_at_the_next_cycle(loop):
     assert requests[-1]["Mode"] == ControlMode.HOLD
 
 
+def test_after_an_estop_motion_is_refused_at_once_until_enable(loop):
+    """Refused from the moment of the e-stop, not from when the controller's status
+    confirms it (a teleop in between must not be answered "commanded")."""
+    loop.enable()
+    loop.backend.estop()
+    with pytest.raises(NotReady, match="e-stop"):
+        loop.backend.teleop(J1)
+    loop.run(0.3)
+    with pytest.raises(NotReady):
+        loop.backend.teleop(J1)
+    loop.enable()
+    loop.backend.teleop(J1)  # Enable / reset is the way back
+
+
 def test_stale_feedback_faults_one_loop_period_after_the_derived_limit(loop):
     loop.enable()
     loop.emulator_running = False  # the controller falls silent (its own watchdog acts)
