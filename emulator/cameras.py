@@ -79,8 +79,8 @@ def make_renderers(
         scene_state = SceneState.from_dict(dict(state))
         # Both cameras draw the same world, and a still arm the same solids frame after
         # frame (only the snow and the noise move): build them once per pose.
-        if cache["key"] != scene_state.pose():
-            cache["key"] = scene_state.pose()
+        if cache["key"] != (pose := scene_state.pose()):
+            cache["key"] = pose
             cache["primitives"] = primitives_for(scene, robot, scene_state)
         return renderers[camera].render(cache["primitives"], scene_state.time_s)
 

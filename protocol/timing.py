@@ -20,7 +20,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -81,6 +81,16 @@ class LatenessStats:
         self.overruns = 0
         self.cycles = 0
         self.worst_s = 0.0
+
+    @classmethod
+    def of(cls, samples: Sequence[float], overruns: int, cycles: int) -> LatenessStats:
+        """Stats holding another runner's figures (a snapshot from another process);
+        its worst is that of ``samples``."""
+        stats = cls(window=max(1, len(samples)))
+        stats._samples.extend(samples)
+        stats.overruns, stats.cycles = overruns, cycles
+        stats.worst_s = max(samples, default=0.0)
+        return stats
 
     def add(self, lateness_s: float, overrun: bool) -> None:
         self._samples.append(lateness_s)

@@ -120,11 +120,12 @@ def running_sim(
 
 # -- the viewers ---------------------------------------------------------------------------
 class Viewer(threading.Thread):
-    """One WebSocket client with a viewer's token, counting what it receives."""
+    """One WebSocket client with a viewer's token, counting what it receives; with
+    ``pace_s``, a slow one that takes a message only every ``pace_s`` seconds."""
 
-    def __init__(self, url: str, token: str) -> None:
+    def __init__(self, url: str, token: str, pace_s: float = 0.0) -> None:
         super().__init__(daemon=True)
-        self.url, self.token = url, token
+        self.url, self.token, self.pace_s = url, token, pace_s
         self.states = 0
         self.frames = 0
         self.connected = threading.Event()
@@ -143,7 +144,7 @@ class Viewer(threading.Thread):
             ) as ws:
                 ws.send('{"type": "video", "enabled": true}')
                 self.connected.set()
-                while not self._closing.is_set():
+                while not self._closing.wait(self.pace_s):
                     try:
                         message = ws.recv(timeout=0.5)
                     except TimeoutError:

@@ -64,34 +64,6 @@ def poll_jitter(
     return readings, errors
 
 
-class SlowClient(threading.Thread):
-    """A WebSocket client that takes a message only every `SLOW_READ_S` seconds."""
-
-    def __init__(self, url: str, token: str) -> None:
-        super().__init__(daemon=True)
-        self.url, self.token = url, token
-        self._closing = threading.Event()
-
-    def run(self) -> None:
-        from websockets.sync.client import connect
-
-        try:
-            with connect(
-                self.url,
-                additional_headers={"Authorization": f"Bearer {self.token}"},
-                max_size=None,
-            ) as ws:
-                ws.send('{"type": "video", "enabled": true}')
-                while not self._closing.wait(SLOW_READ_S):
-                    ws.recv(timeout=1.0)
-        except Exception:  # the station may close it: it is only load
-            pass
-
-    def close(self) -> None:
-        self._closing.set()
-        self.join(timeout=5.0)
-
-
 class BigBodies(threading.Thread):
     """POST /targets with a `BODY_BYTES` body every `BODY_PERIOD_S` seconds."""
 
@@ -154,7 +126,8 @@ def station_stress_figures(
         quiet, quiet_errors = poll_jitter(poller, seconds / 2)
         viewers = [Viewer(ws_url, viewer_token) for _ in range(STRESS_VIEWERS)]
         bodies, stops = BigBodies(rest), StopProbe(rest)
-        load: list[Any] = [*viewers, SlowClient(ws_url, viewer_token), bodies, stops]
+        slow = Viewer(ws_url, viewer_token, pace_s=SLOW_READ_S)
+        load: list[Any] = [*viewers, slow, bodies, stops]
         for thread in load:
             thread.start()
         try:

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.timing import LatenessStats
+
 from ..config import BackendConfig
 from ..control.controllers import AssistResult
 from ..control.hardware import ArmState
@@ -58,20 +60,9 @@ class SupervisorView:
     enable_pending: bool
 
 
-class StatsView:
-    def __init__(self, lateness_s: Sequence[float], overruns: int, cycles: int) -> None:
-        self._samples, self.overruns, self.cycles = list(lateness_s), overruns, cycles
-
-    def samples(self) -> list[float]:
-        return list(self._samples)
-
-    def percentile(self, q: float) -> float:
-        return float(np.percentile(self._samples, q)) if self._samples else 0.0
-
-
 @dataclass(frozen=True)
 class RunnerView:
-    stats: StatsView
+    stats: LatenessStats
 
 
 @dataclass(frozen=True)
@@ -138,7 +129,9 @@ def view_of(snapshot: Snapshot, events: Sequence[Event], static: dict[str, Any])
         hardware=HardwareView(
             ClientView(unpack_rx_errors(snapshot.rx_errors)), snapshot.feedback_age_max_s
         ),
-        runner=RunnerView(StatsView(snapshot.lateness_s, snapshot.overruns, snapshot.cycles)),
+        runner=RunnerView(
+            LatenessStats.of(snapshot.lateness_s, snapshot.overruns, snapshot.cycles)
+        ),
         snapshot=snapshot,
         **static,
     )
@@ -169,7 +162,7 @@ def gone_view(
             ClientView(unpack_rx_errors(last.rx_errors) if last else {}),
             last.feedback_age_max_s if last else 0.0,
         ),
-        runner=RunnerView(StatsView((), overruns, cycles)),
+        runner=RunnerView(LatenessStats.of((), overruns, cycles)),
         health=("gone", why),
         snapshot=None,
         **static,

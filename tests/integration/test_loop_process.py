@@ -182,37 +182,33 @@ def start_assisted_motion(api: httpx.Client, backend: Backend) -> None:
     assert moving, f"the assisted motion did not start: {api.get('/state').text}"
 
 
-def ws_state(backend: Backend) -> dict:
-    """The first state message of a fresh WebSocket connection."""
+def ws_first(backend: Backend, wanted: Callable[[dict], bool], send: dict | None = None) -> dict:
+    """The first JSON message ``wanted`` accepts on a fresh WebSocket connection (video
+    off), after sending ``send`` if given."""
     from websockets.sync.client import connect
 
     url = backend.api_url.replace("http", "ws", 1) + "/api/v1/ws"
     headers = {"Authorization": f"Bearer {TOKEN}"}
     with connect(url, additional_headers=headers, max_size=None) as ws:
         ws.send('{"type": "video", "enabled": false}')
+        if send is not None:
+            ws.send(json.dumps(send))
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             message = ws.recv(timeout=5.0)
-            if isinstance(message, str) and (data := json.loads(message))["type"] == "state":
+            if isinstance(message, str) and wanted(data := json.loads(message)):
                 return data
-    raise AssertionError("no state message on the WebSocket")
+    raise AssertionError(f"no such message on the WebSocket (sent: {send})")
+
+
+def ws_state(backend: Backend) -> dict:
+    """The first state message of a fresh WebSocket connection."""
+    return ws_first(backend, lambda data: data["type"] == "state")
 
 
 def ws_command(backend: Backend, kind: str) -> dict:
     """The answer to one command sent on a fresh WebSocket connection."""
-    from websockets.sync.client import connect
-
-    url = backend.api_url.replace("http", "ws", 1) + "/api/v1/ws"
-    headers = {"Authorization": f"Bearer {TOKEN}"}
-    with connect(url, additional_headers=headers, max_size=None) as ws:
-        ws.send('{"type": "video", "enabled": false}')
-        ws.send(json.dumps({"type": kind, "id": "probe"}))
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            message = ws.recv(timeout=5.0)
-            if isinstance(message, str) and (data := json.loads(message)).get("id") == "probe":
-                return data
-    raise AssertionError(f"no answer to {kind} on the WebSocket")
+    return ws_first(backend, lambda data: data.get("id") == "probe", {"type": kind, "id": "probe"})
 
 
 def time_to_rest(backend: Backend, since: float) -> tuple[float, float]:

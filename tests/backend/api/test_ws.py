@@ -830,6 +830,30 @@ def kernel_buffer_limit() -> int:
         return int(f.read().split()[2])
 
 
+@contextlib.contextmanager
+def large_frames_viewer(
+    api: Api, source: CameraSource, rcvbuf: int | None = None, auto_ack: bool = False
+) -> Iterator[WsClient]:
+    """A viewer over a real socket while the cameras send large frames; ``rcvbuf``: the
+    client's kernel receive buffer (default: the system's)."""
+    source.pool = source.large
+    try:
+        with served(api) as port:
+            sock = socket.create_connection(("127.0.0.1", port))
+            if rcvbuf is not None:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+            with ws_connect(
+                f"ws://127.0.0.1:{port}{WS_PATH}",
+                sock=sock,
+                max_size=2**23,
+                subprotocols=[SUBPROTOCOL, f"bearer.{TOKENS['viewer'][1]}"],
+                max_queue=SLOW_CLIENT_MAX_QUEUE,
+            ) as ws:
+                yield WsClient(ws.recv, ws.send, ws.send, auto_ack=auto_ack)
+    finally:
+        source.pool = source.small
+
+
 def test_a_slow_client_gets_recent_frames_not_a_backlog(api: Api, source: CameraSource) -> None:
     """A page that does not read for a while must find recent frames when it reads again.
 
@@ -839,37 +863,23 @@ def test_a_slow_client_gets_recent_frames_not_a_backlog(api: Api, source: Camera
     queue. Frames still produced before the pause ended can only be what fits in those;
     a queue in the server would deliver nearly all of those produced during the pause.
     """
-    source.pool = source.large
-    try:
-        with served(api) as port:
-            sock = socket.create_connection(("127.0.0.1", port))
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SLOW_CLIENT_RCVBUF)
-            with ws_connect(
-                f"ws://127.0.0.1:{port}{WS_PATH}",
-                sock=sock,
-                max_size=2**23,
-                subprotocols=[SUBPROTOCOL, f"bearer.{TOKENS['viewer'][1]}"],
-                max_queue=SLOW_CLIENT_MAX_QUEUE,
-            ) as ws:
-                client = WsClient(ws.recv, ws.send, ws.send)
-                frames_of(client, 2)
-                client.pause()
-                before = {name: source.sequence(name) for name in CAMERAS}
-                time.sleep(SLOW_CLIENT_PAUSE_S)
-                resumed = {name: source.sequence(name) for name in CAMERAS}
-                client.resume()
-                stale = {name: 0 for name in CAMERAS}
-                fresh = {name: 0 for name in CAMERAS}
+    with large_frames_viewer(api, source, rcvbuf=SLOW_CLIENT_RCVBUF) as client:
+        frames_of(client, 2)
+        client.pause()
+        before = {name: source.sequence(name) for name in CAMERAS}
+        time.sleep(SLOW_CLIENT_PAUSE_S)
+        resumed = {name: source.sequence(name) for name in CAMERAS}
+        client.resume()
+        stale = {name: 0 for name in CAMERAS}
+        fresh = {name: 0 for name in CAMERAS}
 
-                def caught_up(message: Any) -> bool:
-                    if isinstance(message, Frame):
-                        late = message.sequence <= resumed[message.camera]
-                        (stale if late else fresh)[message.camera] += 1
-                    return all(n >= 2 for n in fresh.values())
+        def caught_up(message: Any) -> bool:
+            if isinstance(message, Frame):
+                late = message.sequence <= resumed[message.camera]
+                (stale if late else fresh)[message.camera] += 1
+            return all(n >= 2 for n in fresh.values())
 
-                client.wait(caught_up, timeout=20.0)
-    finally:
-        source.pool = source.small
+        client.wait(caught_up, timeout=20.0)
     produced = sum(resumed[n] - before[n] for n in CAMERAS)
     frame_bytes = min(len(j) for j in source.large)
     buffers = kernel_buffer_limit() + 2 * SLOW_CLIENT_RCVBUF + UVICORN_HIGH_WATER_BYTES
@@ -890,40 +900,27 @@ def test_an_acking_client_that_pauses_finds_one_old_frame_per_camera_then_the_ne
     while it does not read (and the one it was reading when it stopped). Older means
     older than the newest frame the backend had when the client read again."""
     monkeypatch.setattr(video_module, "ACK_TIMEOUT_S", 60.0)
-    source.pool = source.large
-    try:
-        with served(api) as port:
-            sock = socket.create_connection(("127.0.0.1", port))
-            with ws_connect(
-                f"ws://127.0.0.1:{port}{WS_PATH}",
-                sock=sock,
-                max_size=2**23,
-                subprotocols=[SUBPROTOCOL, f"bearer.{TOKENS['viewer'][1]}"],
-                max_queue=SLOW_CLIENT_MAX_QUEUE,
-            ) as ws:
-                client = WsClient(ws.recv, ws.send, ws.send, auto_ack=True)
-                client.send({"type": "video", "enabled": False, "id": "off"})
-                assert client.reply("off")["type"] == "ack"  # frames sent before it: read
-                ask_for_acks(client)
-                frames_of(client, 2)
-                client.pause()
-                before = {name: source.sequence(name) for name in CAMERAS}
-                time.sleep(SLOW_CLIENT_PAUSE_S)
-                resumed = {name: source.sequence(name) for name in CAMERAS}
-                newest = {name: rig.backend.streams[name].latest().sequence for name in CAMERAS}
-                client.resume()
-                stale = {name: 0 for name in CAMERAS}
-                fresh = {name: 0 for name in CAMERAS}
+    with large_frames_viewer(api, source, auto_ack=True) as client:
+        client.send({"type": "video", "enabled": False, "id": "off"})
+        assert client.reply("off")["type"] == "ack"  # frames sent before it: read
+        ask_for_acks(client)
+        frames_of(client, 2)
+        client.pause()
+        before = {name: source.sequence(name) for name in CAMERAS}
+        time.sleep(SLOW_CLIENT_PAUSE_S)
+        resumed = {name: source.sequence(name) for name in CAMERAS}
+        newest = {name: rig.backend.streams[name].latest().sequence for name in CAMERAS}
+        client.resume()
+        stale = {name: 0 for name in CAMERAS}
+        fresh = {name: 0 for name in CAMERAS}
 
-                def caught_up(message: Any) -> bool:
-                    if isinstance(message, Frame):
-                        late = message.sequence < newest[message.camera]
-                        (stale if late else fresh)[message.camera] += 1
-                    return all(n >= 2 for n in fresh.values())
+        def caught_up(message: Any) -> bool:
+            if isinstance(message, Frame):
+                late = message.sequence < newest[message.camera]
+                (stale if late else fresh)[message.camera] += 1
+            return all(n >= 2 for n in fresh.values())
 
-                client.wait(caught_up, timeout=20.0)
-    finally:
-        source.pool = source.small
+        client.wait(caught_up, timeout=20.0)
     produced = sum(resumed[n] - before[n] for n in CAMERAS)
     assert produced > 10 * len(CAMERAS), "the pause was too short to tell"
     assert sum(stale.values()) <= len(CAMERAS) + 1, (stale, produced)
