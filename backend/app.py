@@ -198,7 +198,7 @@ class Backend:
         """Reset the controller if it is latched, enable it; True once ENABLED."""
         with self.manager.lock:
             self.supervisor.enable()
-        return self.wait(lambda b: b.supervisor._enable_since is None, timeout) and (
+        return self.wait(lambda b: not b.supervisor.enable_pending, timeout) and (
             self.fault is None
         )
 

@@ -79,6 +79,11 @@ class Supervisor:
     _holding_goal: bool = False
     _estopped: bool = False
 
+    @property
+    def enable_pending(self) -> bool:
+        """Enable asked for and not yet done (or failed)."""
+        return self._enable_since is not None
+
     # -- what the operator asks for ---------------------------------------------------------
     def set_mode(self, mode: Mode) -> None:
         self._switch(f"mode {mode.value}")

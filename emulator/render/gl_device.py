@@ -36,22 +36,10 @@ class GLDevice:
         self.ctx = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
         ctx = self.ctx
         self._scene_programs: dict[tuple[bool, ...], moderngl.Program] = {}
-        self.background = ctx.program(
-            vertex_shader=shaders.source(shaders.BACKGROUND_VERTEX),
-            fragment_shader=shaders.source(shaders.BACKGROUND_FRAGMENT),
-        )
-        self.snow = ctx.program(
-            vertex_shader=shaders.source(shaders.SNOW_VERTEX),
-            fragment_shader=shaders.source(shaders.SNOW_FRAGMENT),
-        )
-        self.snow_probe = ctx.program(
-            vertex_shader=shaders.source(shaders.SNOW_PROBE_VERTEX),
-            fragment_shader=shaders.source(shaders.SNOW_PROBE_FRAGMENT),
-        )
-        self.lens = ctx.program(
-            vertex_shader=shaders.source(shaders.LENS_VERTEX),
-            fragment_shader=shaders.source(shaders.LENS_FRAGMENT),
-        )
+        self.background = self._program(shaders.BACKGROUND_VERTEX, shaders.BACKGROUND_FRAGMENT)
+        self.snow = self._program(shaders.SNOW_VERTEX, shaders.SNOW_FRAGMENT)
+        self.snow_probe = self._program(shaders.SNOW_PROBE_VERTEX, shaders.SNOW_PROBE_FRAGMENT)
+        self.lens = self._program(shaders.LENS_VERTEX, shaders.LENS_FRAGMENT)
         # One triangle that covers the whole viewport: the lens pass's fragments.
         self._screen_vbo = ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
         self.screen = ctx.vertex_array(self.lens, [(self._screen_vbo, "2f", "in_position")])
@@ -74,6 +62,12 @@ class GLDevice:
         bind(GL_DRAW_FRAMEBUFFER, dst.glo)
         blit(x0, y0, x1, y1, x0, y0, x1, y1, GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT, GL_NEAREST)
         dst.use()  # and moderngl's idea of the bound framebuffer with it
+
+    def _program(self, vertex: str, fragment: str) -> moderngl.Program:
+        """A program from two of `gl_shaders`' sources."""
+        return self.ctx.program(
+            vertex_shader=shaders.source(vertex), fragment_shader=shaders.source(fragment)
+        )
 
     def scene_program(
         self, lit: bool, water: bool, sediment: bool, vertex_light: bool

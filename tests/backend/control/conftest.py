@@ -63,7 +63,7 @@ class Loop:
     def enable(self) -> None:
         self.run(0.3)  # the controller boots
         self.backend.supervisor.enable()
-        assert self.run(1.0, lambda lp: lp.backend.supervisor._enable_since is None)
+        assert self.run(1.0, lambda lp: not lp.backend.supervisor.enable_pending)
         assert self.controller_state == ControllerState.ENABLED
 
     @property
