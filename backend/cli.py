@@ -21,7 +21,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -29,6 +28,7 @@ import numpy as np
 
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
+from protocol.signals import StopSignals
 from protocol.timing import go_realtime
 
 from .app import Backend, load_cameras
@@ -94,9 +94,7 @@ def run_processes(args: argparse.Namespace, config: BackendConfig) -> int:
     socket = config.loop.socket or os.path.join(private, "loop.sock")
     env = {AUTHKEY_ENV: new_authkey(), PARENT_ENV: str(os.getpid())}  # never on disk
     api = [f"--api-{k}={v}" for k in ("host", "port") if (v := getattr(args, f"api_{k}"))]
-    stopping = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopping.set())
+    stopping = StopSignals()
     children: dict[str, subprocess.Popen] = {}
     try:
         children["control loop"] = _child(args, "backend-loop", "--loop-socket", socket, env=env)
@@ -134,9 +132,7 @@ def _stop_children(children: list[subprocess.Popen], timeout: float = 5.0) -> No
 
 
 def run_loop(backend: Backend, args: argparse.Namespace) -> int:
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     backend.start()
     log.info(
         "backend loop running at %.0f Hz on %s", backend.config.loop_rate_hz, describe_bus(args)

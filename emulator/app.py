@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
-import signal
 import sys
-import threading
 
 from protocol.cameras import Cameras
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
+from protocol.signals import StopSignals
 from protocol.timing import go_realtime
 
 from .cameras import ScenePublisher, renderer_config
@@ -88,9 +87,7 @@ def run(args: argparse.Namespace) -> int:
     # the real-time control loop back with it.
     go_realtime(config.realtime_priority, "the emulator")
     bus = bus_from_args(args)
-    stopped = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopped.set())
+    stopped = StopSignals()
     # The receive thread must hand the GIL to the control loop promptly (a physics step).
     sys.setswitchinterval(min(sys.getswitchinterval(), 1.0 / config.internal_rate_hz))
     try:

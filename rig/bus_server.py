@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 
 from can_remote.server import RemoteServer
 
 from protocol.bus import REMOTE_PORT, VIRTUAL_CHANNEL
+from protocol.signals import StopSignals
 from protocol.timing import go_realtime
 
 log = logging.getLogger("uw3hil.bus")
@@ -71,9 +71,7 @@ def run(args: argparse.Namespace) -> int:
         args.host, args.port, interface=args.serve_interface, channel=args.serve_channel
     )
     go_realtime(args.realtime_priority, "the bus server")  # its client threads inherit it
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     log.info(

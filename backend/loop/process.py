@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
 import time
 
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
+from protocol.signals import StopSignals
 from protocol.timing import go_realtime
 
 from ..app import Backend
@@ -42,9 +41,7 @@ def run(args: argparse.Namespace) -> int:
     authkey = authkey_from_env()
     # The whole process, before any thread starts (they inherit it); no station shares it.
     go_realtime(config.realtime_priority, "the control loop process")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     end_with_parent()
     backend = Backend(bus_from_args(args), config)
     server = LoopServer(backend, args.loop_socket, authkey, config.loop)
