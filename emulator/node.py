@@ -327,9 +327,16 @@ class EmulatorNode(Reports):
                 self._events(end)
 
     def _next_tick(self) -> float:
-        """The physics grid's next time after the integrated one."""
-        k = math.floor((self._t - self.start_time) / self.physics_dt + SAME_INSTANT_S)
-        return self.start_time + (k + 1) * self.physics_dt
+        """The physics grid's next time after the integrated one: more than
+        `SAME_INSTANT_S` after it, since a time on a grid point up to the clock's rounding
+        is that point. (The rounding is the monotonic clock's, seconds, and grows with
+        uptime: past 2**14 s a margin in units of ticks no longer covered it, the tick
+        found could equal the integrated time, and the stop ramp never advanced.)"""
+        k = math.floor((self._t - self.start_time) / self.physics_dt)
+        tick = self.start_time + (k + 1) * self.physics_dt
+        if tick - self._t <= SAME_INSTANT_S:
+            tick += self.physics_dt
+        return tick
 
     def _jump_to(self, t: float) -> None:
         """Skip the physics to ``t`` (after a failed cycle: its state is not trusted)."""

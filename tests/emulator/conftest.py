@@ -32,8 +32,10 @@ class Harness:
     """Drives the node one cycle at a time; frames go in through `send`, come out on
     a client bus that decodes and E2E-checks them like any other receiver would."""
 
-    def __init__(self, bus, client_bus, config: EmulatorConfig) -> None:
-        self.clock = FakeClock()
+    def __init__(
+        self, bus, client_bus, config: EmulatorConfig, clock_start: float = 1000.0
+    ) -> None:
+        self.clock = FakeClock(clock_start)
         self.node = EmulatorNode(bus, config, clock=self.clock, rng=np.random.default_rng(1))
         self.tx = Transmitter(client_bus)
         self.client = UW3Client(client_bus, clock=self.clock)
@@ -93,8 +95,9 @@ class Harness:
 
 @pytest.fixture
 def make_harness(virtual_pair):
-    def make(**overrides) -> Harness:
-        return Harness(*virtual_pair, EmulatorConfig(**overrides))
+    def make(clock_start: float = 1000.0, **overrides) -> Harness:
+        """A harness whose monotonic clock reads ``clock_start`` (the machine's uptime)."""
+        return Harness(*virtual_pair, EmulatorConfig(**overrides), clock_start=clock_start)
 
     return make
 

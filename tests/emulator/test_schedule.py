@@ -11,6 +11,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import threading
 
 import can
 import numpy as np
@@ -288,3 +289,25 @@ def test_late_bursty_commands_within_the_timeout_never_trip_the_watchdog(driver)
     d.run_until(start + 0.31 + 2.0)
     assert d.node.controller.state == ControllerState.ENABLED
     assert d.truth()["joint_speeds_rad_s"][0] > 0.9 * C
+
+
+@pytest.mark.parametrize("uptime_s", [1000.0, 2.0**14 + 422.6273, 2.0**17 + 0.3, 2.0**22 + 0.7])
+def test_a_stop_ramp_ends_whatever_the_clock_reads(make_harness, uptime_s):
+    """The monotonic clock counts from boot: its rounding grows with the uptime, and the
+    physics grid must still advance through a stop ramp (it once stood still past 2**14 s
+    of uptime, holding the loop's lock for good). Run in a thread: a stuck loop fails the
+    test instead of hanging the suite."""
+    h = make_harness(clock_start=uptime_s)
+    h.enable()
+    h.run(0.3, MotionCommand((0.2, -0.2, 0.2, 0.2, 0.2, 0.2)))
+    assert np.abs(h.v).max() > 0.05
+    done = threading.Event()
+
+    def stop_and_settle() -> None:
+        h.request(Request.SET_MODE, ControlMode.HOLD)
+        h.run(0.5)
+        done.set()
+
+    threading.Thread(target=stop_and_settle, daemon=True).start()
+    assert done.wait(20.0), "the stop ramp did not advance"
+    assert not h.v.any(), h.v
