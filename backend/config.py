@@ -94,9 +94,29 @@ class ApiConfig(Section):
     )
     allowed_origins: list[str] = Field(
         default_factory=list,
-        description="WebSocket Origin values accepted besides the server's own address",
+        description="WebSocket Origin values accepted besides the bound address's own"
+        " (needed when bound to 0.0.0.0 or reached through a proxy or a name)",
+    )
+    ws_max_connections: int = Field(
+        32, ge=1, le=1024, description="WebSocket connections the station takes at once"
+    )
+    ws_max_connections_per_token: int = Field(
+        8, ge=1, le=1024, description="WebSocket connections one token may have at once"
+    )
+    max_connections: int = Field(
+        128,
+        ge=8,
+        le=4096,
+        description="HTTP and WebSocket connections uvicorn serves at once; more get 503",
     )
     state_rate_hz: float = Field(25.0, ge=1.0, le=100.0, description="state push rate, Hz")
+    max_body_bytes: int = Field(
+        64 * 1024,
+        ge=1024,
+        le=16 * 1024 * 1024,
+        description="larger request bodies are refused (413) before anything reads them,"
+        " bytes; stop and e-stop ignore their bodies whatever the size",
+    )
     ws_max_message_bytes: int = Field(
         4096, ge=256, le=65536, description="larger WebSocket messages are refused, bytes"
     )

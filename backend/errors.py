@@ -35,3 +35,7 @@ class Unauthorized(BackendError):
 
 class Forbidden(BackendError):
     """A valid token whose role may not do this (HTTP 403)."""
+
+
+class AuditUnavailable(BackendError):
+    """A command was carried out but its audit record is not on disk (HTTP 503)."""

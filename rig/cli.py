@@ -24,6 +24,7 @@ COMMANDS = {
     "replay": ("rig.replay", "play a recorded CAN log back onto a bus with its original timing"),
     "trials": ("rig.trials_cli", "trial records: Table 3 and box plots of step times by mode"),
     "faults": ("rig.faults_cli", "run the fault suite: each fault, its safe reaction, measured"),
+    "audit": ("backend.audit_cli", "the audit log: verify its hash chain, apply retention"),
 }
 # Started by `uw3hil backend`, not listed: the backend's two processes on their own.
 HIDDEN = {

@@ -10,6 +10,7 @@ from fastapi import FastAPI, WebSocket
 from fastapi.staticfiles import StaticFiles
 
 from . import errors, routes_command, routes_read, routes_trials
+from .guard import RequestGuard
 from .station import Station
 from .ws import Hub
 
@@ -44,6 +45,7 @@ def create_app(station: Station) -> FastAPI:
     app.state.station = station
     app.state.hub = hub
     errors.install(app)
+    app.add_middleware(RequestGuard, station=station, max_body_bytes=station.config.max_body_bytes)
     app.include_router(routes_read.router, prefix=API_PREFIX)
     app.include_router(routes_command.router, prefix=API_PREFIX)
     app.include_router(routes_trials.router, prefix=API_PREFIX)

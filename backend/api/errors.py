@@ -30,6 +30,7 @@ ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
     (e.Unreachable, 422, "unreachable"),
     (DegenerateTaps, 422, "degenerate_taps"),
     (e.BusFault, 503, "bus_fault"),
+    (e.AuditUnavailable, 503, "audit_unavailable"),
     (ValueError, 422, "invalid"),
 )
 
@@ -69,7 +70,7 @@ def install(app: FastAPI) -> None:
             station = request.app.state.station
             if request.method != "GET":  # a command attempt without credentials
                 command = f"{request.method} {request.url.path}"
-                station.audit.record(None, "rest", command, None, "refused", str(exc))
+                station.audit.record_unauthenticated("rest", command, str(exc))
             return problem(status, kind, str(exc), **{"WWW-Authenticate": "Bearer"})
         if status == 500:
             log.exception("unexpected error on %s %s", request.method, request.url.path)

@@ -51,14 +51,19 @@ def go(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
     return Ack(detail=f"assisted motion started ({started['duration_s']} s)")
 
 
-@router.post("/stop", summary="End any motion and hold (every role, always)")
-def stop(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
+# Stop and e-stop take no body: whatever is sent is ignored unread (api/guard.py), so
+# neither its content, its type nor its size can refuse or delay a stop.
+@router.post("/stop", summary="End any motion and hold (every role, always; any body ignored)")
+def stop(station: StationDep, who: Caller) -> Ack:
     instead = station.execute(who, "rest", "stop", None, lambda: station.stop(who))
     return Ack(detail=instead or "stopped: holding")
 
 
-@router.post("/estop", summary="Controller e-stop, latched until enable (every role, always)")
-def estop(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
+@router.post(
+    "/estop",
+    summary="Controller e-stop, latched until enable (every role, always; any body ignored)",
+)
+def estop(station: StationDep, who: Caller) -> Ack:
     station.execute(who, "rest", "estop", None, lambda: station.estop(who))
     return Ack(detail="e-stop sent: press Enable / reset to recover")
 

@@ -172,8 +172,26 @@ def _normalised_origin(origin: str) -> str:
     return origin.strip().lower().rstrip("/")
 
 
-def origin_allowed(origin: str | None, host: str | None, allowed: Sequence[str]) -> bool:
-    """Whether a browser page at `origin` may open the WebSocket (against cross-site use).
+LOOPBACK_NAMES = {"127.0.0.1": ("127.0.0.1", "localhost"), "::1": ("[::1]", "localhost")}
+LOOPBACK_NAMES["localhost"] = ("localhost", "127.0.0.1")
+
+
+def own_origins(host: str, port: int) -> list[str]:
+    """The origins of the station's own page: the address it is bound to, by its port.
+
+    Never derived from a request's Host header: a DNS-rebinding page sends the Host it
+    likes. A station bound to every address (0.0.0.0, ::) has no own origin it can know;
+    its page's origins go in ``allowed_origins``.
+    """
+    if host in ("0.0.0.0", "::", ""):
+        return []
+    names = LOOPBACK_NAMES.get(host, (f"[{host}]" if ":" in host else host,))
+    return [f"{scheme}://{name}:{port}" for name in names for scheme in ("http", "https")]
+
+
+def origin_allowed(origin: str | None, allowed: Sequence[str]) -> bool:
+    """Whether a browser page at `origin` may open the WebSocket (against cross-site use):
+    only the origins of ``allowed`` (`own_origins` and the configured ones) may.
 
     Browsers always send Origin on a WebSocket handshake; other clients need not, and are
     authenticated by their token alone.
@@ -183,10 +201,7 @@ def origin_allowed(origin: str | None, host: str | None, allowed: Sequence[str])
     seen = _normalised_origin(origin)
     if not seen or seen == "null":  # "null": sandboxed frames, file:// pages, redirects
         return False
-    own = set()
-    if host:
-        own = {f"http://{host.strip().lower()}", f"https://{host.strip().lower()}"}
-    return seen in own or seen in {_normalised_origin(a) for a in allowed}
+    return seen in {_normalised_origin(a) for a in allowed}
 
 
 def generate_tokens() -> list[ApiToken]:

@@ -48,6 +48,7 @@ def serve(station: Station) -> None:
             # Off: it would deflate every camera frame for every client (JPEG does not
             # compress; ~2 ms of the event loop per frame each), and queue the relay.
             ws_per_message_deflate=False,
+            limit_concurrency=api.max_connections,
             log_level="warning",
             access_log=False,
         )

@@ -16,7 +16,15 @@ from protocol.messages import ValveCommand
 from ..app import Backend
 from ..config import ApiConfig
 from ..control.supervisor import Mode
-from ..errors import BackendError, BusFault, Forbidden, NotFound, NotReady, Unauthorized
+from ..errors import (
+    AuditUnavailable,
+    BackendError,
+    BusFault,
+    Forbidden,
+    NotFound,
+    NotReady,
+    Unauthorized,
+)
 from ..vision import Camera, ImageTaps, PoseEstimate, Taps
 from . import serialize
 from .audit import AuditLog
@@ -50,6 +58,10 @@ COMMANDS: dict[str, tuple[Permission, bool]] = {
 }
 # commands that need the arm's feedback to be fresh: without it they are a bus fault (503)
 NEEDS_LINK = frozenset({"enable", "plan", "go", "teleop"})
+# Acknowledged only once their audit row is on disk. Stops are not held up by a disk:
+# they act, answer, and their rows follow.
+AUDITED_BEFORE_ACK = frozenset(COMMANDS) - {"stop", "estop"}
+AUDIT_WAIT_S = 2.0
 VALVES = {"stop": ValveCommand.STOP, "open": ValveCommand.OPEN, "close": ValveCommand.CLOSE}
 
 
@@ -100,8 +112,13 @@ class Station:
         command: str,
         params: Mapping[str, Any] | None,
         action: Callable[[], Result],
+        wait_for_audit: bool = True,
     ) -> Result:
-        """Check the role and the lock, run ``action``, and audit the outcome either way."""
+        """Check the role and the lock, run ``action``, and audit the outcome either way.
+
+        An accepted command's row is on disk before this returns, unless the caller waits
+        for it itself (``wait_for_audit=False``, `AuditLog.when_written`): the WebSocket,
+        which must not block its event loop."""
         permission, needs_control = COMMANDS[command]
         try:
             self.require(who, permission, command.replace("_", " "))
@@ -116,7 +133,13 @@ class Station:
         except Exception as exc:
             self.audit.record(who, channel, command, params, "error", repr(exc))
             raise
-        self.audit.record(who, channel, command, params, "ok")
+        durable = command in AUDITED_BEFORE_ACK
+        receipt = self.audit.record(who, channel, command, params, "ok", durable=durable)
+        if durable and wait_for_audit and not self.audit.wait(receipt, AUDIT_WAIT_S):
+            raise AuditUnavailable(
+                f"{command} was carried out, but its audit record could not be written"
+                f" within {AUDIT_WAIT_S:g} s; the station's log says why"
+            )
         if self.trials is not None:
             try:
                 self.trials.on_command(command, params, "ok", time.time())

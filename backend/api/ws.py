@@ -21,7 +21,6 @@ import json
 import logging
 import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 from fastapi import WebSocket, WebSocketDisconnect
@@ -32,10 +31,11 @@ from ..control.supervisor import Activity
 from ..errors import BackendError
 from ..vision.stream import StreamFrame
 from . import video
+from .budget import MessageBudget
 from .errors import describe_validation, error_kind
 from .models import TeleopIn
-from .security import Principal, origin_allowed, websocket_credentials
-from .station import COMMANDS, Station
+from .security import Principal, origin_allowed, own_origins, websocket_credentials
+from .station import AUDITED_BEFORE_ACK, COMMANDS, Station
 from .video import VideoOut, parse_frame_ack, video_options
 
 log = logging.getLogger("uw3hil.backend.ws")
@@ -48,35 +48,8 @@ def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number this API accepts")
 
 
-class MessageBudget:
-    """A token bucket: ``rate`` messages a second, with a second's worth in hand, so a
-    burst from a page is fine and a flood is not handled at all."""
-
-    def __init__(self, rate: float, clock: Callable[[], float] = time.monotonic) -> None:
-        self.rate, self.clock = rate, clock
-        self.tokens, self.last = rate, clock()
-        self.over = 0
-        """Messages over the budget since it last had room."""
-
-    def take(self) -> bool:
-        now = self.clock()
-        self.tokens = min(self.rate, self.tokens + (now - self.last) * self.rate)
-        self.last = now
-        if self.tokens >= 1.0:
-            self.tokens -= 1.0
-            self.over = 0
-            return True
-        self.over += 1
-        return False
-
-    @property
-    def exhausted(self) -> bool:
-        """Over the budget for another second's worth of messages: a flood, not a burst."""
-        return self.over > self.rate
-
-
 def _is_stop(text: str) -> bool:
-    with contextlib.suppress(ValueError):
+    with contextlib.suppress(ValueError, RecursionError):
         data = json.loads(text)
         return isinstance(data, dict) and data.get("type") in ("stop", "estop")
     return False
@@ -130,6 +103,8 @@ class Hub:
 
     def __init__(self, station: Station) -> None:
         self.station = station
+        config = station.config
+        self.origins = own_origins(config.host, config.port) + list(config.allowed_origins)
         self.clients: set[Client] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task | None = None
@@ -182,10 +157,12 @@ class Hub:
     async def serve(self, websocket: WebSocket) -> None:
         station = self.station
         headers = websocket.headers
-        if not origin_allowed(
-            headers.get("origin"), headers.get("host"), station.config.allowed_origins
-        ):
-            await _deny(websocket, 403, "forbidden", "this page's origin is not allowed")
+        if not origin_allowed(headers.get("origin"), self.origins):
+            detail = (
+                f"origin {headers.get('origin')!r} is not allowed; allowed:"
+                f" {', '.join(self.origins) or 'none'} ([backend.api] allowed_origins)"
+            )
+            await _deny(websocket, 403, "forbidden", detail)
             return
         token, subprotocol = websocket_credentials(
             headers.get("authorization"), websocket.scope.get("subprotocols", [])
@@ -193,8 +170,13 @@ class Hub:
         try:
             principal = station.authenticate(token)
         except BackendError as exc:
-            station.audit.record(None, "ws", "connect", None, "refused", str(exc))
+            station.audit.record_unauthenticated("ws", "connect", str(exc))
             await _deny(websocket, 401, "unauthorized", str(exc))
+            return
+        crowded = self._crowded(principal)
+        if crowded is not None:
+            station.audit.record(principal, "ws", "connect", None, "refused", crowded)
+            await _deny(websocket, 429, "too_many_connections", crowded)
             return
         await websocket.accept(subprotocol=subprotocol)
         max_age_s = station.backend.config.streams.max_frame_age_s
@@ -223,6 +205,20 @@ class Hub:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
             self._left(client)
+
+    def _crowded(self, who: Principal) -> str | None:
+        """Why one more connection is refused, if it is: each token and the station have a
+        cap, so that no client can use up the sockets, tasks and video of everyone."""
+        config = self.station.config
+        if len(self.clients) >= config.ws_max_connections:
+            return f"the station has its {config.ws_max_connections} WebSocket connections"
+        mine = sum(1 for c in self.clients if c.principal == who)
+        if mine >= config.ws_max_connections_per_token:
+            return (
+                f"{who.name} has {mine} WebSocket connections, the most one token may have"
+                " ([backend.api] ws_max_connections_per_token)"
+            )
+        return None
 
     def _left(self, client: Client) -> None:
         """The controlling operator's last page closed during a motion: stop, not carry on
@@ -295,6 +291,9 @@ class Hub:
         except ValueError as exc:
             client.reply(_error(None, "invalid", f"not valid JSON: {exc}"))
             return
+        except RecursionError:
+            client.reply(_error(None, "invalid", "nested too deeply; send a flat JSON object"))
+            return
         if not isinstance(data, dict) or not isinstance(data.get("type"), str):
             client.reply(_error(None, "invalid", 'send a JSON object with a "type" field'))
             return
@@ -312,8 +311,27 @@ class Hub:
         except (BackendError, ValueError) as exc:
             client.reply(_error(ident, error_kind(exc), str(exc)))
         else:
-            if detail is not None:
-                client.reply({"type": "ack", "id": ident, "command": kind, "detail": detail})
+            if detail is None:
+                return
+            ack = {"type": "ack", "id": ident, "command": kind, "detail": detail}
+            if kind in AUDITED_BEFORE_ACK:
+                self._ack_once_audited(client, ack)
+            else:
+                client.reply(ack)
+
+    def _ack_once_audited(self, client: Client, ack: dict) -> None:
+        """Send ``ack`` once the command's audit row is on disk (it was the newest row)."""
+        loop = asyncio.get_running_loop()
+        command = ack["command"]
+
+        def written(ok: bool) -> None:
+            reply = ack
+            if not ok:
+                detail = f"{command} was carried out, but its audit record could not be written"
+                reply = _error(ack["id"], "audit_unavailable", detail)
+            loop.call_soon_threadsafe(client.reply, reply)
+
+        self.station.audit.when_written(self.station.audit.receipt(), written)
 
     def _dispatch(self, client: Client, kind: str, data: dict) -> str | None:
         station, who = self.station, client.principal
@@ -326,6 +344,7 @@ class Hub:
                 "teleop",
                 body.model_dump(),
                 lambda: station.teleop(body.velocities_rad_s, body.jaw, body.tool),
+                wait_for_audit=False,  # the ack waits instead: _ack_once_audited
             )
             return "commanded"
         if kind == "stop":  # as POST /stop: an escalated stop says what was done instead

@@ -193,6 +193,7 @@ def test_the_database_uses_wal_and_the_documented_schema(audit: AuditLog, db: Pa
         ("params", "TEXT", 0),
         ("result", "TEXT", 1),
         ("detail", "TEXT", 0),
+        ("chain", "TEXT", 0),
     ]
 
 

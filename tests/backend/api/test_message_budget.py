@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backend.api.ws import MessageBudget
+from backend.api.budget import MessageBudget
 
 
 class Clock:

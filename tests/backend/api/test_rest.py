@@ -482,7 +482,7 @@ class TestRefusals:
 
     def test_a_body_that_is_not_utf8_is_a_422(self, ready: Api) -> None:
         body = b'{"velocities_rad_s": "\xff"}'
-        assert_problem(ready.post("/estop", "viewer", content=body, headers=JSON), 422, "invalid")
+        assert_problem(ready.post("/teleop", "op", content=body, headers=JSON), 422, "invalid")
 
     def test_no_token_and_a_malformed_body_is_still_401_and_audited(self, ready: Api) -> None:
         response = ready.post("/teleop", who=None, content=b"{", headers=JSON)

@@ -19,6 +19,7 @@ from backend.api.security import (
     bearer_token,
     generate_tokens,
     origin_allowed,
+    own_origins,
     websocket_credentials,
 )
 from backend.config import ApiConfig, ApiToken
@@ -263,37 +264,54 @@ def test_websocket_without_credentials(offered: list[str]) -> None:
     assert accepted is None
 
 
+OWN = own_origins("127.0.0.1", 8080)
+
+
 @pytest.mark.parametrize(
-    ("origin", "host", "allowed", "expected"),
+    ("origin", "allowed", "expected"),
     [
-        (None, "127.0.0.1:8080", [], True),
-        (None, None, [], True),
-        ("http://127.0.0.1:8080", "127.0.0.1:8080", [], True),
-        ("https://127.0.0.1:8080", "127.0.0.1:8080", [], True),
-        ("HTTP://Station.Local:8080/", "station.local:8080", [], True),
-        ("http://station.local:8080", "STATION.LOCAL:8080", [], True),
-        ("http://localhost", "localhost", [], True),
-        ("http://127.0.0.1:8081", "127.0.0.1:8080", [], False),
-        ("http://127.0.0.1", "127.0.0.1:8080", [], False),
-        ("ws://127.0.0.1:8080", "127.0.0.1:8080", [], False),
-        ("ftp://127.0.0.1:8080", "127.0.0.1:8080", [], False),
-        ("http://evil.example", "127.0.0.1:8080", [], False),
-        ("http://127.0.0.1:8080.evil.example", "127.0.0.1:8080", [], False),
-        ("null", "127.0.0.1:8080", [], False),
-        ("null", "127.0.0.1:8080", ["null"], False),
-        ("", "127.0.0.1:8080", [], False),
-        ("http://127.0.0.1:8080", None, [], False),
-        ("https://ship.example", "127.0.0.1:8080", ["https://ship.example"], True),
-        ("https://ship.example", "127.0.0.1:8080", ["HTTPS://SHIP.EXAMPLE/"], True),
-        ("https://ship.example/", None, ["https://ship.example"], True),
-        ("http://ship.example", "127.0.0.1:8080", ["https://ship.example"], False),
-        ("https://ship.example:8443", "127.0.0.1:8080", ["https://ship.example"], False),
+        (None, OWN, True),
+        (None, [], True),
+        ("http://127.0.0.1:8080", OWN, True),
+        ("https://127.0.0.1:8080", OWN, True),
+        ("HTTP://LocalHost:8080/", OWN, True),
+        ("http://127.0.0.1:8081", OWN, False),
+        ("http://127.0.0.1", OWN, False),
+        ("ws://127.0.0.1:8080", OWN, False),
+        ("ftp://127.0.0.1:8080", OWN, False),
+        ("http://evil.example", OWN, False),
+        ("http://127.0.0.1:8080.evil.example", OWN, False),
+        ("null", OWN, False),
+        ("null", ["null"], False),
+        ("", OWN, False),
+        ("http://127.0.0.1:8080", [], False),
+        ("https://ship.example", ["https://ship.example"], True),
+        ("https://ship.example", ["HTTPS://SHIP.EXAMPLE/"], True),
+        ("http://ship.example", ["https://ship.example"], False),
+        ("https://ship.example:8443", ["https://ship.example"], False),
     ],
 )
-def test_origin_allowed(
-    origin: str | None, host: str | None, allowed: list[str], expected: bool
+def test_origin_allowed(origin: str | None, allowed: list[str], expected: bool) -> None:
+    assert origin_allowed(origin, allowed) is expected
+
+
+@pytest.mark.parametrize(
+    ("host", "port", "expected"),
+    [
+        ("127.0.0.1", 8080, {"127.0.0.1:8080", "localhost:8080"}),
+        ("localhost", 80, {"localhost:80", "127.0.0.1:80"}),
+        ("::1", 8080, {"[::1]:8080", "localhost:8080"}),
+        ("10.0.0.5", 8443, {"10.0.0.5:8443"}),
+        ("0.0.0.0", 8080, set()),
+        ("::", 8080, set()),
+    ],
+)
+def test_own_origins_come_from_the_bound_address_only(
+    host: str, port: int, expected: set[str]
 ) -> None:
-    assert origin_allowed(origin, host, allowed) is expected
+    origins = own_origins(host, port)
+    assert {o.split("://", 1)[1] for o in origins} == expected
+    assert {o.split("://", 1)[0] for o in origins} <= {"http", "https"}
 
 
 def test_generate_tokens_are_fresh_valid_and_distinct() -> None:

@@ -54,7 +54,7 @@ from .conftest import (
 
 WS_PATH = "/api/v1/ws"
 SUBPROTOCOL = "uw3hil.v1"
-SAME_ORIGIN = "http://testserver"  # the TestClient's own host
+OWN_ORIGIN = "http://127.0.0.1:8080"  # the origin of the station's bound address (default)
 MESSAGE_TIMEOUT_S = 5.0
 STATE_MESSAGES = 5
 TELEOP_PERIOD_S = 0.1  # 10 Hz, above the documented 5 Hz
@@ -407,14 +407,23 @@ def test_a_bad_token_is_refused_at_the_handshake(api: Api, how: str, token: str 
     assert (entry["principal"], entry["command"], entry["result"]) == (None, "connect", "refused")
 
 
-@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://testserver.evil"])
+@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://127.0.0.1:8080.evil"])
 def test_a_foreign_origin_is_refused(api: Api, origin: str) -> None:
     refused = refusal(api, who="op", headers={"origin": origin})
     assert refused.status_code == 403
     assert refused.json()["error"] == "forbidden"
 
 
-@pytest.mark.parametrize("origin", [SAME_ORIGIN, "http://station.example"])
+def test_a_rebound_name_is_not_the_own_origin(api: Api) -> None:
+    """DNS rebinding: a page at evil.example:8080 whose name now points at the station
+    sends a Host and an Origin that agree. Agreeing is not enough: the bound address is."""
+    headers = {"origin": "http://evil.example:8080", "host": "evil.example:8080"}
+    refused = refusal(api, who="op", headers=headers)
+    assert refused.status_code == 403
+    assert "allowed_origins" in refused.json()["detail"]
+
+
+@pytest.mark.parametrize("origin", [OWN_ORIGIN, "http://station.example"])
 def test_the_own_and_configured_origins_are_accepted(
     make_api: Callable[..., Api], origin: str
 ) -> None:
