@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+from datetime import datetime
 from typing import Literal
 
 from pydantic import Field, model_validator
@@ -71,11 +73,38 @@ class StreamsConfig(Section):
 
 
 class ApiToken(Section):
-    """One bearer token: who holds it and what it may do (docs/api.md)."""
+    """One bearer token: who holds it and what it may do (docs/api.md). The secret is
+    given as its SHA-256 (``token_sha256``, what `uw3hil token new` prints) or, for
+    local runs, as itself (``token``)."""
 
     name: str = Field(min_length=1, max_length=64, description="who holds it, as audited")
     role: Literal["viewer", "operator", "system"] = Field(description="what it may do")
-    token: str = Field(min_length=16, max_length=256, description="the secret itself")
+    token: str | None = Field(
+        None, min_length=16, max_length=256, description="the secret itself (local runs)"
+    )
+    token_sha256: str | None = Field(
+        None, pattern=r"^[0-9a-f]{64}$", description="the secret's SHA-256, hex (deployments)"
+    )
+    expires: datetime | None = Field(
+        None, description="the token is refused from then on (TOML date-time with offset)"
+    )
+
+    @model_validator(mode="after")
+    def _one_secret(self) -> ApiToken:
+        if (self.token is None) == (self.token_sha256 is None):
+            raise ValueError(f"token {self.name!r}: give exactly one of token, token_sha256")
+        if self.expires is not None and self.expires.tzinfo is None:
+            raise ValueError(
+                f"token {self.name!r}: expires needs a UTC offset, e.g. 2027-01-31T00:00:00Z"
+            )
+        return self
+
+    def digest(self) -> str:
+        """The secret's SHA-256, hex, however it was given."""
+        if self.token_sha256 is not None:
+            return self.token_sha256
+        assert self.token is not None
+        return hashlib.sha256(self.token.encode("utf-8")).hexdigest()
 
 
 class ApiConfig(Section):

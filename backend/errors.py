@@ -39,3 +39,7 @@ class Forbidden(BackendError):
 
 class AuditUnavailable(BackendError):
     """A command was carried out but its audit record is not on disk (HTTP 503)."""
+
+
+class StalePlan(BackendError):
+    """Go confirmed a plan that is no longer the pending one (HTTP 409)."""

@@ -7,6 +7,17 @@ x-rig: &rig
   image: uw3-hil:0.1.0
   network_mode: host
   restart: unless-stopped
+  # Least privilege: no capabilities, no privilege gain, a read-only root; state only on
+  # the data volume and /tmp. Logs rotate, so a chatty fault cannot fill the disk.
+  cap_drop: [ALL]
+  security_opt: ["no-new-privileges:true"]
+  read_only: true
+  tmpfs: ["/tmp"]
+  mem_limit: 1g
+  pids_limit: 256
+  logging:
+    driver: json-file
+    options: { max-size: "10m", max-file: "5" }
 
 services:
   emulator:
@@ -28,6 +39,8 @@ services:
     secrets: [uw3hil_tokens]
     volumes: ["uw3hil-data:/var/lib/uw3hil"]
     healthcheck:
+      # 503 (unhealthy) while the CAN link or the control loop is down, not only when
+      # the server does not answer.
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8080/api/v1/health', timeout=3)"]
       interval: 10s
       timeout: 5s

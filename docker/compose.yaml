@@ -6,12 +6,27 @@ x-rig: &rig
   image: uw3-hil:0.1.0
   network_mode: host
   restart: unless-stopped
+  # Least privilege: no capabilities, no privilege gain, a read-only root; state only on
+  # the data volume and /tmp. Logs rotate, so a chatty fault cannot fill the disk.
+  cap_drop: [ALL]
+  security_opt: ["no-new-privileges:true"]
+  read_only: true
+  tmpfs: ["/tmp"]
+  mem_limit: 1g
+  pids_limit: 256
+  logging:
+    driver: json-file
+    options: { max-size: "10m", max-file: "5" }
 
 services:
   bus:
     <<: *rig
     build: { context: .., dockerfile: docker/Dockerfile }
     command: ["bus", "--host", "127.0.0.1", "--port", "54701"]
+    mem_limit: 256m
+    environment: &bus-token
+      UW3HIL_BUS_TOKEN_FILE: /run/secrets/uw3hil_bus_token
+    secrets: [uw3hil_bus_token]
     healthcheck:
       test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 54701), 2)"]
       interval: 10s
@@ -21,6 +36,8 @@ services:
     <<: *rig
     command: ["emulator", "--interface", "remote", "--channel", "ws://127.0.0.1:54701/"]
     depends_on: { bus: { condition: service_healthy } }
+    environment: *bus-token
+    secrets: [uw3hil_bus_token]
     healthcheck:
       # Healthy while its camera streams answer (the process is up and rendering).
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras/left.jpg', timeout=3)"]
@@ -34,17 +51,24 @@ services:
     depends_on: { emulator: { condition: service_healthy } }
     environment:
       UW3HIL_BACKEND__API__TOKENS_FILE: '"/run/secrets/uw3hil_tokens"'
-    secrets: [uw3hil_tokens]
+      UW3HIL_BUS_TOKEN_FILE: /run/secrets/uw3hil_bus_token
+    secrets: [uw3hil_tokens, uw3hil_bus_token]
     volumes: ["uw3hil-data:/var/lib/uw3hil"]
     healthcheck:
+      # 503 (unhealthy) while the CAN link or the control loop is down, not only when
+      # the server does not answer.
       test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8080/api/v1/health', timeout=3)"]
       interval: 10s
       timeout: 5s
       start_period: 20s
 
+# Not in the repository (docker/README.md). Bind-mounted as they are on the host: make
+# them readable by the image's user, uid 10001 (chown 10001, mode 0400).
 secrets:
   uw3hil_tokens:
-    file: ./secrets/tokens.toml   # not in the repository: see docker/README.md
+    file: ./secrets/tokens.toml
+  uw3hil_bus_token:
+    file: ./secrets/bus-token
 
 volumes:
   uw3hil-data:

@@ -7,6 +7,7 @@ import gc
 import logging
 import sys
 
+from protocol import bus_token
 from protocol.cameras import Cameras
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
@@ -94,9 +95,14 @@ def run(args: argparse.Namespace) -> int:
         node = EmulatorNode(bus, config)
         harness = camera_process = publisher = None
         if config.harness.enabled:
-            harness = HarnessServer(node, config.harness.host, config.harness.port)
+            token = bus_token.ensure_token()
+            harness = HarnessServer(node, token, config.harness.host, config.harness.port)
             harness.start()
-            log.info("test harness (simulation truth, not for the backend): %s", harness.url)
+            log.warning(
+                "test harness on %s: FOR TESTS ONLY (it moves objects and injects faults;"
+                " changes need the bus token); never expose this port",
+                harness.url,
+            )
         if config.video.enabled:
             camera_process, publisher = start_cameras(node, config, cameras)
         gc.freeze()  # start-up objects never need collecting; keeps GC pauses short

@@ -13,10 +13,16 @@ the arm only through CAN and the camera streams, and never calls this):
   DELETE /faults[?kind=K]  clear all faults, or those of one kind
 
 Errors are JSON too: {"error": "..."} with 400 (bad request), 404, 409 (refused).
+
+Reading is open (on loopback). Every request that changes the simulation needs
+``Authorization: Bearer <token>`` (the rig's bus token: whoever has it can move the arm
+anyway) and a JSON body (``Content-Type: application/json``), so that no web page can
+post a fault to it with a cross-site form. It is for tests only: never expose its port.
 """
 
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 import threading
@@ -25,6 +31,8 @@ from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 import numpy as np
+
+from protocol import bus_token
 
 from .faults import FaultSpec
 
@@ -39,8 +47,8 @@ class HarnessError(Exception):
 
 
 class HarnessServer:
-    def __init__(self, node: Any, host: str = "127.0.0.1", port: int = 0) -> None:
-        self.node = node
+    def __init__(self, node: Any, token: str, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.node, self.token = node, token
         handler = type("Handler", (_Handler,), {"harness": self})
         self.httpd = ThreadingHTTPServer((host, port), handler)
         self.httpd.daemon_threads = True
@@ -110,6 +118,17 @@ class HarnessServer:
         raise HarnessError(404, f"no route {method} /faults")
 
 
+def client_headers() -> dict[str, str]:
+    """What a test client sends to change the simulation: this user's bus token."""
+    token = bus_token.read_token()
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def bearer(authorization: str | None) -> str | None:
+    parts = (authorization or "").split()
+    return parts[1] if len(parts) == 2 and parts[0].lower() == "bearer" else None
+
+
 def _spec_json(spec: FaultSpec) -> dict:
     duration = None if spec.duration_s == float("inf") else spec.duration_s
     return {"kind": spec.kind, "value": spec.value, "start_s": spec.start_s, "duration_s": duration}
@@ -125,6 +144,8 @@ class _Handler(BaseHTTPRequestHandler):
     def _handle(self, method: str) -> None:
         url = urlparse(self.path)
         try:
+            if method != "GET":
+                self._authorize()
             body = self._body() if method in ("POST", "PUT") else None
             result = self.harness.route(method, url.path, parse_qs(url.query), body)
             self._reply(200, result)
@@ -134,10 +155,23 @@ class _Handler(BaseHTTPRequestHandler):
             log.exception("harness request failed")
             self._reply(500, {"error": f"internal error: {exc}"})
 
+    def _authorize(self) -> None:
+        given = bearer(self.headers.get("Authorization"))
+        if given is None or not hmac.compare_digest(given.encode(), self.harness.token.encode()):
+            raise HarnessError(
+                401, "changing the simulation needs Authorization: Bearer <bus token>"
+            )
+
     def _body(self) -> Any:
-        length = int(self.headers.get("Content-Length") or 0)
+        text = (self.headers.get("Content-Length") or "0").strip()
+        if not text.isdigit():
+            raise HarnessError(400, "Content-Length must be a non-negative integer")
+        length = int(text)
         if length > MAX_BODY:
             raise HarnessError(400, f"body larger than {MAX_BODY} bytes")
+        media = (self.headers.get("Content-Type") or "").split(";")[0].strip().lower()
+        if length and media != "application/json":
+            raise HarnessError(415, "a body must be JSON: send Content-Type: application/json")
         raw = self.rfile.read(length) if length else b"{}"
         try:
             return json.loads(raw)

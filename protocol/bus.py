@@ -17,6 +17,7 @@ from typing import Any
 
 import can
 
+from . import bus_token
 from .errors import BusUnavailable
 
 REMOTE_PORT = 54701
@@ -79,7 +80,15 @@ def open_bus(
 ) -> can.BusABC:
     """Open a bus; an unreachable one raises `BusUnavailable` naming interface and channel."""
     spec = resolve(interface, channel, **options)
+    target = spec.channel
+    if spec.interface == "remote":
+        target = bus_token.with_token(spec.channel, bus_token.read_token())
     try:
-        return can.Bus(interface=spec.interface, channel=spec.channel, **dict(spec.options))
+        return can.Bus(interface=spec.interface, channel=target, **dict(spec.options))
+    except AssertionError as exc:  # python-can-remote's way of saying "not a 101 answer"
+        raise BusUnavailable(
+            f"the bus server refused to connect ({spec.describe()}): it needs the bus token,"
+            f" from ${bus_token.TOKEN_ENV} or {bus_token.token_file()}"
+        ) from exc
     except Exception as exc:  # python-can raises many kinds; wrap them once, here.
         raise BusUnavailable(f"cannot open CAN bus ({spec.describe()}): {exc}") from exc

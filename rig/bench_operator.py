@@ -346,7 +346,7 @@ def _go_to(rest: httpx.Client, taps: dict) -> float:
     """Target from ``taps``, plan, go; the plan's duration, s."""
     _ok(rest.post("/targets", json=taps), "POST /targets")
     preview = _ok(rest.post("/plan", json={}), "POST /plan")
-    _ok(rest.post("/go", json={}), "POST /go")
+    _ok(rest.post("/go", json={"plan_id": preview["plan_id"]}), "POST /go")
     return float(preview["duration_s"])
 
 

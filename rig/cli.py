@@ -25,6 +25,7 @@ COMMANDS = {
     "trials": ("rig.trials_cli", "trial records: Table 3 and box plots of step times by mode"),
     "faults": ("rig.faults_cli", "run the fault suite: each fault, its safe reaction, measured"),
     "audit": ("backend.audit_cli", "the audit log: verify its hash chain, apply retention"),
+    "token": ("backend.token_cli", "a new API token and its hashed entry for the tokens file"),
 }
 # Started by `uw3hil backend`, not listed: the backend's two processes on their own.
 HIDDEN = {

@@ -19,12 +19,14 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Protocol
 
+from protocol import bus_token
 from protocol.bus import open_bus
 from protocol.client import UW3Client
 from protocol.messages import ControllerState
@@ -154,11 +156,23 @@ def _get_json(url: str) -> object | None:
     return None
 
 
+def _answers(url: str) -> bool:
+    """Whether a server answers at ``url`` at all: 200, or an error status it sent (the
+    API's health is 503 while the arm's link is down, and the server is up all the same)."""
+    try:
+        with urllib.request.urlopen(url, timeout=2.0):
+            return True
+    except urllib.error.HTTPError:
+        return True
+    except (OSError, ValueError):
+        return False
+
+
 def wait_for_http(url: str, children: list[subprocess.Popen], timeout: float) -> None:
-    """Until ``url`` answers 200; RigError if a child dies or time runs out first."""
+    """Until a server answers at ``url``; RigError if a child dies or time runs out first."""
     deadline = time.monotonic() + timeout
     while True:
-        if _get_json(url) is not None:
+        if _answers(url):
             return
         if any(c.poll() is not None for c in children):
             raise RigError(f"a child exited before {url} answered")
@@ -304,6 +318,7 @@ class _Starter:
         if rig.interface != "remote" or not rig.channel.startswith("ws://127.0.0.1:"):
             return  # SocketCAN, or a bus server somebody else runs
         port = rig.channel.rstrip("/").rsplit(":", 1)[-1]
+        bus_token.ensure_token()  # before anyone looks for it: the server and every node
         self.spawn("bus", "--port", port)
         wait_for_bus(rig.interface, rig.channel, rig.children, BUS_TIMEOUT_S)
 

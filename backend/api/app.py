@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import signal
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -28,6 +30,10 @@ def create_app(station: Station) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # SIGHUP reloads the tokens, in the event loop (never inside a signal handler).
+        # Only a server's main thread can take signals; a test client runs elsewhere.
+        with contextlib.suppress(ValueError, RuntimeError, NotImplementedError):
+            asyncio.get_running_loop().add_signal_handler(signal.SIGHUP, station.reload_tokens)
         await hub.start()
         try:
             yield

@@ -2,8 +2,10 @@
 
 Two operator stations commanding one arm would fight each other, so motion needs the lock
 and everyone else is a viewer until a hand-over. A hand-over is asked for, and granted by
-the holder, or by the lock itself when the holder does not answer in time (the holder may
-have walked away from the screen). Every change of holder is reported through
+the holder, or by the lock itself when the holder neither answers nor commands for the
+whole timeout (the holder may have walked away from the screen). A holder who is jogging
+is never passed over by the clock: taking control from an active holder is an explicit
+`take_over`, audited like every command. Every change of holder is reported through
 `on_change`, where the application stops the arm: nobody inherits a motion they did not
 start.
 """
@@ -50,6 +52,7 @@ class ControlLock:
         self._holder: Principal | None = None
         self._since = 0.0
         self._request: HandoverRequest | None = None
+        self._heard = -math.inf  # the holder's last accepted command, clock()
 
     @property
     def holder(self) -> Principal | None:
@@ -110,16 +113,36 @@ class ControlLock:
                 raise ValueError("there is no hand-over request to deny")
             self._request = None
 
-    def require(self, who: Principal) -> None:
+    def require(self, who: Principal, action: str = "command the arm") -> None:
         """Raise NotInControl unless `who` holds control."""
         with self._lock:
-            self._check_holder(who, "command motion")
+            self._check_holder(who, action)
+
+    def commanded(self, who: Principal) -> None:
+        """The holder was heard from (an accepted command): an unanswered request's clock
+        only runs out while the holder is silent."""
+        with self._lock:
+            if self._holds(who):
+                self._heard = self._clock()
+
+    def take_over(self, who: Principal) -> None:
+        """Take control from whoever holds it, now: for when the holder cannot be reached
+        and the arm needs someone. The holder's motion is stopped (`on_change`)."""
+        with self._lock:
+            if self._holds(who):
+                return
+            previous = self._holder
+            reason = f"taken over from {previous.name}" if previous else "acquired"
+            change = self._set_holder(who, reason)
+        self._notify(change)
 
     def tick(self) -> None:
-        """Grant a hand-over request the holder has not answered within the timeout."""
+        """Grant a hand-over request that the holder has neither answered nor commanded
+        through for the whole timeout."""
         with self._lock:
             request = self._request
-            if request is None or self._clock() - request.at < self._timeout:
+            now = self._clock()
+            if request is None or now - max(request.at, self._heard) < self._timeout:
                 return
             change = self._set_holder(
                 request.requester, f"hand-over request not answered in {self._timeout:g} s"
@@ -133,11 +156,13 @@ class ControlLock:
             pending = None
             if self._request is not None:
                 waiting = now - self._request.at
+                silent = now - max(self._request.at, self._heard)
                 pending = {
                     "from": self._request.requester.name,
                     "role": self._request.requester.role.value,
                     "waiting_s": round(waiting, 1),
-                    "granted_in_s": round(max(0.0, self._timeout - waiting), 1),
+                    # from now, if the holder stays silent; any command starts it again
+                    "granted_in_s": round(max(0.0, self._timeout - silent), 1),
                 }
             return {
                 "holder": holder.name if holder else None,

@@ -25,6 +25,7 @@ ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
     (e.Forbidden, 403, "forbidden"),
     (e.NotInControl, 409, "not_in_control"),
     (e.WrongMode, 409, "wrong_mode"),
+    (e.StalePlan, 409, "stale_plan"),
     (e.NotReady, 409, "not_ready"),
     (e.NotFound, 404, "not_found"),
     (e.Unreachable, 422, "unreachable"),

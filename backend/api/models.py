@@ -51,6 +51,13 @@ class EpipolarIn(Request):
     pixel: Pixel = Field(description="[u, v] px in that view's raw image")
 
 
+class GoIn(Request):
+    plan_id: str = Field(
+        pattern=r"^[0-9a-f]{12}$",
+        description="the plan_id of the preview being confirmed (POST /plan's answer)",
+    )
+
+
 class ModeIn(Request):
     mode: Mode = Field(description="teleop: joint-by-joint; assist: tap, plan and go")
 
@@ -151,6 +158,7 @@ class PreviewOut(BaseModel):
     min_sigma: float = Field(description="closest approach to a singularity on the path")
     max_check_error_mm: float = Field(description="largest IK error of the pre-check, mm")
     goal: PoseOut
+    plan_id: str = Field(description="this preview's id: Go must send it back to run it")
 
 
 class EpipolarOut(BaseModel):

@@ -14,6 +14,7 @@ from .models import (
     Ack,
     ControlOut,
     Empty,
+    GoIn,
     ModeIn,
     PreviewOut,
     ReleaseIn,
@@ -45,10 +46,13 @@ def plan(station: StationDep, who: Caller, body: Empty | None = None) -> Preview
     return PreviewOut(**station.execute(who, "rest", "plan", None, station.plan))
 
 
-@router.post("/go", summary="Start the pending plan")
-def go(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
-    started = station.execute(who, "rest", "go", None, station.go)
-    return Ack(detail=f"assisted motion started ({started['duration_s']} s)")
+@router.post("/go", summary="Start the pending plan, named by its preview's plan_id")
+def go(body: GoIn, station: StationDep, who: Caller) -> Ack:
+    params = body.model_dump()
+    started = station.execute(who, "rest", "go", params, lambda: station.go(body.plan_id))
+    return Ack(
+        detail=f"assisted motion of plan {started['plan_id']} started ({started['duration_s']} s)"
+    )
 
 
 # Stop and e-stop take no body: whatever is sent is ignored unread (api/guard.py), so
@@ -137,4 +141,14 @@ def request(station: StationDep, who: Caller, body: Empty | None = None) -> Cont
 @router.post("/control/deny", name="control.deny", summary="Refuse the pending hand-over request")
 def deny(station: StationDep, who: Caller, body: Empty | None = None) -> ControlOut:
     station.execute(who, "rest", "control.deny", None, lambda: station.control.deny(who))
+    return ControlOut(**station.control.snapshot())
+
+
+@router.post(
+    "/control/take-over",
+    name="control.take_over",
+    summary="Take control from its holder now (audited; the holder's motion is stopped)",
+)
+def take_over(station: StationDep, who: Caller, body: Empty | None = None) -> ControlOut:
+    station.execute(who, "rest", "control.take_over", None, lambda: station.control.take_over(who))
     return ControlOut(**station.control.snapshot())

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Response
 
 from ..errors import NotReady
+from . import serialize
 from .deps import Caller, StationDep
 from .models import PROBLEMS, ControlOut, EpipolarIn, EpipolarOut, TargetOut, problem_response
 from .security import Permission
@@ -15,16 +16,19 @@ from .serialize import events_out
 router = APIRouter(responses=PROBLEMS)
 
 
-@router.get("/health", summary="Liveness, without a token")
-def health(station: StationDep) -> dict:
-    state = station.state()
-    controller = state["controller"]
-    return {
-        "status": "ok",
-        "controller": None if controller is None else controller["state"],
-        "link": state["link"]["status"],
-        "loop": state["loop"]["status"],
-    }
+@router.get(
+    "/health",
+    summary="Whether the backend can command the arm: 200 ok, 503 down (no token needed)",
+    responses={503: {"description": "the CAN link or the control loop is not working"}},
+)
+def health(station: StationDep, response: Response) -> dict:
+    # For supervisors and health checks, so without a token; the controller's state and
+    # everything else about the arm stay behind one (GET /state).
+    view = station.backend.view()
+    link, loop = serialize.link_out(view)["status"], serialize.loop_out(view)["status"]
+    up = link == "ok" and loop == "running"
+    response.status_code = 200 if up else 503
+    return {"status": "ok" if up else "down", "link": link, "loop": loop}
 
 
 @router.get("/state", summary="Joints, TCP pose, mode, faults, link health, loop timing")

@@ -8,11 +8,13 @@ constant time and never appear in an error message or a log line.
 from __future__ import annotations
 
 import enum
+import hashlib
 import hmac
 import secrets
 import tomllib
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 from pydantic import Field, ValidationError
@@ -65,24 +67,33 @@ class _TokensFile(Section):
 
 
 class TokenStore:
-    """The known tokens, each mapped to the principal it authenticates."""
+    """The known tokens, each mapped to the principal it authenticates.
 
-    def __init__(self, tokens: Iterable[ApiToken]) -> None:
-        self._entries: list[tuple[bytes, Principal]] = []
-        by_secret: dict[bytes, str] = {}
+    Only the secrets' SHA-256 digests are kept (a token file may hold nothing else): the
+    tokens are long random strings, so a plain hash is as hard to reverse as the token is
+    to guess. A candidate is hashed and compared with every digest in constant time.
+    """
+
+    def __init__(
+        self, tokens: Iterable[ApiToken], clock: Callable[[], datetime] | None = None
+    ) -> None:
+        self._entries: list[tuple[bytes, Principal, datetime | None]] = []
+        self._clock = clock or (lambda: datetime.now(UTC))
+        by_digest: dict[bytes, str] = {}
         names: set[str] = set()
         for token in tokens:
-            secret = token.token.encode("utf-8")
+            digest = bytes.fromhex(token.digest())
             if token.name in names:
                 raise ConfigError(f"API token name {token.name!r} is used more than once")
-            if secret in by_secret:
+            if digest in by_digest:
                 # Name both holders, never the secret: the message may end up in a log.
                 raise ConfigError(
-                    f"API tokens {by_secret[secret]!r} and {token.name!r} have the same secret"
+                    f"API tokens {by_digest[digest]!r} and {token.name!r} have the same secret"
                 )
-            by_secret[secret] = token.name
+            by_digest[digest] = token.name
             names.add(token.name)
-            self._entries.append((secret, Principal(token.name, Role(token.role))))
+            principal = Principal(token.name, Role(token.role))
+            self._entries.append((digest, principal, token.expires))
 
     @classmethod
     def from_config(cls, api: ApiConfig) -> TokenStore:
@@ -93,15 +104,19 @@ class TokenStore:
         return cls(tokens)
 
     def lookup(self, token: str | None) -> Principal | None:
+        """The principal of ``token``; None for an unknown or an expired one."""
         if not token:
             return None
-        candidate = token.encode("utf-8")
+        candidate = hashlib.sha256(token.encode("utf-8")).digest()
         found: Principal | None = None
+        until: datetime | None = None
         # Compare against every entry, without stopping at a match, so the time taken does
         # not tell an attacker where (or whether) a token sits in the list.
-        for secret, principal in self._entries:
-            if hmac.compare_digest(candidate, secret):
-                found = principal
+        for digest, principal, expires in self._entries:
+            if hmac.compare_digest(candidate, digest):
+                found, until = principal, expires
+        if found is not None and until is not None and self._clock() >= until:
+            return None
         return found
 
     def __len__(self) -> int:
@@ -109,7 +124,7 @@ class TokenStore:
 
     @property
     def names(self) -> list[str]:
-        return [principal.name for _, principal in self._entries]
+        return [principal.name for _, principal, _ in self._entries]
 
 
 def _read_tokens_file(path: Path) -> list[ApiToken]:

@@ -5,12 +5,15 @@ current target and the audit log. REST routes and WebSocket messages both come t
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import threading
 import time
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from protocol.errors import ConfigError
 from protocol.messages import ValveCommand
 
 from ..app import Backend
@@ -23,6 +26,7 @@ from ..errors import (
     Forbidden,
     NotFound,
     NotReady,
+    StalePlan,
     Unauthorized,
 )
 from ..vision import Camera, ImageTaps, PoseEstimate, Taps
@@ -43,8 +47,9 @@ Result = TypeVar("Result")
 COMMANDS: dict[str, tuple[Permission, bool]] = {
     "stop": (Permission.STOP, False),
     "estop": (Permission.STOP, False),
-    "estimate": (Permission.ESTIMATE, False),
-    "clear_target": (Permission.ESTIMATE, False),
+    # The target is what Go drives to: only the holder of the control lock may change it.
+    "estimate": (Permission.ESTIMATE, True),
+    "clear_target": (Permission.ESTIMATE, True),
     "enable": (Permission.CONTROL, True),
     "mode": (Permission.CONTROL, True),
     "tool_possession": (Permission.CONTROL, True),
@@ -55,6 +60,7 @@ COMMANDS: dict[str, tuple[Permission, bool]] = {
     "control.release": (Permission.CONTROL, False),
     "control.request": (Permission.CONTROL, False),
     "control.deny": (Permission.CONTROL, False),
+    "control.take_over": (Permission.CONTROL, False),
 }
 # commands that need the arm's feedback to be fresh: without it they are a bus fault (503)
 NEEDS_LINK = frozenset({"enable", "plan", "go", "teleop"})
@@ -62,6 +68,7 @@ NEEDS_LINK = frozenset({"enable", "plan", "go", "teleop"})
 # they act, answer, and their rows follow.
 AUDITED_BEFORE_ACK = frozenset(COMMANDS) - {"stop", "estop"}
 AUDIT_WAIT_S = 2.0
+PLAN_ID_CHARS = 12
 VALVES = {"stop": ValveCommand.STOP, "open": ValveCommand.OPEN, "close": ValveCommand.CLOSE}
 
 
@@ -84,14 +91,30 @@ class Station:
         self.cameras = (Camera(backend.cameras.left), Camera(backend.cameras.right))
         self.control = ControlLock(config.handover_timeout_s, on_change=self._control_changed)
         self._estimate: PoseEstimate | None = None
+        self._plan_id: str | None = None  # of the plan pending in the backend, as previewed
         self._lock = threading.Lock()
 
     # -- who ----------------------------------------------------------------------------------
+    def reload_tokens(self) -> None:
+        """Read the tokens again (SIGHUP): revoked ones stop working at once, new ones start.
+        A file that does not load leaves the tokens as they were, and says why."""
+        try:
+            tokens = TokenStore.from_config(self.config)
+        except (ConfigError, ValueError) as exc:
+            log.error("tokens not reloaded, the old ones stay: %s", exc)
+            return
+        if not len(tokens):
+            log.error("tokens not reloaded: the new set is empty, the old ones stay")
+            return
+        self.tokens = tokens
+        log.info("tokens reloaded: %s", ", ".join(tokens.names))
+
     def authenticate(self, token: str | None) -> Principal:
         principal = self.tokens.lookup(token)
         if principal is None:
             raise Unauthorized(
-                "a valid bearer token is needed (Authorization: Bearer <token>)"
+                "a valid bearer token is needed (Authorization: Bearer <token>); this one is"
+                " unknown, revoked or expired"
                 if token
                 else "no token: send Authorization: Bearer <token>"
             )
@@ -123,7 +146,7 @@ class Station:
         try:
             self.require(who, permission, command.replace("_", " "))
             if needs_control:
-                self.control.require(who)
+                self.control.require(who, f"command {command.replace('_', ' ')}")
             if command in NEEDS_LINK:
                 self._require_link()
             result = action()
@@ -133,6 +156,8 @@ class Station:
         except Exception as exc:
             self.audit.record(who, channel, command, params, "error", repr(exc))
             raise
+        if needs_control:
+            self.control.commanded(who)
         durable = command in AUDITED_BEFORE_ACK
         receipt = self.audit.record(who, channel, command, params, "ok", durable=durable)
         if durable and wait_for_audit and not self.audit.wait(receipt, AUDIT_WAIT_S):
@@ -194,6 +219,8 @@ class Station:
         )
         with self._lock:
             self._estimate = estimate
+            self._plan_id = None
+        self.backend.forget_plan()  # it was made for another target
         return self.current_target()
 
     def clear_target(self) -> None:
@@ -201,6 +228,7 @@ class Station:
         screen shows any more."""
         with self._lock:
             self._estimate = None
+            self._plan_id = None
         self.backend.forget_plan()
 
     def current_target(self) -> dict:
@@ -217,11 +245,30 @@ class Station:
         if estimate is None:
             raise NotReady("no target to plan to: tap T, X and Y on both views first")
         plan = self.backend.plan(self.backend.target(estimate))
-        return serialize.preview_out(plan, self.cameras)
+        preview = serialize.preview_out(plan, self.cameras)
+        preview["plan_id"] = plan_id(preview)
+        with self._lock:
+            if self._estimate is not estimate:  # the target changed while this was planned
+                self.backend.forget_plan()
+                raise StalePlan("the target changed while the path was planned: preview again")
+            self._plan_id = preview["plan_id"]
+        return preview
 
-    def go(self) -> dict:
+    def go(self, confirmed: str) -> dict:
+        """Start the pending plan, if it is the one the caller previewed (``confirmed``)."""
+        with self._lock:
+            pending = self._plan_id
+        if pending is None:
+            raise NotReady("no plan to run: press Preview path first")
+        if confirmed != pending:
+            raise StalePlan(
+                f"plan {confirmed} is not the pending plan ({pending}): the target or the path"
+                " changed since that preview; preview again and check it"
+            )
         plan = self.backend.go()
-        return {"duration_s": round(plan.duration_s, 3)}
+        with self._lock:
+            self._plan_id = None  # a plan runs once
+        return {"duration_s": round(plan.duration_s, 3), "plan_id": pending}
 
     # -- reading ------------------------------------------------------------------------------
     def epipolar(self, camera: str, pixel: tuple[float, float]) -> dict:
@@ -266,6 +313,13 @@ class Station:
         }
         state["hint"] = hint(state)
         return state
+
+
+def plan_id(preview: Mapping[str, Any]) -> str:
+    """A short hash of a preview (its goal, timing and path): the page shows it, and Go
+    sends it back, so that Go can only start the very plan the operator looked at."""
+    text = json.dumps(preview, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:PLAN_ID_CHARS]
 
 
 def hint(state: dict) -> str | None:

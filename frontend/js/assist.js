@@ -2,7 +2,7 @@
 // preview and Go. Each request carries a generation number so a late answer to an older
 // set of taps never overwrites a newer one.
 
-import { app, emit, iHoldControl, mayOperate, otherCamera, tapsComplete } from "./store.js";
+import { app, emit, iHoldControl, otherCamera, tapsComplete } from "./store.js";
 import { h, num, setEnabled, setLine, setText } from "./format.js";
 import { showError, showMessage } from "./message.js";
 import { describeRefusal, planReason, goReason } from "./reasons.js";
@@ -78,7 +78,9 @@ export class Assist {
   tapPlaced(camera, key) {
     this.generation += 1;
     if (key === "t") this.epipolar(camera, app.taps[camera].t);
-    if (tapsComplete()) this.estimate();
+    // Only the holder of the control lock sets the target (the one Go drives to).
+    if (tapsComplete() && iHoldControl()) this.estimate();
+    else this.renderEstimate("idle");
   }
 
   tapsCleared() {
@@ -100,7 +102,7 @@ export class Assist {
   // command changes nothing): forget it there too, so no one plans to a target that is no
   // longer on screen.
   forgetOnServer() {
-    if (!mayOperate()) return;
+    if (!iHoldControl()) return; // the target is the holder's: nobody else may change it
     // Kept as a promise: the next estimate waits for it, or a slow DELETE could land after
     // the new POST and forget the new target instead.
     this.forgetting = this.rest.del("/targets/current").catch((err) => {
@@ -175,7 +177,8 @@ export class Assist {
     this.going = true; // a double tap must not send a second Go
     this.refresh();
     try {
-      await this.rest.post("/go", {});
+      // Go names the plan it confirms: a plan made since (another target) is refused.
+      await this.rest.post("/go", { plan_id: app.preview.plan_id });
       showMessage("Moving to the goal. STOP ends the motion at any time.");
     } catch (err) {
       showError("Go", err);
@@ -261,6 +264,8 @@ export class Assist {
           angleWarn ? "shallow" : ""),
         fact("Kept axis", kept),
         fact("Offset", `${num(t.offset_mm)} mm ${t.holding_tool ? "(with tool)" : "(no tool)"}`)));
+    } else if (tapsComplete() && !iHoldControl()) {
+      el.replaceChildren("Take control to estimate a target from these taps.");
     } else {
       el.replaceChildren("Tap T, X and Y on both views.");
     }
@@ -278,6 +283,7 @@ export class Assist {
         fact("Duration", `${num(p.duration_s, 1)} s`),
         fact("Checks", `min σ ${num(p.min_sigma, 3)} · max error ${num(p.max_check_error_mm, 1)} mm`),
         fact("Goal", p.goal?.position_m ? p.goal.position_m.map((v) => num(v * 1000)).join("  ") + " mm" : "–"),
+        fact("Plan", p.plan_id, "", "plan-id"),
         fact("Status", "", "", "plan-status")));
       this.renderPlanStatus(app.state);
     } else {

@@ -173,7 +173,7 @@ def stuck_joint(rig: FaultRig) -> Result:
         body = {side: {k: list(p) for k, p in t.items()} for side, t in taps.items()}
         api.ok("POST", "/targets", body)
         plan = api.ok("POST", "/plan", {})
-        api.ok("POST", "/go", {})
+        api.ok("POST", "/go", {"plan_id": plan["plan_id"]})
         moving = truth.wait(lambda s: max(map(abs, s.v)) > 0.02, 10.0)
         if moving is None:
             raise RuntimeError("the assisted motion did not start")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import httpx
 
+from emulator.harness import client_headers
 from protocol import timing
 
 from ..processes import (
@@ -87,8 +88,10 @@ class Harness:
 
     def _call(self, method: str, path: str, body: dict | None = None) -> object:
         data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(f"{self.url}{path}", data=data, method=method)
-        request.add_header("Content-Type", "application/json")
+        headers = {"Content-Type": "application/json", **client_headers()}
+        request = urllib.request.Request(
+            f"{self.url}{path}", data=data, method=method, headers=headers
+        )
         try:
             with urllib.request.urlopen(request, timeout=5.0) as response:
                 return json.load(response)

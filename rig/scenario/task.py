@@ -31,6 +31,7 @@ from scipy.spatial.transform import Rotation
 from backend.config import BackendConfig
 from backend.ik import WdlsSolver
 from emulator.faults import KINDS
+from emulator.harness import client_headers
 from emulator.world.config import SceneConfig
 from emulator.world.tasks import cable_grip_tcp_pose, handle_grasp_pose
 from protocol.cameras import Cameras
@@ -54,7 +55,7 @@ class Harness:
     """The emulator's test-harness endpoint (simulation truth; never the backend's)."""
 
     def __init__(self, url: str) -> None:
-        self.http = httpx.Client(base_url=url.rstrip("/"), timeout=15.0)
+        self.http = httpx.Client(base_url=url.rstrip("/"), headers=client_headers(), timeout=15.0)
 
     def call(self, method: str, path: str, body: dict | None = None) -> Any:
         response = self.http.request(method, path, json=body)
@@ -248,7 +249,7 @@ class Task:
             try:
                 preview = op.call("POST", "/plan")
                 op.progress(f"{what}: planned {preview['duration_s']:.1f} s, going")
-                op.call("POST", "/go")
+                op.call("POST", "/go", {"plan_id": preview["plan_id"]})
             except ApiError as exc:
                 if exc.kind in ("bus_fault", "not_ready"):  # stale, faulted, or moved
                     continue

@@ -10,20 +10,23 @@ import pytest
 
 from emulator.harness import HarnessServer
 
+TOKEN = "harness-token-0123456789"
+AUTHORIZED = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
+
 
 @pytest.fixture
 def server(harness):
-    server = HarnessServer(harness.node)
+    server = HarnessServer(harness.node, TOKEN)
     server.start()
     yield server
     server.stop()
 
 
-def call(server, method: str, path: str, body=None):
+def call(server, method: str, path: str, body=None, headers=AUTHORIZED):
     data = (
         None if body is None else (body if isinstance(body, bytes) else json.dumps(body).encode())
     )
-    request = urllib.request.Request(server.url + path, data=data, method=method)
+    request = urllib.request.Request(server.url + path, data=data, method=method, headers=headers)
     try:
         with urllib.request.urlopen(request, timeout=5) as response:
             return response.status, json.loads(response.read())

@@ -177,7 +177,7 @@ def start_assisted_motion(api: httpx.Client, backend: Backend) -> None:
     ok(api.post("/targets", json=ideal_taps(load_section("cameras", Cameras), DEFAULT_OBJECT)))
     preview = ok(api.post("/plan", json={}))
     assert preview["duration_s"] >= 3.0, "the arm is already near the goal"
-    ok(api.post("/go", json={}))
+    ok(api.post("/go", json={"plan_id": preview["plan_id"]}))
     moving = wait_for(lambda: backend.speed() > MOVING_SPEED_RAD_S, 10.0)
     assert moving, f"the assisted motion did not start: {api.get('/state').text}"
 
@@ -244,7 +244,7 @@ def test_a_killed_loop_stops_the_arm_is_reported_and_nothing_resumes(
     assert state["activity"] == "hold" and state["motion"] is None
     assert state["link"]["status"] == "down"
     assert "control loop" in state["hint"]
-    refused = api.post("/go", json={})
+    refused = api.post("/go", json={"plan_id": "0" * 12})
     assert refused.status_code == 409, refused.text
     pushed = ws_state(backend)  # the page's WebSocket says so too
     assert pushed["loop"]["status"] == "gone" and pushed["fault"] == state["fault"]
@@ -255,7 +255,7 @@ def test_a_killed_loop_stops_the_arm_is_reported_and_nothing_resumes(
     state = api.get("/state").json()
     assert state["activity"] == "hold" and state["pending_plan"] is False
     assert state["fault"] is not None  # the controller is latched: Enable / reset first
-    assert api.post("/go", json={}).status_code == 409
+    assert api.post("/go", json={"plan_id": "0" * 12}).status_code == 409
 
     enable(api, backend)  # only now may the arm move again
     ok(api.put("/mode", json={"mode": "teleop"}))

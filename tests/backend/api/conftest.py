@@ -421,7 +421,7 @@ def start_assisted_motion(
     preview = api.ok("POST", "/plan", who, json={})
     assert preview["duration_s"] >= min_duration_s, "the arm is already near the goal"
     started = api.rig.backend.clock()
-    api.ok("POST", "/go", who, json={})
+    api.ok("POST", "/go", who, json={"plan_id": preview["plan_id"]})
     if min_duration_s > 0:
         moving = wait_for(lambda: api.rig.speed() > MOVING_SPEED_RAD_S, MOTION_START_TIMEOUT_S)
         assert moving, "the arm did not start moving"

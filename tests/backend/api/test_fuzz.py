@@ -110,14 +110,16 @@ def fuzz(
     who: str,
     restore: Callable[[], None],
     modes: tuple[GenerationMode, ...] = (GenerationMode.POSITIVE, GenerationMode.NEGATIVE),
+    skip: tuple[str, ...] = (),
 ) -> tuple[Watch, dict[tuple[str, str, int], int]]:
     """EXAMPLES_PER_OPERATION examples of every operation in each of ``modes``, as
     ``who``; ``restore`` runs before each example. The true arm is watched throughout;
-    the statuses, counted."""
+    the statuses, counted. Operations whose path ends in one of ``skip`` are left out."""
     app = create_app(api.station)
     document = without_prefix_items(api.client.get("/openapi.json").json())
     schema = schemathesis.openapi.from_dict(document)
     operations = [result.ok() for result in schema.get_all_operations()]
+    operations = [op for op in operations if not op.path.endswith(skip or ("\0",))]
     statuses: dict[tuple[str, str, int], int] = {}
 
     def example(case: Any) -> None:
@@ -170,7 +172,9 @@ def test_fuzz_without_the_lock_never_moves_the_arm(fuzz_api: Api, who: str) -> N
         if who == "op"
         else (GenerationMode.POSITIVE,)
     )
-    watch, statuses = fuzz(api, who, keep_enabled(api, "op2"), modes)
+    # Taking control over is what an operator may do without the lock, on purpose (it
+    # stops the holder's motion and is audited: tests/security/test_handover.py).
+    watch, statuses = fuzz(api, who, keep_enabled(api, "op2"), modes, skip=("/take-over",))
     watch.assert_still()
     assert api.ok("GET", "/control", "viewer")["holder"] == "op2"
     assert api.state()["mode"] == "teleop"
@@ -241,7 +245,7 @@ def test_the_openapi_describes_every_endpoint_of_docs_api(api: Api) -> None:
         ("post", "/enable"), ("put", "/mode"), ("put", "/tool-possession"),
         ("post", "/teleop"), ("get", "/control"), ("post", "/control/acquire"),
         ("post", "/control/release"), ("post", "/control/request"),
-        ("post", "/control/deny"), ("get", "/audit"),
+        ("post", "/control/deny"), ("post", "/control/take-over"), ("get", "/audit"),
     }  # fmt: skip
     described = {
         (method, path.removeprefix("/api/v1")) for path, item in paths.items() for method in item

@@ -56,6 +56,7 @@ TELEOP_PERIOD_S = 0.1  # 10 Hz, above the documented 5 Hz
 TELEOP_SPEED_RAD_S = 0.1  # joint 1, well inside its 0.262 rad/s limit
 
 ZERO = [0.0] * 6
+NO_PLAN = {"plan_id": "0" * 12}  # well-formed, and never previewed
 FAR_OBJECT = object_pose([2.6, 0.0, -1.6], [1.0, 0.0, -0.3], [0.0, 1.0, 0.3])  # 2.6 m away
 
 
@@ -89,13 +90,10 @@ def teleop_for(api: Api, seconds: float, who: str = "op") -> list[int]:
 # -- health, state, reading ------------------------------------------------------------------
 
 
-def test_health_needs_no_token(api: Api) -> None:
+def test_health_needs_no_token_and_tells_nothing_about_the_arm(api: Api) -> None:
     response = api.get("/health", who=None)
     assert response.status_code == 200
-    body = response.json()
-    assert body["status"] == "ok"
-    assert body["controller"] == api.rig.controller_state().name
-    assert body["link"] == "ok"
+    assert response.json() == {"status": "ok", "link": "ok", "loop": "running"}
 
 
 STATE_KEYS = {
@@ -230,7 +228,7 @@ ENDPOINTS: list[tuple[str, str, dict | None]] = [
     ("GET", "/targets/current", None),
     ("DELETE", "/targets/current", None),
     ("POST", "/plan", {}),
-    ("POST", "/go", {}),
+    ("POST", "/go", NO_PLAN),
     ("POST", "/stop", {}),
     ("POST", "/estop", {}),
     ("POST", "/enable", {}),
@@ -247,7 +245,7 @@ ENDPOINTS: list[tuple[str, str, dict | None]] = [
 TELEOP = ("POST", "/teleop", {"velocities_rad_s": [0.1, 0, 0, 0, 0, 0]})
 MOTION_COMMANDS: list[tuple[str, str, dict | None]] = [
     TELEOP,
-    ("POST", "/go", {}),
+    ("POST", "/go", NO_PLAN),
     ("POST", "/plan", {}),
     ("PUT", "/mode", {"mode": "assist"}),
     ("POST", "/enable", {}),
@@ -313,8 +311,9 @@ BAD_INPUT = [
         "422 invalid", "holding_tool"),
     bad("plan-in-teleop", "POST /plan", {"json": {}}, "409 wrong_mode", "assist"),
     bad("plan-extra", "POST /plan", {"json": {"target": 1}}, "422 invalid", "target"),
-    bad("go-without-plan", "POST /go", {"json": {}}, "409 not_ready", "no pending plan"),
-    bad("go-extra", "POST /go", {"json": {"speed": 2.0}}, "422 invalid", "speed"),
+    bad("go-without-plan", "POST /go", {"json": NO_PLAN}, "409 not_ready", "no plan to run"),
+    bad("go-without-plan-id", "POST /go", {"json": {}}, "422 invalid", "plan_id"),
+    bad("go-extra", "POST /go", {"json": {**NO_PLAN, "speed": 2.0}}, "422 invalid", "speed"),
     bad("enable-not-an-object", "POST /enable", raw(b"true"), "422 invalid", "body"),
     bad("taps-missing-right", "POST /targets", {"json": {"left": TAP}}, "422 invalid", "right"),
     bad("taps-three-numbers", "POST /targets",
@@ -588,7 +587,7 @@ def test_interrupting_a_motion_stops_the_arm_for_good(
         assert wait_for(lambda: api.state()["controller"]["state"] == "ESTOP", 3.0)
     assert_stopped_for_good(api)
     assert_ended_by(api, motion, reason)
-    assert_problem(api.post("/go", "op", json={}), 409, "not_ready")  # the plan is gone
+    assert_problem(api.post("/go", "op", json=NO_PLAN), 409, "not_ready")  # the plan is gone
 
 
 def test_an_estop_latches_until_enable(api: Api) -> None:
@@ -655,6 +654,7 @@ def test_teleop_of_a_disabled_controller_is_refused(api: Api) -> None:
 
 
 def test_ideal_taps_estimate_the_known_pose(api: Api) -> None:
+    api.take_control("op")  # the target is the holder's to set
     target = api.ok("POST", "/targets", json=taps_of(api.rig))
     error_m = np.linalg.norm(np.array(target["position_m"]) - DEFAULT_OBJECT[:3, 3])
     assert error_m < POSITION_TOLERANCE_M
@@ -674,6 +674,7 @@ def test_ideal_taps_estimate_the_known_pose(api: Api) -> None:
 
 def test_overlays_are_the_projections_of_the_object_and_goal_frames(api: Api) -> None:
     taps = taps_of(api.rig)
+    api.take_control("op")
     overlay = api.ok("POST", "/targets", json=taps)["overlay"]
     origin, axes = DEFAULT_OBJECT[:3, 3], DEFAULT_OBJECT[:3, :3]
     for side in ("left", "right"):
@@ -751,7 +752,7 @@ def test_an_unreachable_target_is_refused_and_nothing_moves(api: Api) -> None:
     with api.rig.watch() as watch:
         response = api.post("/plan", json={})
         assert_problem(response, 422, "unreachable")
-        assert_problem(api.post("/go", json={}), 409, "not_ready")
+        assert_problem(api.post("/go", json=NO_PLAN), 409, "not_ready")
         time.sleep(0.3)
     watch.assert_still()
     assert api.state()["pending_plan"] is False
@@ -855,7 +856,7 @@ def test_every_command_is_audited_with_who_what_and_the_result(api: Api) -> None
         ("op", "PUT", "/tool-possession", {"holding_tool": False}, "tool_possession", "ok"),
         ("op", "POST", "/targets", taps_of(api.rig), "estimate", "ok"),
         ("op", "DELETE", "/targets/current", None, "clear_target", "ok"),
-        ("op", "POST", "/go", {}, "go", "refused"),
+        ("op", "POST", "/go", NO_PLAN, "go", "refused"),
         ("viewer", "POST", "/stop", {}, "stop", "ok"),
         ("viewer", "POST", "/estop", {}, "estop", "ok"),
         ("op2", "POST", "/control/request", {}, "control.request", "ok"),
@@ -900,12 +901,14 @@ def test_without_feedback_motion_commands_are_a_bus_fault(
     state = api.wait_state(lambda s: s["link"]["status"] != "ok", 10.0)
     assert state["link"]["status"] in ("stale", "down")
     assert isinstance(state["hint"], str)
-    assert api.ok("GET", "/health", None)["link"] != "ok"
+    health = api.get("/health", None)
+    assert health.status_code == 503 and health.json()["status"] == "down"
+    assert health.json()["link"] != "ok"
     for method, path, body in [
         ("POST", "/enable", {}),
         ("POST", "/teleop", {"velocities_rad_s": [TELEOP_SPEED_RAD_S, 0, 0, 0, 0, 0]}),
         ("POST", "/plan", {}),
-        ("POST", "/go", {}),
+        ("POST", "/go", NO_PLAN),
     ]:
         detail = assert_problem(api.request(method, path, "op", json=body), 503, "bus_fault")
         assert "CAN link" in detail["detail"]
