@@ -19,6 +19,7 @@ import can
 
 from . import bus_token
 from .errors import BusUnavailable
+from .resilient_bus import ResilientBus
 
 REMOTE_PORT = 54701
 DEFAULT_REMOTE_CHANNEL = f"ws://127.0.0.1:{REMOTE_PORT}/"
@@ -76,10 +77,21 @@ def resolve(interface: str | None = None, channel: str | None = None, **options:
 
 
 def open_bus(
-    interface: str | None = None, channel: str | None = None, **options: Any
+    interface: str | None = None,
+    channel: str | None = None,
+    reconnect: bool = False,
+    **options: Any,
 ) -> can.BusABC:
-    """Open a bus; an unreachable one raises `BusUnavailable` naming interface and channel."""
+    """Open a bus; an unreachable one raises `BusUnavailable` naming interface and channel.
+    With ``reconnect`` (the rig's programs), a link that breaks later is reconnected
+    (`ResilientBus`) instead of failing every call from then on."""
     spec = resolve(interface, channel, **options)
+    if reconnect:
+        return ResilientBus(lambda: _open(spec), spec.describe())
+    return _open(spec)
+
+
+def _open(spec: BusSpec) -> can.BusABC:
     target = spec.channel
     if spec.interface == "remote":
         target = bus_token.with_token(spec.channel, bus_token.read_token())

@@ -27,8 +27,9 @@ def add_config_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_from_args(args: argparse.Namespace, **options: Any) -> can.BusABC:
-    """The bus the arguments name; ``options`` go to python-can (``can_filters``, say)."""
-    return open_bus(args.interface, args.channel, **options)
+    """The bus the arguments name, for a program: reconnected if its link breaks.
+    ``options`` go to python-can (``can_filters``, say)."""
+    return open_bus(args.interface, args.channel, reconnect=True, **options)
 
 
 def describe_bus(args: argparse.Namespace) -> str:

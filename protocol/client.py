@@ -53,6 +53,7 @@ class Transmitter:
         self.counters: dict[str, int] = {}
 
     def frames(self, message: Any) -> list[can.Message]:
+        """The frames of ``message``, each with its message's next alive counter."""
         out = []
         for name, signals in message.frames().items():
             counter = (self.counters.get(name, -1) + 1) % 16
@@ -61,9 +62,21 @@ class Transmitter:
         return out
 
     def send(self, message: Any) -> list[can.Message]:
+        """Send each frame of ``message``. A frame that could not be sent (the bus raised)
+        gives its counter back: the receiver would otherwise see a jump in the sequence
+        for a frame it never had, and may refuse the next ones as out of sequence."""
+        before = dict(self.counters)
         frames = self.frames(message)
-        for frame in frames:
-            self.bus.send(frame)
+        for index, frame in enumerate(frames):
+            try:
+                self.bus.send(frame)
+            except Exception:
+                for name in list(message.frames())[index:]:
+                    if name in before:
+                        self.counters[name] = before[name]
+                    else:
+                        self.counters.pop(name, None)
+                raise
         return frames
 
 

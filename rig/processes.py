@@ -21,7 +21,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Protocol
@@ -222,6 +222,8 @@ class Rig:
     tokens: Mapping[str, ApiToken] = field(default_factory=dict)
     workdir: Path | None = None
     startup_s: float = 0.0
+    starters: dict[str, Callable[[], None]] = field(default_factory=dict)
+    """How to start each program again, as it was (`restart`)."""
 
     @property
     def children(self) -> list[subprocess.Popen]:
@@ -246,6 +248,13 @@ class Rig:
         if self.emulator is not None and self.emulator.poll() is None:
             self.emulator.kill()
             self.emulator.wait()
+
+    def restart(self, name: str) -> None:
+        """Start ``name`` again, as it was first started (it must have exited); the other
+        programs find it again on their own (protocol/resilient_bus.py)."""
+        if self.processes[name].poll() is None:
+            raise RigError(f"{name} is still running")
+        self.starters[name]()
 
     def dead(self) -> list[str]:
         """The programs that have exited."""
@@ -321,6 +330,7 @@ class _Starter:
         bus_token.ensure_token()  # before anyone looks for it: the server and every node
         self.spawn("bus", "--port", port)
         wait_for_bus(rig.interface, rig.channel, rig.children, BUS_TIMEOUT_S)
+        rig.starters["bus"] = self.bus
 
     def emulator(self) -> None:
         options, rig = self.options, self.rig
@@ -342,8 +352,9 @@ class _Starter:
             raise RigError(f"the emulator did not come up on {rig.channel}")
         if rig.harness_url is not None:
             wait_for_http(f"{rig.harness_url}/truth", rig.children, CONTROLLER_TIMEOUT_S)
-        if self.observer is not None:
-            self.observer.start_can()
+        if self.observer is not None and "emulator" not in rig.starters:
+            self.observer.start_can()  # once: a restarted emulator is on the same recording
+        rig.starters["emulator"] = self.emulator
 
     def backend(self) -> None:
         options, rig = self.options, self.rig

@@ -115,7 +115,15 @@ def run(args: argparse.Namespace) -> int:
         _announce(rig, spec, emulator, backend, token)
         while not stopping:
             if dead := rig.dead():
-                log.error("child %s exited with %s", dead[0], rig.processes[dead[0]].returncode)
+                code = rig.processes[dead[0]].returncode
+                if dead == ["bus"] and "bus" in rig.starters:
+                    # The bus holds no state: a new one on the same port, and the nodes
+                    # reconnect. The controller has stopped on its watchdog meanwhile, and
+                    # the backend latched the gap: nothing moves until Enable.
+                    log.error("the bus server exited with %s: starting it again", code)
+                    rig.restart("bus")
+                    continue
+                log.error("child %s exited with %s", dead[0], code)
                 return 1
             time.sleep(0.2)
         return 0

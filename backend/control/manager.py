@@ -12,6 +12,7 @@ import threading
 import numpy as np
 
 from protocol.messages import MotionCommand
+from protocol.resilient_bus import BusDown
 
 from .controllers import Demand
 from .hardware import ArmState, CanHardware
@@ -50,6 +51,8 @@ class ControlManager:
             self.cycles += 1
             try:
                 self.hardware.write(MotionCommand(tuple(velocities), demand.jaw, demand.tool))
+            except BusDown:
+                pass  # said once by the bus; the stale feedback is latched as a fault
             except Exception as exc:
                 log.error("cannot send the command: %s", exc)
 
@@ -58,7 +61,12 @@ class ControlManager:
         and at once for a stop, which must not wait for the next one."""
         outbox, self.supervisor.outbox = self.supervisor.outbox, []
         for request in outbox:
-            if request == "estop":
-                self.hardware.estop()
-            else:
-                self.hardware.request(*request)
+            try:
+                if request == "estop":
+                    self.hardware.estop()
+                else:
+                    self.hardware.request(*request)
+            except BusDown:
+                # Lost with the link (said once by the bus). The controller has stopped
+                # on its watchdog; nothing is sent late, Enable starts again afresh.
+                log.debug("request %s lost: the CAN link is down", request)

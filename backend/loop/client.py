@@ -29,12 +29,13 @@ from typing import Any
 import can
 
 from protocol.messages import ValveCommand
+from protocol.resilient_bus import BusDown
 
 from ..app import checked_teleop, make_limits, open_streams, plan_from_state, wait_until
 from ..assist import Plan, Target, make_target
 from ..config import BackendConfig
 from ..control.supervisor import Event, Mode
-from ..errors import NotReady
+from ..errors import BusFault, NotReady
 from ..ik import WdlsSolver
 from ..kinematics import ArmKinematics
 from ..vision import Camera, PoseEstimate, Taps, estimate_pose
@@ -183,10 +184,22 @@ class LoopClient:
 
     # -- stop and e-stop: never waiting on the loop --------------------------------------------
     def estop(self) -> None:
-        """UW3_EStop on the station's own bus first, then the loop is told (briefly)."""
-        self.bus.estop()
-        with contextlib.suppress(LoopGone):
+        """UW3_EStop on the station's own bus first, then the loop is told (briefly): it
+        sends one on its own link. BusFault when neither could."""
+        try:
+            self.bus.estop()
+            sent = None
+        except BusDown as exc:
+            sent = exc
+        try:
             self._call("estop", timeout=self.loop_config.stop_confirm_timeout_s)
+        except LoopGone as exc:
+            if sent is not None:
+                raise BusFault(
+                    f"the e-stop reached no bus: the station's CAN link is down ({sent}) and"
+                    f" the control loop is gone ({exc}); the controller's watchdog stops the"
+                    " arm once commands stop"
+                ) from None
 
     def stop(self, reason: str = "stop") -> str | None:
         """The loop holds the arm; if it does not confirm in time (or is gone), an e-stop
@@ -197,7 +210,14 @@ class LoopClient:
             return None
         except LoopGone as exc:
             why = str(exc)
-        self.bus.estop()
+        try:
+            self.bus.estop()
+        except BusDown as exc:
+            raise BusFault(
+                f"{reason}: the control loop did not confirm ({why}) and the station's CAN"
+                f" link is down ({exc}); the controller's watchdog stops the arm once"
+                " commands stop"
+            ) from None
         self._send_nowait("estop")  # the loop latches it too, if it ever reads it
         text = f"{reason}: e-stop sent on the bus by the station ({why})"
         self._own_event("switch", text)
