@@ -26,7 +26,7 @@ from protocol.urdf import load_robot
 from .render.backends import choose, make_renderer
 from .render.underwater import UnderwaterLook
 from .world.config import SceneConfig
-from .world.meshes import SceneState, primitives_for
+from .world.meshes import FixedSolids, SceneState, primitives_for
 
 log = logging.getLogger(__name__)
 CAMERA_NAMES = ("left", "right")
@@ -74,6 +74,7 @@ def make_renderers(
         for i, name in enumerate(CAMERA_NAMES)
     }
     cache: dict[str, Any] = {"key": None, "primitives": None}
+    fixed = FixedSolids.of(scene)  # the seabed, the ROV, the bucket and the cable
 
     def render(state: Mapping[str, Any], camera: str) -> np.ndarray:
         scene_state = SceneState.from_dict(dict(state))
@@ -81,7 +82,7 @@ def make_renderers(
         # frame (only the snow and the noise move): build them once per pose.
         if cache["key"] != (pose := scene_state.pose()):
             cache["key"] = pose
-            cache["primitives"] = primitives_for(scene, robot, scene_state)
+            cache["primitives"] = primitives_for(scene, robot, scene_state, fixed)
         return renderers[camera].render(cache["primitives"], scene_state.time_s)
 
     return CAMERA_NAMES, render

@@ -3,17 +3,18 @@
 Pipeline per frame: the primitives' matrices and colours into one uniform block (their
 meshes are uploaded once per scene composition); what has not moved, and the water
 behind it, is the still layer (see `StillLayer`), a pinhole view at 2 x 2 samples per
-pixel drawn once, colour and depth, and its lens-corrected image is kept. When nothing
-moved, a frame starts from a copy of that image; else what moved is drawn, depth
-tested, over a copy of the layer (objects lit at their vertices, planes per pixel:
-Lambert in the lamps' cone with distance falloff, the seabed's grain, attenuation
-toward the water colour), read back (BGRA) and only the image region it can change
-(`gl_dirty.DirtyRegion`) is bent anew: the calibrated plumb_bob distortion as
-`cv2.remap`, which also averages the supersamples. Then the marine snow (depth tested
-through `gl_snow.SnowProbe`), veil, vignetting and sensor noise as the NumPy
-renderer's (`underwater.finish`). With Mesa this runs on llvmpipe, so it needs no GPU,
-only EGL (libEGL, libgl1-mesa-dri). ``gpu_lens`` does the lens and the look in a GL pass
-instead (`gl_lens`), which costs more on llvmpipe.
+pixel drawn once, colour and depth, and its lens-corrected, veiled image is kept. When
+nothing moved, a frame starts from a copy of that image; else what moved is drawn,
+depth tested and its solids' far faces culled, over the layer copied in the bands it
+can cover (objects lit at their vertices, planes per pixel: Lambert in the lamps' cone
+with distance falloff, the seabed's grain, attenuation toward the water colour), those
+bands are read back (BGRA) and only the image rectangles they can change
+(`gl_dirty.DirtyRegion`) are bent anew and veiled: the calibrated plumb_bob distortion
+as `cv2.remap`, which also averages the supersamples, then veil and vignetting as the
+NumPy renderer's (`underwater.veil`). Then the marine snow (depth tested through
+`gl_snow.SnowProbe`, in the veiled colour) and the sensor noise. With Mesa this runs on
+llvmpipe, so it needs no GPU, only EGL (libEGL, libgl1-mesa-dri). ``gpu_lens`` does the
+lens and the look in a GL pass instead (`gl_lens`), which costs more on llvmpipe.
 """
 
 from __future__ import annotations
@@ -30,21 +31,22 @@ from protocol.cameras import CameraCalibration
 from .distortion import DistortionMap
 from .geometry import MAX_EDGE_M, Primitive
 from .gl_device import GLDevice, device
-from .gl_dirty import DirtyRegion
+from .gl_dirty import BANDS, DirtyRegion
 from .gl_lens import LensPass
 from .gl_meshes import composition
 from .gl_shaders import MAX_PARTS
 from .gl_snow import SnowProbe
 from .projection import Lens
-from .snow import HALO, MAX_RADIUS_PX, MIN_RADIUS_PX, SNOW_RGB, MarineSnow
+from .snow import HALO, MAX_RADIUS_PX, MIN_RADIUS_PX, SNOW_RGB, MarineSnow, snow_bgr
 from .underwater import (
     LAMP_FALLOFF_DEG,
     LAMP_OUTSIDE,
     SensorNoise,
     UnderwaterLook,
+    add_noise,
     backdrop,
-    finish,
     lamp_axis,
+    veil,
 )
 
 NEAR_M = 0.05  # near clipping plane, camera z
@@ -52,6 +54,7 @@ FAR_M = 200.0
 SUPERSAMPLE = 2  # pinhole pixels per output pixel along each axis, when antialiased
 BACKGROUND_GRID = (48, 36)  # cells of the water's smooth gradient behind the scene
 SEDIMENT_NAMES = ("seabed",)  # primitives named so (or "seabed_...") read as sediment
+OBJECTS = 0  # `_kind` of the closed solids (boxes, cylinders)
 
 
 def _f4(values: Iterable[float] | float) -> bytes:
@@ -109,20 +112,31 @@ class GLRenderer:
         self._uniforms = self._uniform_values()
         self._background = self._background_vao(R)
         self._snow = MarineSnow(look, self.lens, R, seed) if look.marine_snow else None
+        # The image is veiled before the snow is drawn (the still layer's, once): the
+        # snow takes the veil's colour at each pixel, as if veiled after it.
+        gain, offset = self.backdrop.gain, self.backdrop.offset
+        self._veiled_snow = (
+            None
+            if gain is None or self._snow is None
+            else (snow_bgr().astype(np.float32) * gain + offset).reshape(-1, 3)
+        )
         if self._snow is not None:
             self._snow_vbo = self.gl.ctx.buffer(reserve=look.marine_snow * 5 * 4)
             self._snow_vao = self.gl.ctx.vertex_array(
                 self.gl.snow, [(self._snow_vbo, "3f 2f", "in_position", "in_particle")]
             )
             self._snow_particles = np.column_stack([self._snow.size, self._snow.brightness])
-            size = (self.pinhole.width, self.pinhole.height)
-            projection = self._uniforms["u_projection"]
-            self._probe = SnowProbe(self.gl, look.marine_snow, projection, size)
         sigma = look.noise_sigma
         self._noise = (
             SensorNoise(calibration.height, calibration.width, sigma, seed) if sigma > 0 else None
         )
         self._dirty = DirtyRegion(self.distortion, NEAR_M)
+        self._no_bands = np.zeros((BANDS, 2), np.int64)
+        if self._snow is not None:
+            size = (self.pinhole.width, self.pinhole.height)
+            projection = self._uniforms["u_projection"]
+            band_px = self._dirty.band_px
+            self._probe = SnowProbe(self.gl, look.marine_snow, projection, size, band_px)
         self._lens = (
             LensPass(self.gl, self.distortion, self._colour, self.backdrop, self._noise)
             if gpu_lens
@@ -156,6 +170,10 @@ class GLRenderer:
         # Read back as BGRA: llvmpipe copies four channels, converts three.
         self._pinhole_image = np.empty((self.pinhole.height, self.pinhole.width, 4), np.uint8)
         self._still_pinhole = np.empty_like(self._pinhole_image)
+        # The frame's pinhole view on the CPU: the layer's, with the boxes last read over it.
+        self._frame_pinhole = np.empty_like(self._pinhole_image)
+        self._read_boxes: list[tuple[int, int, int, int]] = []
+        self._band_buffer = np.empty((self.pinhole.width * self.pinhole.height, 4), np.uint8)
 
     def _uniform_values(self) -> dict[str, bytes]:
         """Every uniform of the programs for this camera and look, as raw floats."""
@@ -219,17 +237,21 @@ class GLRenderer:
             return self._gpu_frame(primitives, parts, moving, time_s)
         if self._lensed is None:  # the still layer's lens-corrected image, kept until it changes
             self._lensed = self._lens_corrected(self._still)
-        image, box = self._lensed.copy(), (0, 0, 0, 0)
-        if moving.any():  # what moved drawn over the layer, only its region read and bent
-            box = self._dirty.pinhole_box(primitives, parts, moving)
-            self.gl.copy_rect(self._target, self._still, box)
+        image, bands = self._lensed.copy(), self._no_bands
+        if moving.any():  # what moved drawn over the layer, only its bands read and bent
+            bands = self._dirty.pinhole_bands(primitives, parts, moving)
+            boxes = [
+                self._dirty.band_box(b, bands) for b in np.flatnonzero(bands[:, 1] > bands[:, 0])
+            ]
+            for box in boxes:
+                self.gl.copy_rect(self._target, self._still, box)
             self._draw_scene(primitives, parts, moving)
-            self._bend_region(image, box)
+            self._bend(image, boxes, bands)
         if self._snow is not None:
             probe, still, frame = self._probe, self._still_depth, self._depth
-            unhidden = lambda p: probe.unhidden(still, p, frame, box)  # noqa: E731
-            self._snow.draw(image, time_s, self.antialias, unhidden)
-        return finish(image, self.backdrop, self._noise, time_s)
+            unhidden = lambda p: probe.unhidden(still, p, frame, bands)  # noqa: E731
+            self._snow.draw(image, time_s, self.antialias, unhidden, self._veiled_snow)
+        return image if self._noise is None else add_noise(image, self._noise, time_s)
 
     def _draw_still(
         self, primitives: Sequence[Primitive], parts: np.ndarray, still: np.ndarray
@@ -246,30 +268,36 @@ class GLRenderer:
         self._lensed = None  # its lens-corrected image, made when first needed
 
     def _lens_corrected(self, framebuffer: moderngl.Framebuffer) -> np.ndarray:
-        """The still layer through the lens, (H, W, 3) uint8 BGR; its pinhole view is kept."""
+        """The still layer through the lens, (H, W, 3) uint8 BGR; its pinhole view is kept,
+        and the frame's starts from it."""
         framebuffer.read_into(self._still_pinhole, components=4, alignment=1)
-        return cv2.cvtColor(self.distortion.apply(self._still_pinhole), cv2.COLOR_BGRA2BGR)
+        np.copyto(self._frame_pinhole, self._still_pinhole)
+        self._read_boxes = []
+        lensed = cv2.cvtColor(self.distortion.apply(self._still_pinhole), cv2.COLOR_BGRA2BGR)
+        return veil(lensed, self.backdrop)
 
-    def _bend_region(self, image: np.ndarray, box: tuple[int, int, int, int]) -> None:
-        """Put the frame's pinhole ``box`` through the lens into ``image``, in place: the
-        image rectangle its taps reach is remapped from the still layer's pinhole view
-        with the box read back over it (and put back afterwards)."""
-        x0, y0, x1, y1 = box
-        r0, r1, c0, c1 = rect = self._dirty.rect(box)
-        if x1 <= x0 or y1 <= y0 or r1 <= r0 or c1 <= c0:
-            return
-        region = self._still_pinhole[y0:y1, x0:x1]
-        kept = region.copy()
-        drawn = np.empty_like(kept)
-        self._target.read_into(
-            drawn, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, alignment=1
-        )
-        region[...] = drawn
-        try:
-            patch = self.distortion.apply_rect(self._still_pinhole, rect)
-        finally:
-            region[...] = kept
-        image[r0:r1, c0:c1] = cv2.cvtColor(patch, cv2.COLOR_BGRA2BGR)
+    def _bend(self, image: np.ndarray, boxes: list, bands: np.ndarray) -> None:
+        """Put the frame's dirty pinhole ``boxes`` (x0, y0, x1, y1: ``bands``' spans)
+        through the lens into ``image``, in place: the frame's pinhole view is the still
+        layer's with the boxes read back over it, and only the image rectangles their
+        taps reach are remapped."""
+        frame, still = self._frame_pinhole, self._still_pinhole
+        now = {y0: (x0, x1) for x0, y0, x1, _ in boxes}
+        for x0, y0, x1, y1 in self._read_boxes:  # the last frame's spans: the layer again,
+            a, b = now.get(y0, (x1, x1))  # but for the part read anew
+            for left, right in ((x0, min(x1, a)), (max(x0, b), x1)):
+                frame[y0:y1, left:right] = still[y0:y1, left:right]
+        for x0, y0, x1, y1 in boxes:  # contiguous reads: llvmpipe's fast path
+            drawn = self._band_buffer[: (y1 - y0) * (x1 - x0)].reshape(y1 - y0, x1 - x0, 4)
+            self._target.read_into(
+                drawn, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, alignment=1
+            )
+            frame[y0:y1, x0:x1] = drawn
+        self._read_boxes = boxes
+        for r0, r1, c0, c1 in self._dirty.rects(bands):
+            patch = self.distortion.apply_rect(frame, (r0, r1, c0, c1))
+            patch = cv2.cvtColor(patch, cv2.COLOR_BGRA2BGR)
+            image[r0:r1, c0:c1] = veil(patch, self.backdrop, slice(r0, r1), slice(c0, c1))
 
     def _gpu_frame(
         self, primitives: Sequence[Primitive], parts: np.ndarray, moving: np.ndarray, time_s: float
@@ -314,17 +342,20 @@ class GLRenderer:
         self, primitives: Sequence[Primitive], parts: np.ndarray, mask: np.ndarray
     ) -> None:
         """Draw the primitives where the (n,) bool ``mask`` is set."""
-        kinds = parts[:, 4, 3]
+        kinds, ctx = parts[:, 4, 3], self.gl.ctx
         # Objects first, the seabed last: what it would shade under them fails the depth test.
         for kind, program in enumerate(self._programs):
             index = np.flatnonzero(mask & (kinds == kind))
             if len(index) == 0:
                 continue
             self._use(program)
+            solid = kind == OBJECTS  # closed: the faces turned away are hidden, not drawn
+            (ctx.enable if solid else ctx.disable)(moderngl.CULL_FACE)
             key = composition([primitives[i] for i in index])
             for start in range(0, len(index), MAX_PARTS):  # one call per MAX_PARTS
                 self.gl.parts.write(parts[index[start : start + MAX_PARTS]].tobytes())
                 self.gl.scene_vao(program, key[start : start + MAX_PARTS]).render()
+        ctx.disable(moderngl.CULL_FACE)
 
     def _draw_snow(self, target: moderngl.Framebuffer, time_s: float) -> None:
         ctx = self.gl.ctx
@@ -378,9 +409,9 @@ def _depth_texture(ctx: moderngl.Context, size: tuple[int, int]) -> moderngl.Tex
 
 
 def _kind(primitive: Primitive) -> int:
-    """0: an object, lit at its vertices; 1: a plane, lit per pixel (one large quad);
-    2: the seabed, a plane with grain (named in `SEDIMENT_NAMES`)."""
+    """0 (`OBJECTS`): a closed solid, lit at its vertices; 1: a plane, lit per pixel (one
+    large quad); 2: the seabed, a plane with grain (named in `SEDIMENT_NAMES`)."""
     if primitive.shape != "plane":
-        return 0
+        return OBJECTS
     name = primitive.name
     return 2 if any(name == n or name.startswith(f"{n}_") for n in SEDIMENT_NAMES) else 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import threading
 from collections import OrderedDict
 from typing import Any
@@ -24,6 +25,10 @@ GL_VERSION = 330
 GL_READ_FRAMEBUFFER, GL_DRAW_FRAMEBUFFER = 0x8CA8, 0x8CA9
 GL_COLOR_BUFFER_BIT, GL_DEPTH_BUFFER_BIT, GL_NEAREST = 0x4000, 0x100, 0x2600
 MAX_LAYOUTS = 16  # scene compositions kept uploaded (the emulator's scene has one)
+# llvmpipe's rasteriser threads (``LP_NUM_THREADS``, unless the environment sets it; its
+# own default follows the core count): a camera frame's draw is small, and on the rig's
+# two cores, shared with the emulator and a browser, two threads measured no faster.
+RASTER_THREADS_ENV, RASTER_THREADS = "LP_NUM_THREADS", "1"
 
 _lock = threading.Lock()
 _device: GLDevice | None = None
@@ -33,6 +38,7 @@ class GLDevice:
     """The process's GL context and what all renderers share on it."""
 
     def __init__(self) -> None:
+        os.environ.setdefault(RASTER_THREADS_ENV, RASTER_THREADS)  # read as the driver loads
         self.ctx = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
         ctx = self.ctx
         self._scene_programs: dict[tuple[bool, ...], moderngl.Program] = {}
@@ -49,6 +55,9 @@ class GLDevice:
         self.parts = ctx.buffer(reserve=5 * 16 * shaders.MAX_PARTS)
         self.parts.bind_to_uniform_block(0)
         ctx.enable(moderngl.PROGRAM_POINT_SIZE)
+        # The projection puts image row v at GL's row v, a mirror: faces that wind
+        # counter-clockwise seen from outside (`gl_meshes`) wind clockwise in the window.
+        ctx.front_face = "cw"
         self._blit = _gl_blit()
 
     def copy_rect(

@@ -1,39 +1,53 @@
-"""Where a frame can differ from the still layer's: the image region to bend anew.
+"""Where a frame can differ from the still layer's: the regions to draw, read and bend anew.
 
 A frame is the still layer with the moved primitives drawn over it, so its pinhole view
-differs from the layer's only inside the moved primitives' projected bounding boxes, and
-its lens-corrected image only at pixels whose bilinear taps fall there. `DirtyRegion`
-finds a rectangle of the camera's image that holds all those pixels; outside it the
-frame is the layer's lens-corrected image, inside it `cv2.remap` runs on the frame's view.
+differs from the layer's only where the moved primitives project, and its lens-corrected
+image only at pixels whose bilinear taps fall there. The pinhole view is cut into
+`BANDS` horizontal bands; per band, `DirtyRegion.pinhole_bands` finds the columns the
+moved primitives can cover (the convex hulls of their bounding boxes' projections, on a
+grid of cells, one cell of margin all round). A long arm across the view covers a
+staircase of short spans, a fraction of its bounding rectangle. `DirtyRegion.rects`
+then finds, per band of `IMAGE_BAND_PX` image rows, the columns whose taps can reach
+those spans; outside them the frame is the layer's lens-corrected image.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from .distortion import DistortionMap
 from .geometry import Primitive
 from .gl_meshes import triangles
 
+BANDS = 32  # horizontal bands of the pinhole view (the snow's probe takes them as uniforms)
+CELL_PX = 8  # width of a cell of the pinhole's grid, px
 STEP_PX = 4  # the map's decimation for the search
+IMAGE_BAND_PX = 4 * STEP_PX  # image rows per rectangle to bend
 TAP_PX = 1.0  # bilinear taps reach one pixel beyond a sample
+HULL_SHIFT = 4  # fixed-point bits of the hull's cell coordinates
+MERGE_AREA = 1.15  # neighbouring rectangles are bent as one up to this much more area
+
+_NEIGHBOURS = np.ones((3, 3), np.uint8)  # a dilation by one cell
 
 Rect = tuple[int, int, int, int]  # image rows r0:r1, columns c0:c1
-Box = tuple[int, int, int, int]  # pinhole pixels x0:x1, y0:y1
+Bands = np.ndarray  # (BANDS, 2) int: per band of the pinhole, its dirty columns x0:x1
 
 
 class DirtyRegion:
-    """The image rectangle a set of moved primitives can change, for one camera."""
+    """The pinhole spans and image rectangles a set of moved primitives can change, for
+    one camera."""
 
     def __init__(self, distortion: DistortionMap, near_m: float) -> None:
         self.pinhole, self.near_m = distortion.pinhole, near_m
         self.shape = distortion.shape
+        self.band_px = math.ceil(self.pinhole.height / BANDS)
+        self.cells = (BANDS, math.ceil(self.pinhole.width / CELL_PX))  # rows, columns
         mx, my = distortion.map_x, distortion.map_y
-        self._coarse_x = mx[::STEP_PX, ::STEP_PX]
-        self._coarse_y = my[::STEP_PX, ::STEP_PX]
         # Largest step of the map between neighbouring pixels (pinhole px per image px):
         # any pixel lies within this many pinhole px of its nearest coarse sample.
         gradient = max(
@@ -42,60 +56,112 @@ class DirtyRegion:
             np.abs(np.diff(my, axis=0)).max(),
             np.abs(np.diff(my, axis=1)).max(),
         )
-        self._reach = float(gradient) * STEP_PX * math.sqrt(2.0) + TAP_PX
+        reach = float(gradient) * STEP_PX * math.sqrt(2.0) + TAP_PX
+        # A coarse sample's taps reach this many cells around its own.
+        reach_cells = (2 * math.ceil(reach / self.band_px) + 1, 2 * math.ceil(reach / CELL_PX) + 1)
+        self._reach_kernel = np.ones(reach_cells, np.uint8)
+        coarse_x, coarse_y = mx[::STEP_PX, ::STEP_PX], my[::STEP_PX, ::STEP_PX]
+        self._coarse_shape = coarse_x.shape
+        self._coarse_cell = np.ravel_multi_index(  # each coarse sample's cell, flat
+            (
+                np.clip(coarse_y // self.band_px, 0, self.cells[0] - 1).astype(np.intp),
+                np.clip(coarse_x // CELL_PX, 0, self.cells[1] - 1).astype(np.intp),
+            ),
+            self.cells,
+        ).ravel()
 
-    def pinhole_box(
+    def pinhole_bands(
         self, primitives: Sequence[Primitive], parts: np.ndarray, moved: np.ndarray
-    ) -> Box:
-        """The pinhole pixels x0:x1, y0:y1 that the ``moved`` primitives can cover (their
-        bounding boxes' projection and a pixel of rounding; the whole view when one of
-        them reaches the near plane)."""
-        width, height = self.pinhole.width, self.pinhole.height
-        box = self._projected_box(primitives, parts, np.flatnonzero(moved))
-        if box is None:
-            return 0, 0, width, height
-        x0, y0, x1, y1 = box
+    ) -> Bands:
+        """Per band of the pinhole view, the columns x0:x1 the ``moved`` primitives can
+        cover (x0 == x1: none; every column of every band when one of them reaches the
+        near plane)."""
+        cells = self._cells(primitives, parts, np.flatnonzero(moved))
+        bands = np.zeros((BANDS, 2), np.int64)
+        if cells is None:
+            bands[:, 1] = self.pinhole.width
+            return bands
+        rows = cells.any(axis=1)
+        first = cells.argmax(axis=1)
+        last = cells.shape[1] - cells[:, ::-1].argmax(axis=1)
+        bands[rows, 0] = first[rows] * CELL_PX
+        bands[rows, 1] = np.minimum(last[rows] * CELL_PX, self.pinhole.width)
+        return bands
+
+    def band_box(self, band: int, bands: Bands) -> tuple[int, int, int, int]:
+        """Pinhole pixels x0, y0, x1, y1 (exclusive) of one band's dirty span."""
+        y0 = int(band) * self.band_px
         return (
-            int(np.clip(math.floor(x0) - 1, 0, width)),
-            int(np.clip(math.floor(y0) - 1, 0, height)),
-            int(np.clip(math.ceil(x1) + 2, 0, width)),
-            int(np.clip(math.ceil(y1) + 2, 0, height)),
+            int(bands[band, 0]),
+            y0,
+            int(bands[band, 1]),
+            min(y0 + self.band_px, self.pinhole.height),
         )
 
-    def rect(self, box: Box) -> Rect:
-        """The image rectangle that holds every pixel whose bilinear taps can fall in the
-        pinhole ``box`` (pixels x0:x1, y0:y1)."""
+    def rects(self, bands: Bands) -> list[Rect]:
+        """Image rectangles that hold every pixel whose bilinear taps can fall in the
+        pinhole's dirty ``bands``: one per band of `IMAGE_BAND_PX` rows that has any,
+        neighbours joined where that adds little area (`MERGE_AREA`)."""
+        columns = np.arange(self.cells[1])
+        first, end = bands[:, :1] // CELL_PX, -(-bands[:, 1:] // CELL_PX)  # cells x0:x1 reach
+        cells = ((columns >= first) & (columns < end)).astype(np.uint8)
+        cells = cv2.dilate(cells, self._reach_kernel)
+        hit = cells.ravel().take(self._coarse_cell).reshape(self._coarse_shape)
+        # A pixel's nearest coarse samples are within one step: widen the hits by one.
+        hit = cv2.dilate(hit, _NEIGHBOURS)
+        rows_per_rect = IMAGE_BAND_PX // STEP_PX
+        pad = -len(hit) % rows_per_rect
+        hit = np.pad(hit, ((0, pad), (0, 0))).reshape(-1, rows_per_rect, hit.shape[1]).any(axis=1)
         h, w = self.shape
-        x0, y0, x1, y1 = box
-        r = self._reach
-        hit = (
-            (self._coarse_x >= x0 - r)
-            & (self._coarse_x <= x1 + r)
-            & (self._coarse_y >= y0 - r)
-            & (self._coarse_y <= y1 + r)
-        )
-        rows, cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
-        if len(rows) == 0:
-            return 0, 0, 0, 0
-        r0, r1 = max(0, (rows[0] - 1) * STEP_PX), min(h, (rows[-1] + 1) * STEP_PX + 1)
-        c0, c1 = max(0, (cols[0] - 1) * STEP_PX), min(w, (cols[-1] + 1) * STEP_PX + 1)
-        return r0, r1, c0, c1
+        first = hit.argmax(axis=1) * STEP_PX
+        last = np.minimum(w, (hit.shape[1] - hit[:, ::-1].argmax(axis=1)) * STEP_PX)
+        rects: list[Rect] = []
+        needed: list[int] = []  # per rectangle, the area of its bands' own rectangles
+        for k in np.flatnonzero(hit.any(axis=1)).tolist():
+            r0, r1, c0, c1 = k * IMAGE_BAND_PX, min(h, (k + 1) * IMAGE_BAND_PX), first[k], last[k]
+            area = (r1 - r0) * (c1 - c0)
+            if rects and rects[-1][1] == r0:  # joined to the rectangle above when that adds
+                p0, _, q0, q1 = rects[-1]  # little area: each rectangle costs OpenCV calls
+                joined = (min(q0, c0), max(q1, c1))
+                if (r1 - p0) * (joined[1] - joined[0]) <= MERGE_AREA * (needed[-1] + area):
+                    rects[-1], needed[-1] = (p0, r1, *joined), needed[-1] + area
+                    continue
+            rects.append((r0, r1, c0, c1))
+            needed.append(area)
+        return [(r0, r1, int(c0), int(c1)) for r0, r1, c0, c1 in rects]
 
-    def _projected_box(
+    def _cells(
         self, primitives: Sequence[Primitive], parts: np.ndarray, index: np.ndarray
-    ) -> tuple[float, float, float, float] | None:
-        """The pinhole-pixel box (x0, y0, x1, y1) of the primitives' bounding boxes, or None
-        if one reaches the near plane (its projection is unbounded)."""
-        corners = []
-        for i in index.tolist():
-            p = primitives[i]
-            positions, _ = triangles(p.shape, tuple(float(s) for s in p.size))
-            lo, hi = positions.min(axis=0), positions.max(axis=0)
-            local = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(3, -1).T
-            matrix = parts[i, :4, :].T.astype(float)  # camera <- primitive
-            corners.append(local @ matrix[:3, :3].T + matrix[:3, 3])
-        points = np.concatenate(corners)
-        if (points[:, 2] <= self.near_m).any():
+    ) -> np.ndarray | None:
+        """The grid's cells (bands x columns, bool) the primitives' bounding boxes cover,
+        with a cell of margin, or None if one reaches the near plane (its projection is
+        unbounded)."""
+        cells = np.zeros(self.cells, np.uint8)
+        if len(index) == 0:
+            return cells.astype(bool)
+        local = np.stack([_box_corners(primitives[i].shape, _size(primitives[i])) for i in index])
+        matrices = parts[index, :4, :].astype(float)  # rows: the columns of camera <- part
+        points = local @ matrices[:, :3, :3] + matrices[:, None, 3, :3]
+        if (points[..., 2] <= self.near_m).any():
             return None
-        uv = self.pinhole.project(points)
-        return uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()
+        uv = self.pinhole.project(points.reshape(-1, 3)).reshape(len(index), 8, 2)
+        scale = np.array([1.0 / CELL_PX, 1.0 / self.band_px]) * (1 << HULL_SHIFT)
+        for corners in uv:
+            hull = cv2.convexHull(np.round(corners * scale).astype(np.int32))
+            cv2.fillConvexPoly(cells, hull, 1, cv2.LINE_8, HULL_SHIFT)
+        # Cells the hulls only graze are left out of the fill: one cell of margin.
+        return cv2.dilate(cells, _NEIGHBOURS).astype(bool)
+
+
+def _size(primitive: Primitive) -> tuple[float, ...]:
+    return tuple(float(s) for s in primitive.size)
+
+
+@lru_cache(maxsize=1024)
+def _box_corners(shape: str, size: tuple[float, ...]) -> np.ndarray:
+    """The 8 corners (8, 3) of a primitive's bounding box in its own frame, m."""
+    positions, _ = triangles(shape, size)
+    lo, hi = positions.min(axis=0), positions.max(axis=0)
+    corners = np.array(np.meshgrid(*zip(lo, hi, strict=True)), float).reshape(3, -1).T
+    corners.setflags(write=False)
+    return corners

@@ -4,10 +4,12 @@ A z-buffer needs no painter's splitting and the pinhole view needs no subdivisio
 lens (it bends the image afterwards), so a plane is one quad (lit per pixel), a box its
 six faces in cells of at most `CELL_M` and a cylinder rings of side quads with smooth
 normals (lit like a round surface) and two flat caps; objects are lit at their vertices,
-which the cells make fine enough. Meshes are cached per ``(shape, size)``; a scene's
-composition (the list of shapes and sizes, constant while the arm moves) is packed once
-into one vertex array whose every vertex carries the index of its primitive, so that per
-frame only the primitives' matrices and colours change.
+which the cells make fine enough. Every triangle of a box or a cylinder winds
+counter-clockwise seen from outside, so that the faces a solid turns away are culled
+before they are rasterised (as the NumPy renderer culls them). Meshes are cached per
+``(shape, size)``; a scene's composition (the list of shapes and sizes, constant while
+the arm moves) is packed once into one vertex array whose every vertex carries the index
+of its primitive, so that per frame only the primitives' matrices and colours change.
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ def _grid(axis: int, sign: float, half: np.ndarray) -> tuple[np.ndarray, np.ndar
     quads = np.stack(
         [points[:-1, :-1], points[1:, :-1], points[1:, 1:], points[:-1, 1:]], axis=2
     ).reshape(-1, 4, 3)
+    if sign < 0.0:  # the mirrored face: reversed, so that it too winds about its outside
+        quads = quads[:, ::-1]
     return quads, np.broadcast_to(np.eye(3)[axis] * sign, quads.shape)
 
 
@@ -76,7 +80,8 @@ def _cylinder(size: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     parts_p, parts_n = [positions], [side_normals]
     for sign, cap in ((1.0, high), (-1.0, low)):
         centre = np.array([0.0, 0.0, sign * length / 2.0])
-        triangles = np.stack([np.broadcast_to(centre, (sides, 3)), cap[:-1], cap[1:]], axis=1)
+        rim_from, rim_to = (cap[:-1], cap[1:]) if sign > 0.0 else (cap[1:], cap[:-1])
+        triangles = np.stack([np.broadcast_to(centre, (sides, 3)), rim_from, rim_to], axis=1)
         parts_p.append(triangles.reshape(-1, 3))
         parts_n.append(np.broadcast_to([0.0, 0.0, sign], (3 * sides, 3)))
     return np.concatenate(parts_p), np.concatenate(parts_n)

@@ -11,6 +11,8 @@ as BGR, so that a read-back is already OpenCV's channel order.
 
 from __future__ import annotations
 
+from .gl_dirty import BANDS
+
 VERSION = "#version 330\n"
 MAX_PARTS = 160  # primitives per draw call: 5 vec4 each, within GL's 16 KiB uniform block
 
@@ -258,26 +260,30 @@ void main() {
 
 # Which marine-snow particles nothing nearer hides: one point per particle, at pixel
 # (its index, 0) of a one-row target, compares the particle's window depth with the
-# scene's depth at the pinhole pixel of its centre (the depth buffer as a texture).
-SNOW_PROBE_VERTEX = """
+# scene's depth at the pinhole pixel of its centre (the depth buffer as a texture: the
+# frame's where it was drawn anew, in its dirty bands, else the still layer's).
+SNOW_PROBE_VERTEX = f"""
+const int BANDS = {BANDS};
 uniform mat4 u_projection;
-uniform sampler2D u_depth;        // the frame's depth, inside u_box
+uniform sampler2D u_depth;        // the frame's depth, in its bands
 uniform sampler2D u_still_depth;  // the still layer's, elsewhere
-uniform ivec4 u_box;         // x0, y0, x1, y1 (exclusive): where the frame was drawn
+uniform ivec2 u_bands[BANDS];  // per band of u_band_px rows: the columns x0:x1 drawn anew
+uniform int u_band_px;
 uniform vec2 u_size;         // the pinhole view, px
 uniform float u_probes;      // width of the one-row target
 in vec3 in_position;         // camera frame, m
 out float v_unhidden;
-void main() {
+void main() {{
     vec4 clip = u_projection * vec4(in_position, 1.0);
     vec3 ndc = clip.xyz / clip.w;
     ivec2 pixel = clamp(ivec2(floor((ndc.xy * 0.5 + 0.5) * u_size)), ivec2(0), ivec2(u_size) - 1);
-    bool drawn = all(greaterThanEqual(pixel, u_box.xy)) && all(lessThan(pixel, u_box.zw));
+    ivec2 span = u_bands[min(pixel.y / u_band_px, BANDS - 1)];
+    bool drawn = pixel.x >= span.x && pixel.x < span.y;
     float scene = drawn ? texelFetch(u_depth, pixel, 0).r : texelFetch(u_still_depth, pixel, 0).r;
     v_unhidden = ndc.z * 0.5 + 0.5 < scene ? 1.0 : 0.0;
     gl_PointSize = 1.0;
     gl_Position = vec4((float(gl_VertexID) + 0.5) / u_probes * 2.0 - 1.0, 0.0, 0.0, 1.0);
-}
+}}
 """
 
 SNOW_PROBE_FRAGMENT = """

@@ -13,6 +13,7 @@ import moderngl
 import numpy as np
 
 from .gl_device import GLDevice
+from .gl_dirty import BANDS
 
 DEPTH_UNIT, STILL_UNIT = 0, 1
 
@@ -20,7 +21,9 @@ DEPTH_UNIT, STILL_UNIT = 0, 1
 class SnowProbe:
     """The depth test of up to ``count`` particles against a pinhole depth texture."""
 
-    def __init__(self, gl: GLDevice, count: int, projection: bytes, size: tuple[int, int]):
+    def __init__(
+        self, gl: GLDevice, count: int, projection: bytes, size: tuple[int, int], band_px: int
+    ):
         ctx = self.ctx = gl.ctx
         self.program = gl.snow_probe
         self.count = count
@@ -31,25 +34,28 @@ class SnowProbe:
             "u_projection": projection,
             "u_size": np.asarray(size, "f4").tobytes(),
             "u_probes": np.float32(max(count, 1)).tobytes(),
+            "u_band_px": np.int32(band_px).tobytes(),
         }
+        self._no_bands = np.zeros((BANDS, 2), "i4")
 
     def unhidden(
         self,
         still: moderngl.Texture,
         points: np.ndarray,
         frame: moderngl.Texture | None = None,
-        box: tuple[int, int, int, int] = (0, 0, 0, 0),
+        bands: np.ndarray | None = None,
     ) -> np.ndarray:
         """The (M,) bool mask of camera-frame ``points`` (M, 3), m, in front of the scene:
-        its depth is ``frame``'s in the pinhole ``box`` (x0, y0, x1, y1), ``still``'s
-        elsewhere."""
+        its depth is ``frame``'s in the pinhole's dirty ``bands`` (`gl_dirty.Bands`: per
+        band of `band_px` rows, the columns x0:x1), ``still``'s elsewhere."""
         n = len(points)
         self.vbo.write(np.ascontiguousarray(points, "f4").tobytes())
         for name, value in self._uniforms.items():
             self.program[name].write(value)
         self.program["u_depth"].value = DEPTH_UNIT
         self.program["u_still_depth"].value = STILL_UNIT
-        self.program["u_box"].value = box
+        spans = self._no_bands if bands is None else bands
+        self.program["u_bands"].write(np.ascontiguousarray(spans, "i4").tobytes())
         (still if frame is None else frame).use(DEPTH_UNIT)
         still.use(STILL_UNIT)
         self.target.use()

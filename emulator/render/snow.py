@@ -67,11 +67,14 @@ class MarineSnow:
         time_s: float,
         antialias: bool = True,
         unhidden: Callable[[np.ndarray], np.ndarray] | None = None,
+        colour: np.ndarray | None = None,
     ) -> None:
         """Paint the particles in view onto ``image`` (H, W, 3) uint8 BGR, in place.
 
         ``unhidden``: given the particles in view (M, 3), camera frame, m, the (M,) bool
-        mask of those that nothing nearer hides (default: all).
+        mask of those that nothing nearer hides (default: all). ``colour``: the dots'
+        colour at each pixel (H * W, 3) float BGR, 8-bit units (default: `SNOW_RGB`); an
+        image already veiled takes the veiled snow colour, so the dots look veiled too.
         """
         p = self.positions(time_s)
         xmin, xmax, ymin, ymax = self.lens.visible
@@ -91,7 +94,8 @@ class MarineSnow:
         col = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
         row = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1)
         under = image[row, col].astype(float)  # blend with what is there: translucent dots
-        towards = 255.0 * np.array(SNOW_RGB[::-1]) - under
+        snow = snow_bgr() if colour is None else colour[row * w + col]
+        towards = snow - under
         core = (under + strength[:, None] * towards).tolist()
         halo = (under + HALO * strength[:, None] * towards).tolist()
         radius = np.clip(self.lens.K[0, 0] * self.size[seen] / (2.0 * p[:, 2]), MIN_RADIUS_PX, None)
@@ -104,3 +108,8 @@ class MarineSnow:
         for i, centre in enumerate(centres):
             cv2.circle(image, centre, r_halo[i], halo[i], -1, line, SHIFT)
             cv2.circle(image, centre, r_core[i], core[i], -1, line, SHIFT)
+
+
+def snow_bgr() -> np.ndarray:
+    """The dots' own colour (3,) BGR, 8-bit units."""
+    return 255.0 * np.array(SNOW_RGB[::-1])

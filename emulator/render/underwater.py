@@ -247,13 +247,25 @@ def finish(
 ) -> np.ndarray:
     """Veil and vignetting (one gain and offset map), then noise, in 8-bit arithmetic
     (each step rounds and saturates); ``image`` (H, W, 3) uint8 BGR is not changed."""
-    if backdrop.gain_u8 is None:
-        out = image
-    else:
-        out = cv2.multiply(image, backdrop.gain_u8, scale=1.0 / 255.0)
-        cv2.add(out, backdrop.offset_u8, dst=out)
+    out = veil(image, backdrop)
     if noise is None:
         return out
+    return add_noise(image.copy() if out is image else out, noise, time_s)
+
+
+def veil(
+    image: np.ndarray, backdrop: Backdrop, rows: slice = slice(None), cols: slice = slice(None)
+) -> np.ndarray:
+    """Veil and vignetting of ``image``, the region ``rows``, ``cols`` of the camera's
+    (default: all of it), as a new array; ``image`` itself when the look has neither."""
+    if backdrop.gain_u8 is None:
+        return image
+    out = cv2.multiply(image, backdrop.gain_u8[rows, cols], scale=1.0 / 255.0)
+    return cv2.add(out, backdrop.offset_u8[rows, cols], dst=out)
+
+
+def add_noise(image: np.ndarray, noise: SensorNoise, time_s: float) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with the frame's sensor noise added, in place."""
     up, down = noise.windows_u8(time_s)
-    out = cv2.add(out, up)  # = saturate(out + window_i16), exactly
-    return cv2.subtract(out, down, dst=out)
+    cv2.add(image, up, dst=image)  # = saturate(image + window_i16), exactly
+    return cv2.subtract(image, down, dst=image)

@@ -22,9 +22,30 @@ from . import geometry as geo
 from .config import SceneConfig
 from .geometry import Primitive
 
-__all__ = ["Primitive", "SceneState", "arm_primitives", "primitives_for", "scene_primitives"]
+__all__ = [
+    "FixedSolids",
+    "Primitive",
+    "SceneState",
+    "arm_primitives",
+    "primitives_for",
+    "scene_primitives",
+]
 
 N_ARM_JOINTS = 6
+
+
+@dataclass(frozen=True)
+class FixedSolids:
+    """The solids that never move, built once per scene (a renderer drawing frame after
+    frame reuses them): those listed before the tool and those after it."""
+
+    before_tool: tuple[Primitive, ...]
+    after_tool: tuple[Primitive, ...]
+
+    @classmethod
+    def of(cls, scene: SceneConfig) -> FixedSolids:
+        before = (geo.seabed_part(scene), *geo.rov_parts(scene), *geo.bucket_parts(scene.bucket))
+        return cls(before, tuple(geo.cable_parts(scene.cable)))
 
 
 def scene_primitives(
@@ -33,15 +54,16 @@ def scene_primitives(
     link_frames: Mapping[str, np.ndarray],
     tool_pose: np.ndarray,
     tool_opening: float,
+    fixed: FixedSolids | None = None,
 ) -> list[Primitive]:
     """Every solid in the world. ``link_frames``: 4x4 link poses (base frame, as from
-    `protocol.urdf.link_poses`); ``tool_pose``: the tool frame, 4x4; ``tool_opening``: 0..1."""
+    `protocol.urdf.link_poses`); ``tool_pose``: the tool frame, 4x4; ``tool_opening``: 0..1;
+    ``fixed``: `FixedSolids.of` this scene, if kept."""
+    fixed = FixedSolids.of(scene) if fixed is None else fixed
     return [
-        geo.seabed_part(scene),
-        *geo.rov_parts(scene),
-        *geo.bucket_parts(scene.bucket),
+        *fixed.before_tool,
         *geo.tool_parts(scene.tool, np.asarray(tool_pose, float), tool_opening),
-        *geo.cable_parts(scene.cable),
+        *fixed.after_tool,
         *arm_primitives(robot, link_frames),
     ]
 
@@ -106,7 +128,10 @@ class SceneState:
         return cls(**{f: data[f] for f in fields})
 
 
-def primitives_for(scene: SceneConfig, robot: Robot, state: SceneState) -> list[Primitive]:
+def primitives_for(
+    scene: SceneConfig, robot: Robot, state: SceneState, fixed: FixedSolids | None = None
+) -> list[Primitive]:
     """`scene_primitives` for one `SceneState`, link frames from `protocol.urdf.link_poses`."""
     frames = geo.arm_link_frames(robot, state.joint_positions, state.jaw_m)
-    return scene_primitives(scene, robot, frames, state.tool_matrix(), state.tool_opening)
+    tool = state.tool_matrix()
+    return scene_primitives(scene, robot, frames, tool, state.tool_opening, fixed)

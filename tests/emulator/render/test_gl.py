@@ -175,3 +175,33 @@ def test_a_changed_pose_is_drawn_anew_and_an_unchanged_one_as_before():
     closed = SceneState(1.05, q, 0.0, 1.0, tool).to_dict()
     _, other = make_renderers(made)
     assert not np.array_equal(other(closed, "left"), after_jaw), "the jaw is not in view"
+
+
+@pytest.mark.parametrize(("shape", "size"), [("box", (0.3, 0.2, 0.9)), ("cylinder", (0.05, 0.6))])
+def test_every_face_of_a_solid_winds_counter_clockwise_seen_from_outside(shape, size):
+    """So that culling the faces turned away from the camera keeps the ones it sees.
+    Oracle: the solid is convex about its origin, so outside is away from the origin."""
+    from emulator.render.gl_meshes import triangles
+
+    positions, _ = triangles(shape, size)
+    corners = positions.reshape(-1, 3, 3).astype(float)
+    winding = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    assert (np.einsum("ij,ij->i", winding, corners.mean(axis=1)) > 0.0).all()
+
+
+@needs_gl
+def test_culling_the_faces_a_solid_turns_away_changes_no_pixel(rig_cameras, monkeypatch):
+    import moderngl
+
+    from emulator.render.gl import GLRenderer
+
+    calibration = rig_cameras.left
+    parts = scene_with_a_moving_box(calibration, 0.1)
+    rod = Part("cylinder", (0.05, 1.0), facing(calibration, parts[-1].pose[:3, 3]), (1, 1, 1))
+    parts.append(rod)
+    culled = GLRenderer(calibration, seed=1).render(parts, 0.2)
+    whole = GLRenderer(calibration, seed=1)
+    ctx = whole.gl.ctx
+    enable = ctx.enable
+    monkeypatch.setattr(ctx, "enable", lambda flags: enable(flags & ~moderngl.CULL_FACE))
+    np.testing.assert_array_equal(culled, whole.render(parts, 0.2))

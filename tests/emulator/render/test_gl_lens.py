@@ -150,8 +150,39 @@ def test_a_moved_box_is_bent_anew_wherever_it_changes_the_image(pixel):
     kept = GLRenderer(calibration, look)
     first = kept.render(scene(0.0))
     moved = kept.render(scene(6.0))  # the still layer holds the post only
-    box = kept._dirty.pinhole_box(scene(6.0), kept._parts(scene(6.0)), np.array([False, True]))
-    rect = kept._dirty.rect(box)
-    assert (rect[1] - rect[0]) * (rect[3] - rect[2]) < 0.2 * 640 * 480  # a part only
+    moved_parts = kept._parts(scene(6.0))
+    bands = kept._dirty.pinhole_bands(scene(6.0), moved_parts, np.array([False, True]))
+    rects = kept._dirty.rects(bands)
+    assert sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in rects) < 0.2 * 640 * 480  # a part
     np.testing.assert_array_equal(moved, GLRenderer(calibration, look).render(scene(6.0)))
     assert (moved != first).any()
+
+
+@needs_gl
+def test_a_long_diagonal_part_is_bent_anew_in_a_fraction_of_its_bounding_rectangle(rig_cameras):
+    from emulator.render.gl import GLRenderer
+
+    calibration, look = rig_cameras.left, UnderwaterLook.plain()
+
+    def scene(shift_px: float) -> list[Part]:
+        ends = [
+            point_at_pixel(calibration, (u + shift_px, v), 1.3) for u, v in ((60, 60), (580, 420))
+        ]
+        axis = ends[1] - ends[0]
+        pose = facing(calibration, (ends[0] + ends[1]) / 2.0)
+        z = axis / np.linalg.norm(axis)  # the cylinder's length along the diagonal
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        pose[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+        rod = Part("cylinder", (0.02, float(np.linalg.norm(axis))), pose, (0.9, 0.9, 0.2))
+        return [*scene_with_a_moving_box(calibration, 0.0)[:2], rod]
+
+    kept = GLRenderer(calibration, look)
+    kept.render(scene(0.0))
+    moved = kept.render(scene(5.0))
+    np.testing.assert_array_equal(moved, GLRenderer(calibration, look).render(scene(5.0)))
+    parts = kept._parts(scene(5.0))
+    rects = kept._dirty.rects(
+        kept._dirty.pinhole_bands(scene(5.0), parts, np.array([0, 0, 1], bool))
+    )
+    assert sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in rects) < 0.5 * 520 * 360

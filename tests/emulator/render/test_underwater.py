@@ -17,6 +17,11 @@ NOISE_MEAN_TOLERANCE = 0.1  # 8-bit units
 PATCH_PX = 3  # half size of the patch whose mean colour is compared
 
 
+# A dot blended over the veiled image rounds in other 8-bit steps than the veil over it.
+SNOW_VEIL_MAX_DIFF = 4
+SNOW_VEIL_MEAN_DIFF = 1.5  # over the pixels the dots change
+
+
 def look(**changes) -> UnderwaterLook:
     """The plain look with some effects switched on (validated)."""
     return UnderwaterLook.model_validate({**UnderwaterLook.plain().model_dump(), **changes})
@@ -126,3 +131,26 @@ def test_marine_snow_drifts_slowly_and_deterministically(renderer_cls, rig_camer
     assert np.median(step) < 0.02 and np.median(step) > 0.0
     p = snow.positions(123.4)
     assert ((p >= snow.lo) & (p <= snow.lo + snow.span)).all()
+
+
+def test_snow_drawn_in_the_veiled_colour_over_the_veiled_image_is_the_snow_veiled(rig_cameras):
+    """The GL renderer veils an image before its snow is drawn; the oracle: the snow drawn
+    first and the whole veiled after, as `finish` does."""
+    from emulator.render.projection import Lens
+    from emulator.render.snow import snow_bgr
+    from emulator.render.underwater import backdrop, veil
+
+    calibration = rig_cameras.left
+    lens, R = Lens(calibration), calibration.R_base_camera()
+    snowy = look(marine_snow=600, light_cone=True, backscatter=0.25, vignetting=0.45)
+    drop = backdrop(snowy, lens, R)
+    snowed = drop.background.copy()
+    MarineSnow(snowy, lens, R, seed=2).draw(snowed, 0.3)
+    expected = veil(snowed, drop)
+    veiled = veil(drop.background, drop)
+    colour = (snow_bgr() * drop.gain + drop.offset).reshape(-1, 3)
+    MarineSnow(snowy, lens, R, seed=2).draw(veiled, 0.3, colour=colour)
+    dots = (snowed != drop.background).any(axis=2)
+    assert dots.sum() > 100  # there is snow to compare
+    diff = np.abs(veiled.astype(int) - expected)
+    assert diff.max() <= SNOW_VEIL_MAX_DIFF and diff[dots].mean() < SNOW_VEIL_MEAN_DIFF

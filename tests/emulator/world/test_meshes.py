@@ -12,7 +12,13 @@ import pytest
 
 from emulator.world import geometry as geo
 from emulator.world import tasks
-from emulator.world.meshes import Primitive, SceneState, primitives_for, scene_primitives
+from emulator.world.meshes import (
+    FixedSolids,
+    Primitive,
+    SceneState,
+    primitives_for,
+    scene_primitives,
+)
 from protocol.urdf import link_poses
 
 Q = (0.3, 0.5, -0.9, 0.4, -0.2, 1.1)  # rad, an arbitrary posture
@@ -132,8 +138,9 @@ def test_scene_state_refuses_malformed_input(scene):
 def test_primitives_for_a_state_match_scene_primitives(scene, robot, frames):
     state = _state(scene)
     expected = scene_primitives(scene, robot, frames, state.tool_matrix(), TOOL_OPENING)
-    actual = primitives_for(scene, robot, state)
-    assert [p.name for p in actual] == [p.name for p in expected]
-    for a, e in zip(actual, expected, strict=True):
-        np.testing.assert_allclose(a.pose, e.pose, atol=POSE_TOL)
-        assert a.size == e.size and a.rgb == e.rgb and a.shape == e.shape
+    for fixed in (None, FixedSolids.of(scene)):  # built for the call, or kept
+        actual = primitives_for(scene, robot, state, fixed)
+        assert [p.name for p in actual] == [p.name for p in expected]
+        for a, e in zip(actual, expected, strict=True):
+            np.testing.assert_allclose(a.pose, e.pose, atol=POSE_TOL)
+            assert a.size == e.size and a.rgb == e.rgb and a.shape == e.shape
