@@ -2,8 +2,9 @@
 // Every input is a "hold" (a joint and an amount in −1..1, or a valve and an action);
 // while any hold exists one teleop message goes out at once and then every 100 ms, well
 // inside the backend's 0.3 s deadman. When the last hold ends, one all-zero message goes
-// out and sending stops. A hold ended by STOP, blur or a refusal stays dead until the
-// finger, key or stick is let go, so nothing starts again by itself.
+// out and sending stops. A hold ended by STOP, blur, a hidden page, a lost link, a gamepad
+// that went away or a refusal stays dead until the finger, key or stick is let go, so
+// nothing starts again by itself.
 
 import { app } from "./store.js";
 import { setEnabled, setLine } from "./format.js";
@@ -44,9 +45,12 @@ export class Jog {
     this.showSpeed();
     this.listenButtons();
     this.listenKeys();
-    const releaseAll = () => this.releaseAll();
+    // Focus or the page gone: whatever is still held counts again only once let go (a
+    // key's auto-repeat or a pushed stick must not restart motion when they come back).
+    const releaseAll = () => this.releaseAll(true);
     window.addEventListener("blur", releaseAll);
     document.addEventListener("visibilitychange", () => document.hidden && releaseAll());
+    window.addEventListener("gamepaddisconnected", (ev) => this.padGone(ev.gamepad.index));
     requestAnimationFrame(() => this.pollGamepads());
   }
 
@@ -64,9 +68,11 @@ export class Jog {
       return;
     }
     this.holds.set(id, hold);
+    // The timer first: a send that fails releases everything, timer included; made after
+    // it, the timer would outlive the holds and send zeros for ever.
+    if (!this.timer) this.timer = setInterval(() => this.send(), PERIOD_MS);
     if (this.batching) this.batchChanged = true; // one message for a whole gamepad poll
     else this.send();
-    if (!this.timer) this.timer = setInterval(() => this.send(), PERIOD_MS);
   }
 
   release(id) {
@@ -89,6 +95,20 @@ export class Jog {
     const had = this.holds.size > 0;
     this.holds.clear();
     if (had) this.finish();
+  }
+
+  // A pad that is gone (unplugged, out of range, a flat battery) reports nothing more,
+  // not even its stick coming back: its holds end now, latched until they are let go.
+  padGone(index) {
+    const gone = [...this.holds.keys()].filter((id) => id.startsWith(`pad:${index}:`));
+    if (!gone.length) return;
+    for (const id of gone) {
+      this.holds.delete(id);
+      this.latched.add(id);
+    }
+    if (!this.holds.size) this.finish();
+    else if (this.batching) this.batchChanged = true;
+    else this.send();
   }
 
   finish() {
@@ -179,17 +199,15 @@ export class Jog {
 
   listenKeys() {
     document.addEventListener("keydown", (ev) => {
+      // The stop keys come before any filter: STOP and E-STOP work whatever has focus,
+      // the speed slider included. Shift+Space is E-STOP (no browser takes it; Shift+Esc
+      // is a browser's task manager on Linux and Windows).
+      if (ev.code === "Space" && !ev.ctrlKey && !ev.metaKey && !ev.altKey) {
+        ev.preventDefault(); // not also "click" the focused button, nor move a slider
+        if (!ev.repeat) this.onStop(ev.shiftKey ? "estop" : "stop");
+        return;
+      }
       if (ev.target.closest?.("input, textarea, select") || ev.ctrlKey || ev.metaKey || ev.altKey) return;
-      if (ev.code === "Space") {
-        ev.preventDefault(); // not also "click" the focused button
-        if (!ev.repeat) this.onStop("stop");
-        return;
-      }
-      if (ev.code === "Escape" && ev.shiftKey) {
-        ev.preventDefault();
-        if (!ev.repeat) this.onStop("estop");
-        return;
-      }
       const map = KEYS[ev.code];
       if (!map || ev.shiftKey) return;
       ev.preventDefault();
@@ -210,6 +228,11 @@ export class Jog {
     this.batching = true;
     this.batchChanged = false;
     try {
+      const present = new Set([...pads].filter((pad) => pad?.connected).map((pad) => pad.index));
+      for (const id of this.holds.keys()) {
+        const index = id.startsWith("pad:") ? Number(id.split(":")[1]) : null;
+        if (index !== null && !present.has(index)) this.padGone(index);
+      }
       for (const pad of pads) {
         if (!pad || !pad.connected) continue;
         const p = `pad:${pad.index}`;

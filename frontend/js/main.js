@@ -132,7 +132,7 @@ function refreshPanels() {
 
 function onDown(info) {
   app.linkUp = false;
-  jog.releaseAll();
+  jog.releaseAll(true); // what is still held counts again only once let go
   renderLink(false, info);
   refreshPanels();
   // A browser is not told why a handshake failed: ask REST whether the token is the reason
@@ -163,13 +163,21 @@ async function start() {
 }
 
 // -- STOP and E-STOP ----------------------------------------------------------------------
-// Sent over the WebSocket at once; over REST when the socket is down or no ack comes back
-// in time. Both are accepted from any login in any state.
+// STOP is sent over the WebSocket at once, and over REST when the socket is down or no ack
+// comes back in time; E-STOP over both at once. Both are accepted from any login in any
+// state, whatever has focus on the page (jog.js checks their keys first).
 
 const pendingStops = new Map(); // ws id -> {kind, timer}
 
 function sendStop(kind) {
   jog.releaseAll(true);
+  // E-STOP goes on both channels at once (the controller takes duplicates): no waiting
+  // for a socket that may be stuck. STOP tries the socket first, REST if no ack comes.
+  if (kind === "estop") {
+    stopOverRest(kind);
+    link.send({ type: kind });
+    return;
+  }
   const id = link.send({ type: kind });
   if (id === null) {
     stopOverRest(kind);

@@ -221,9 +221,11 @@ def canvas_size(page: Any, side: str) -> tuple[int, int]:
 
 
 def tap_pose(page: Any, cameras: Any, pose: np.ndarray) -> dict:
-    """Clears the taps, taps the projections (OpenCV) of ``pose``'s T, X and Y on both
-    views in that order with real mouse clicks, checks that every marker landed exactly
-    where it was tapped and returns the page's target."""
+    """Takes control (the target is the holder's to set), clears the taps, taps the
+    projections (OpenCV) of ``pose``'s T, X and Y on both views in that order with real
+    mouse clicks, checks that every marker landed exactly where it was tapped and returns
+    the page's target."""
+    take_control(page)
     expected = ideal_taps(cameras, pose)
     if page.locator("#btn-clear-taps").is_enabled():  # disabled with nothing to clear
         page.locator("#btn-clear-taps").click()
