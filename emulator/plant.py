@@ -52,22 +52,42 @@ class Plant:
         self.v = np.zeros(6)
         self.demand = np.zeros(6)
         self.stuck = np.zeros(6, dtype=bool)
-        self._ramp: tuple[float, np.ndarray, np.ndarray] | None = None  # start, |v0|, decel
+        self._ramp: tuple[float, list[float], list[float]] | None = None  # start, |v0|, decel
+        # Per joint, as Python floats: six joints are too few for NumPy's per-call cost
+        # to pay off, and `step` runs a few hundred times a second.
+        self._joints = list(
+            zip(
+                self.tau.tolist(),
+                self.a_max.tolist(),
+                self.v_max.tolist(),
+                self.lower.tolist(),
+                self.upper.tolist(),
+                strict=True,
+            )
+        )
+        self._target = [0.0] * 6
+        """The lag's target speed per joint: the demand through the deadband."""
 
     # -- commands -------------------------------------------------------------------
     def command(self, velocities: np.ndarray) -> None:
         """A new valve demand; leaves any stop ramp (only the controller calls this)."""
         self.demand = np.clip(velocities, -self.v_max, self.v_max)
+        magnitude = np.maximum(np.abs(self.demand) - self.deadband, 0.0)
+        target = np.sign(self.demand) * magnitude * self.v_max / (self.v_max - self.deadband)
+        self._target = target.tolist()
         self._ramp = None
 
     def stop(self, now: float, ramp_s: float) -> None:
         """Ramp every joint to zero, from full speed within ``ramp_s``; a steeper ramp
         overrides a gentler one, never the other way round."""
         self.demand = np.zeros(6)
-        decel = self.v_max / max(ramp_s, 1e-9)
-        if self._ramp is not None and np.all(decel <= self._ramp[2]):
+        self._target = [0.0] * 6
+        decel = (self.v_max / max(ramp_s, 1e-9)).tolist()
+        if self._ramp is not None and all(
+            d <= r for d, r in zip(decel, self._ramp[2], strict=True)
+        ):
             return
-        self._ramp = (now, np.abs(self.v), decel)
+        self._ramp = (now, np.abs(self.v).tolist(), decel)
 
     @property
     def stopping(self) -> bool:
@@ -79,28 +99,40 @@ class Plant:
         (saturated: constant acceleration; else exponential), so a step of any length
         gives the same trajectory: a command applied part-way between two 1 ms ticks
         acts from that instant, not from a tick."""
-        if not (self.demand.any() or self.v.any()):
+        v_before, q_before = self.v.tolist(), self.q.tolist()
+        if not (any(self._target) or any(v_before)):
             return  # at rest and told nothing: nothing can change
-        magnitude = np.maximum(np.abs(self.demand) - self.deadband, 0.0)
-        target = np.sign(self.demand) * magnitude * self.v_max / (self.v_max - self.deadband)
-        v, q = _lag(self.v, self.q, target, self.tau, self.a_max, dt)
-        v = np.clip(v, -self.v_max, self.v_max)
-        if self._ramp is not None:
-            start, v0, decel = self._ramp
-            cap = np.maximum(v0 - decel * max(now - start, 0.0), 0.0)
-            cap[cap < REST_EPS_RAD_S] = 0.0  # the ramp ends at exactly zero
-            capped = np.abs(v) > cap
-            v = np.clip(v, -cap, cap)
-            # Under the cap the speed falls linearly: the trapezoid is exact for it.
-            q = np.where(capped, self.q + 0.5 * (self.v + v) * dt, q)
-        v[self.stuck] = 0.0
-        q = np.where(self.stuck, self.q, q)
-        # Hard stops: the joint lands on the stop and loses its velocity into it.
-        below = ~self.continuous & (q <= self.lower)
-        above = ~self.continuous & (q >= self.upper)
-        q = np.where(below, self.lower, np.where(above, self.upper, q))
-        v = np.where((below & (v < 0)) | (above & (v > 0)), 0.0, v)
-        self.q, self.v = q, v
+        caps = self._ramp_caps(now)
+        stuck = self.stuck.tolist()
+        v_after, q_after = [], []
+        for i, (tau, a_max, v_max, lower, upper) in enumerate(self._joints):
+            v0, q0 = v_before[i], q_before[i]
+            v, q = _lag(v0, q0, self._target[i], tau, a_max, dt)
+            v = min(max(v, -v_max), v_max)
+            if caps is not None and abs(v) > caps[i]:
+                v = min(max(v, -caps[i]), caps[i])
+                # Under the cap the speed falls linearly: the trapezoid is exact for it.
+                q = q0 + 0.5 * (v0 + v) * dt
+            if stuck[i]:
+                v, q = 0.0, q0
+            # Hard stops: the joint lands on the stop and loses its velocity into it
+            # (a continuous joint's limits are infinite).
+            if q <= lower:
+                q, v = lower, max(v, 0.0)
+            elif q >= upper:
+                q, v = upper, min(v, 0.0)
+            v_after.append(v)
+            q_after.append(q)
+        self.q, self.v = np.array(q_after), np.array(v_after)
+
+    def _ramp_caps(self, now: float) -> list[float] | None:
+        """Each joint's speed limit under the stop ramp at ``now``, None without a stop."""
+        if self._ramp is None:
+            return None
+        start, v0, decel = self._ramp
+        elapsed = max(now - start, 0.0)
+        caps = [max(v - d * elapsed, 0.0) for v, d in zip(v0, decel, strict=True)]
+        return [0.0 if cap < REST_EPS_RAD_S else cap for cap in caps]  # ends at exactly zero
 
     def rest_time(self) -> float | None:
         """When a stop ramp under way has every joint at exactly zero (the ramp's end
@@ -108,7 +140,7 @@ class Plant:
         if self._ramp is None:
             return None
         start, v0, decel = self._ramp
-        return start + float(np.max(v0 / decel))
+        return start + max(v / d for v, d in zip(v0, decel, strict=True))
 
     # -- sensing --------------------------------------------------------------------
     @property
@@ -135,21 +167,17 @@ class Plant:
 
 
 def _lag(
-    v: np.ndarray,
-    q: np.ndarray,
-    target: np.ndarray,
-    tau: np.ndarray,
-    a_max: np.ndarray,
-    dt: float,
-) -> tuple[np.ndarray, np.ndarray]:
+    v: float, q: float, target: float, tau: float, a_max: float, dt: float
+) -> tuple[float, float]:
     """Exact solution over ``dt`` of dv/dt = clip((target - v) / tau, +-a_max), dq/dt = v:
     constant acceleration while the error exceeds a_max * tau, exponential after."""
     error = target - v
-    direction = np.sign(error)
-    t_sat = np.clip((np.abs(error) - a_max * tau) / a_max, 0.0, dt)
-    v1 = v + direction * a_max * t_sat
-    q1 = q + v * t_sat + 0.5 * direction * a_max * t_sat**2
+    t_sat = min(max((abs(error) - a_max * tau) / a_max, 0.0), dt)
+    if t_sat > 0.0:
+        accel = math.copysign(a_max, error)
+        q = q + v * t_sat + 0.5 * accel * (t_sat * t_sat)
+        v = v + accel * t_sat
     t_exp = dt - t_sat
-    decay = np.exp(-t_exp / tau)
-    error1 = target - v1
-    return target - error1 * decay, q1 + target * t_exp - error1 * tau * (1.0 - decay)
+    decay = math.exp(-t_exp / tau)
+    error = target - v
+    return target - error * decay, q + target * t_exp - error * tau * (1.0 - decay)

@@ -156,3 +156,83 @@ def test_wrist_roll_is_continuous_and_reported_wrapped():
     reported = p.measured_positions()[5]
     assert -math.pi <= reported < math.pi
     assert math.isclose(math.remainder(reported - p.q[5], 2 * math.pi), 0.0, abs_tol=1e-4)
+
+
+class VectorPlant:
+    """The joints as NumPy integrates them, all six at once per 1 ms step: an
+    independent statement of the plant's rules, against which `Plant`'s per-joint
+    arithmetic is checked."""
+
+    def __init__(self, p: Plant) -> None:
+        self.p, self.q, self.v = p, p.q.copy(), p.v.copy()
+        self.demand, self.ramp = np.zeros(6), None
+
+    def command(self, velocities: np.ndarray) -> None:
+        self.demand, self.ramp = np.clip(velocities, -self.p.v_max, self.p.v_max), None
+
+    def stop(self, now: float, ramp_s: float) -> None:
+        self.demand = np.zeros(6)
+        decel = self.p.v_max / ramp_s
+        if self.ramp is None or np.any(decel > self.ramp[2]):
+            self.ramp = (now, np.abs(self.v), decel)
+
+    def step(self, now: float, dt: float, stuck: np.ndarray) -> None:
+        p = self.p
+        magnitude = np.maximum(np.abs(self.demand) - p.deadband, 0.0)
+        target = np.sign(self.demand) * magnitude * p.v_max / (p.v_max - p.deadband)
+        error = target - self.v
+        t_sat = np.clip((np.abs(error) - p.a_max * p.tau) / p.a_max, 0.0, dt)
+        v1 = self.v + np.sign(error) * p.a_max * t_sat
+        q1 = self.q + self.v * t_sat + 0.5 * np.sign(error) * p.a_max * t_sat**2
+        decay = np.exp(-(dt - t_sat) / p.tau)
+        v = np.clip(target - (target - v1) * decay, -p.v_max, p.v_max)
+        q = q1 + target * (dt - t_sat) - (target - v1) * p.tau * (1.0 - decay)
+        if self.ramp is not None:
+            start, v0, decel = self.ramp
+            cap = np.maximum(v0 - decel * max(now - start, 0.0), 0.0)
+            cap[cap < 1e-12] = 0.0
+            capped = np.abs(v) > cap
+            v = np.clip(v, -cap, cap)
+            q = np.where(capped, self.q + 0.5 * (self.v + v) * dt, q)
+        v, q = np.where(stuck, 0.0, v), np.where(stuck, self.q, q)
+        below = ~p.continuous & (q <= p.lower)
+        above = ~p.continuous & (q >= p.upper)
+        q = np.where(below, p.lower, np.where(above, p.upper, q))
+        self.v = np.where((below & (v < 0)) | (above & (v > 0)), 0.0, v)
+        self.q = q
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["command", "stop", "stuck"]),
+            st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
+            st.floats(0.01, 0.8),
+        ),
+        min_size=1,
+        max_size=8,
+    )
+)
+def test_per_joint_integration_equals_the_vectorised_1ms_stepping(events):
+    """Commands, stop ramps (steeper and gentler), stuck joints and the hard stops,
+    1 ms at a time: the plant's per-joint arithmetic stays on the vectorised reference."""
+    p = plant()
+    ref = VectorPlant(p)
+    t = 0.0
+    for kind, values, seconds in events:
+        if kind == "command":
+            p.command(np.asarray(values) * V_MAX)
+            ref.command(np.asarray(values) * V_MAX)
+        elif kind == "stop":
+            ramp = 0.05 + abs(values[0]) / 3
+            p.stop(t, ramp)
+            ref.stop(t, ramp)
+        else:
+            p.stuck = np.asarray(values) > 0.9
+        for _ in range(round(seconds / DT)):
+            t += DT
+            p.step(t, DT)
+            ref.step(t, DT, p.stuck)
+            assert np.allclose(p.q, ref.q, rtol=0, atol=1e-12)
+            assert np.allclose(p.v, ref.v, rtol=0, atol=1e-12)
