@@ -4,8 +4,10 @@ and how they are encoded for the price of a few hundred a second (`FrameEncoder`
 `Codec.encode` checks every signal twice (its own messages, then cantools' strict mode)
 and computes the CRC through a generic library: about 250 us a frame, a sixth of a core
 at the emulator's 620 frames a second. `FrameEncoder` gives the same bytes cheaper: the
-range check once, against the DBC's limits cached per message; cantools' packing only
-when a message's signals changed since its last frame; and the CRC-8/AUTOSAR from a
+range check once, against the DBC's limits cached per message; the packing only when
+a message's signals changed since its last frame, and then as one integer: every UW3
+signal is a little-endian integer, so a frame is the sum of its signals' raw values
+(cantools' own conversion) shifted to their start bits; and the CRC-8/AUTOSAR from a
 table. Anything the fast path cannot vouch for (a value outside the DBC range, a wrong
 signal set, a message it does not know) goes through `Codec.encode`, which raises the
 same `EncodeError` as ever. Tests check both paths give identical frames.
@@ -15,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -24,7 +26,7 @@ import numpy as np
 from cantools.database.can import Message
 
 from protocol.codec import E2E_SIGNALS, Codec, data_id_of
-from protocol.e2e import COUNTER_MODULO, E2EReceiver, Verdict
+from protocol.e2e import COUNTER_MODULO, E2EReceiver, Verdict, crc8
 from protocol.messages import (
     ControllerStatus,
     GripperState,
@@ -35,8 +37,6 @@ from protocol.messages import (
 )
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     from protocol.timing import FixedRateRunner, ScheduledRunner
 
     from .controller import Controller
@@ -48,34 +48,15 @@ log = logging.getLogger("emulator.node")
 PROTOCOL_VERSION = 1
 
 
-def _crc8_table(poly: int = 0x2F) -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC8 = _crc8_table()
-
-
-def crc8_autosar(data: bytes | bytearray, data_id: int) -> int:
-    """CRC-8/AUTOSAR (poly 0x2F, init and xor-out 0xFF) over ``data[1:]`` followed by
-    ``data_id``: the E2E profile 2 checksum that goes in byte 0 (`protocol.e2e.crc8`)."""
-    crc = 0xFF
-    for byte in data[1:]:
-        crc = _CRC8[crc ^ byte]
-    return _CRC8[crc ^ data_id] ^ 0xFF
-
-
 @dataclass
 class _Spec:
     message: Message
     data_id: int
     names: frozenset[str]
     bounds: tuple[tuple[str, float, float], ...]
+    layout: tuple[tuple[str, Callable[[float], int], int, int], ...] | None
+    """Per signal: name, cantools' scaled-to-raw conversion, bit mask, start bit; None
+    where a signal is not a little-endian integer (cantools packs that message)."""
     key: tuple | None = None
     payload: bytes = b""
     zeros: dict[str, int] = field(default_factory=dict)
@@ -83,6 +64,7 @@ class _Spec:
     @classmethod
     def of(cls, message: Message) -> _Spec:
         signals = [s for s in message.signals if s.name not in E2E_SIGNALS]
+        packable = all(s.byte_order == "little_endian" and not s.is_float for s in signals)
         return cls(
             message,
             data_id_of(message),
@@ -95,8 +77,23 @@ class _Spec:
                 )
                 for s in signals
             ),
+            tuple(
+                (s.name, s.conversion.numeric_scaled_to_raw, (1 << s.length) - 1, s.start)
+                for s in signals
+            )
+            if packable
+            else None,
             zeros={s.name: 0 for s in message.signals if s.name in E2E_SIGNALS},
         )
+
+    def pack(self, signals: Mapping[str, float]) -> bytes:
+        """The payload, E2E bytes zero, of signals `within` the DBC's ranges."""
+        if self.layout is None:
+            return self.message.encode({**self.zeros, **signals}, strict=False)
+        word = 0
+        for name, to_raw, mask, start in self.layout:
+            word |= (to_raw(signals[name]) & mask) << start  # & mask: two's complement
+        return word.to_bytes(self.message.length, "little")
 
     def within(self, signals: Mapping[str, float]) -> bool:
         """Every signal there, and inside the DBC's range (no slack: that is the codec's)."""
@@ -122,13 +119,13 @@ class FrameEncoder:
         key = tuple(signals.items())
         if key != spec.key:
             if spec.within(signals):
-                payload = spec.message.encode({**spec.zeros, **signals}, strict=False)
+                payload = spec.pack(signals)
             else:  # clamps the DBC's rounding slack, or raises naming the signal
                 payload = bytes(self.codec.encode(name, signals, 0).data)
             spec.key, spec.payload = key, bytes(payload)
         data = bytearray(spec.payload)
         data[1] = (data[1] & 0xF0) | (counter % COUNTER_MODULO)
-        data[0] = crc8_autosar(data, spec.data_id)
+        data[0] = crc8(data, spec.data_id)
         return can.Message(arbitration_id=spec.message.frame_id, is_extended_id=False, data=data)
 
 

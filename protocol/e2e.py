@@ -35,17 +35,32 @@ import enum
 from collections import deque
 from dataclasses import dataclass, field
 
-from cantools.autosar.end_to_end import compute_profile2_crc
-
 COUNTER_MODULO = 16
 
 
+def _crc8_table(poly: int = 0x2F) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8 = _crc8_table()
+
+
 def crc8(payload: bytes | bytearray, data_id: int) -> int:
-    """The CRC of a protected payload (byte 0 is ignored, it is where the CRC goes)."""
-    crc = compute_profile2_crc(bytes(payload), data_id)
-    if crc is None:
+    """The CRC of a protected payload (byte 0 is ignored, it is where the CRC goes):
+    CRC-8/AUTOSAR (poly 0x2F, init and xor-out 0xFF) over ``payload[1:]`` followed by
+    ``data_id``, from a table (both nodes check or compute it for every frame)."""
+    if len(payload) < 2:
         raise ValueError("an E2E-protected frame needs at least 2 bytes")
-    return crc
+    crc = 0xFF
+    for byte in payload[1:]:
+        crc = _CRC8[crc ^ byte]
+    return _CRC8[crc ^ data_id] ^ 0xFF
 
 
 def protect(payload: bytes | bytearray, data_id: int, counter: int) -> bytes:

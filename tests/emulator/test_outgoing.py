@@ -6,9 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from cantools.autosar.end_to_end import compute_profile2_crc
 
-from emulator.outgoing import FrameEncoder, crc8_autosar
+from emulator.outgoing import FrameEncoder
 from protocol.codec import E2E_SIGNALS, Codec
 from protocol.errors import EncodeError
 
@@ -30,14 +29,6 @@ def random_signals(message, rng: np.random.Generator) -> dict[str, float]:
     return values
 
 
-def test_the_crc_table_is_the_profile_2_crc():
-    rng = np.random.default_rng(0)
-    for _ in range(3000):
-        data = bytes(rng.integers(0, 256, int(rng.integers(2, 9))).tolist())
-        data_id = int(rng.integers(0, 256))
-        assert crc8_autosar(data, data_id) == compute_profile2_crc(data, data_id)
-
-
 @pytest.mark.parametrize("message", CONTROLLER_FRAMES, ids=lambda m: m.name)
 def test_frames_equal_the_codecs_whether_signals_change_or_repeat(message):
     rng = np.random.default_rng(len(message.name))
@@ -50,6 +41,16 @@ def test_frames_equal_the_codecs_whether_signals_change_or_repeat(message):
         slow = CODEC.encode(message.name, signals, counter)
         assert (fast.arbitration_id, bytes(fast.data)) == (slow.arbitration_id, bytes(slow.data))
         assert fast.is_extended_id is False
+
+
+@pytest.mark.parametrize("message", CONTROLLER_FRAMES, ids=lambda m: m.name)
+def test_frames_at_the_dbc_limits_equal_the_codecs(message):
+    """Every signal at its minimum, then at its maximum (the signed ones' sign bits)."""
+    encoder = FrameEncoder(CODEC)
+    for limit in ("minimum", "maximum"):
+        signals = {s.name: getattr(s, limit) for s in message.signals if s.name not in E2E_SIGNALS}
+        fast = encoder.encode(message.name, signals, 7)
+        assert bytes(fast.data) == bytes(CODEC.encode(message.name, signals, 7).data)
 
 
 def test_bad_values_raise_as_the_codec_does():

@@ -3,6 +3,7 @@
 import itertools
 
 import pytest
+from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
@@ -100,6 +101,12 @@ def test_crc8_is_crc8_autosar_over_bytes_1_on_then_data_id(payload, data_id):
 def test_crc8_ignores_byte_0(payload, data_id):
     other = bytes([payload[0] ^ 0xFF]) + payload[1:]
     assert crc8(payload, data_id) == crc8(other, data_id)
+
+
+@SETTINGS
+@given(payload=st.binary(min_size=2, max_size=8), data_id=st.integers(0, 255))
+def test_crc8_is_cantools_profile_2_crc(payload, data_id):
+    assert crc8(payload, data_id) == compute_profile2_crc(payload, data_id)
 
 
 @pytest.mark.parametrize("payload", [b"", b"\x01"])
