@@ -50,7 +50,6 @@ class Plant:
             )
         self.q = q0.astype(float)
         self.v = np.zeros(6)
-        self.demand = np.zeros(6)
         self.stuck = np.zeros(6, dtype=bool)
         self._ramp: tuple[float, list[float], list[float]] | None = None  # start, |v0|, decel
         # Per joint, as Python floats: six joints are too few for NumPy's per-call cost
@@ -60,6 +59,7 @@ class Plant:
                 self.tau.tolist(),
                 self.a_max.tolist(),
                 self.v_max.tolist(),
+                self.deadband.tolist(),
                 self.lower.tolist(),
                 self.upper.tolist(),
                 strict=True,
@@ -71,16 +71,17 @@ class Plant:
     # -- commands -------------------------------------------------------------------
     def command(self, velocities: np.ndarray) -> None:
         """A new valve demand; leaves any stop ramp (only the controller calls this)."""
-        self.demand = np.clip(velocities, -self.v_max, self.v_max)
-        magnitude = np.maximum(np.abs(self.demand) - self.deadband, 0.0)
-        target = np.sign(self.demand) * magnitude * self.v_max / (self.v_max - self.deadband)
-        self._target = target.tolist()
+        self._target = [
+            _valve_target(demand, v_max, deadband)
+            for demand, (_, _, v_max, deadband, _, _) in zip(
+                np.asarray(velocities, dtype=float).tolist(), self._joints, strict=True
+            )
+        ]
         self._ramp = None
 
     def stop(self, now: float, ramp_s: float) -> None:
         """Ramp every joint to zero, from full speed within ``ramp_s``; a steeper ramp
         overrides a gentler one, never the other way round."""
-        self.demand = np.zeros(6)
         self._target = [0.0] * 6
         decel = (self.v_max / max(ramp_s, 1e-9)).tolist()
         if self._ramp is not None and all(
@@ -105,7 +106,7 @@ class Plant:
         caps = self._ramp_caps(now)
         stuck = self.stuck.tolist()
         v_after, q_after = [], []
-        for i, (tau, a_max, v_max, lower, upper) in enumerate(self._joints):
+        for i, (tau, a_max, v_max, _, lower, upper) in enumerate(self._joints):
             v0, q0 = v_before[i], q_before[i]
             v, q = _lag(v0, q0, self._target[i], tau, a_max, dt)
             v = min(max(v, -v_max), v_max)
@@ -164,6 +165,13 @@ class Plant:
 
     def measured_velocities(self) -> np.ndarray:
         return self.v.copy()
+
+
+def _valve_target(demand: float, v_max: float, deadband: float) -> float:
+    """The speed a valve demand gives: clipped to the joint's speed, nothing inside the
+    deadband, the rest rescaled so a full demand is full speed."""
+    magnitude = max(abs(min(max(demand, -v_max), v_max)) - deadband, 0.0)
+    return math.copysign(magnitude * v_max / (v_max - deadband), demand) if magnitude else 0.0
 
 
 def _lag(
