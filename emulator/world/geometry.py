@@ -153,27 +153,42 @@ class LinkPose:
         self._origins = np.array(origins)
         self._first = np.array([t[0] for t in terms])
         self._second = np.array([t[1] for t in terms])
-        self._revolute = np.array([j is not None and j.type != "prismatic" for j in self._joints])
+        inputs = [*self._names, "jaw"]
+        self._sources = [_source(j, inputs) for j in self._joints]
+        """Per chain joint: which input drives it (None: none), the factor, revolute?"""
 
     def __call__(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
         """The pose for the six arm joint angles (rad) and the finger travel (m)."""
-        positions = dict(zip(self._names, (float(q) for q in joint_positions), strict=True))
-        positions["jaw"] = float(jaw_m)
-        values = np.array([_value(j, positions) for j in self._joints])
-        a = np.where(self._revolute, np.sin(values), values)
-        b = np.where(self._revolute, 1.0 - np.cos(values), 0.0)
-        steps = self._origins + a[:, None, None] * self._first + b[:, None, None] * self._second
+        inputs = np.asarray(joint_positions, dtype=float).tolist()
+        if len(inputs) != len(self._names):
+            raise ValueError(f"{len(self._names)} joint positions expected, got {len(inputs)}")
+        inputs.append(float(jaw_m))
+        # A handful of joints: Python's math beats NumPy's per-call cost here.
+        coefficients = []
+        for index, factor, revolute in self._sources:
+            value = 0.0 if index is None else inputs[index] * factor
+            if revolute:
+                coefficients.append((math.sin(value), 1.0 - math.cos(value)))
+            else:
+                coefficients.append((value, 0.0))
+        k = np.array(coefficients)[:, :, None, None]
+        steps = self._origins + k[:, 0] * self._first + k[:, 1] * self._second
         pose = steps[0]
         for step in steps[1:]:
             pose = pose @ step
         return pose
 
 
-def _value(joint: Joint | None, positions: dict[str, float]) -> float:
+def _source(joint: Joint | None, inputs: list[str]) -> tuple[int | None, float, bool]:
+    """(the index in ``inputs`` of what drives ``joint``, its factor, whether it turns):
+    a mimic joint follows the joint it mimics, times its multiplier; a fixed joint or one
+    no input names stays at 0."""
     if joint is None:
-        return 0.0
-    value = positions.get(joint.mimic or joint.name, 0.0)
-    return value * joint.mimic_multiplier if joint.mimic is not None else value
+        return None, 0.0, False
+    name = joint.mimic or joint.name
+    factor = joint.mimic_multiplier if joint.mimic is not None else 1.0
+    index = inputs.index(name) if name in inputs else None
+    return index, factor, joint.type != "prismatic"
 
 
 def _motion_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
