@@ -100,9 +100,12 @@ class _Spec:
         if signals.keys() != self.names:
             return False
         try:
-            return all(low <= signals[name] <= high for name, low, high in self.bounds)
+            for name, low, high in self.bounds:
+                if not low <= signals[name] <= high:
+                    return False
         except TypeError:  # not a number: the codec says which
             return False
+        return True
 
 
 class FrameEncoder:
@@ -154,7 +157,7 @@ class Reports:
         q = self.plant.measured_positions()
         if self.controller.encoder_failed.any():
             q = np.where(self.controller.encoder_failed, self._frozen_reported(), q)
-        return JointPositions(tuple(q))
+        return JointPositions(tuple(q.tolist()))
 
     def _frozen_reported(self) -> np.ndarray:
         p = self.plant
@@ -165,7 +168,7 @@ class Reports:
         )
 
     def velocities(self) -> JointVelocities:
-        return JointVelocities(tuple(self.plant.measured_velocities()))
+        return JointVelocities(tuple(self.plant.measured_velocities().tolist()))
 
     def gripper_state(self) -> GripperState:
         return GripperState(self.jaw.state, self.jaw.opening, self.tool.state, self.tool.opening)
@@ -181,11 +184,11 @@ class Reports:
             cmd_echo_a=self.echo["A"],
             cmd_echo_b=self.echo["B"],
             request_echo=self.echo["request"],
-            joint_faults=tuple(bool(f) for f in c.encoder_failed),
+            joint_faults=tuple(c.encoder_failed.tolist()),
             jaw_fault=self.jaw.failed,
             tool_fault=self.tool.failed,
-            at_min=tuple(bool(f) for f in self.plant.at_min),
-            at_max=tuple(bool(f) for f in self.plant.at_max),
+            at_min=tuple(self.plant.at_min.tolist()),
+            at_max=tuple(self.plant.at_max.tolist()),
         )
 
     def rx_errors(self) -> RxErrorCounts:

@@ -82,7 +82,7 @@ def handle_fit(scene: SceneConfig, faces: Faces, tool_pose: np.ndarray, tcp: np.
     """The tool's handle relative to the arm's jaw at TCP pose ``tcp``."""
     centre, axis = geo.handle_axis(scene.tool, tool_pose)
     half = scene.tool.handle.length_m / 2
-    along = float(np.clip(np.dot(tcp[:3, 3] - centre, axis), -half, half))
+    along = min(max(float(np.dot(tcp[:3, 3] - centre, axis)), -half), half)
     offset = tcp[:3, :3].T @ (centre + along * axis - tcp[:3, 3])
     direction = tcp[:3, :3].T @ axis
     tol = scene.grasp
@@ -129,7 +129,7 @@ def _fit(
     faces: Faces,
     angle_name: str,
 ) -> Fit:
-    distance = float(np.linalg.norm(offset))
+    distance = math.sqrt(float(np.dot(offset, offset)))  # np.linalg.norm's sum, cheaper
     reason = ""
     if distance > position_tolerance:
         reason = f"{1000 * distance:.1f} mm from the grip centre > {1000 * position_tolerance:g}"
