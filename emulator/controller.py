@@ -44,7 +44,9 @@ class Controller:
     encoder_failed: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=bool))
     boot_until: float = 0.0
     _demand: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    _last_command: dict[str, float] = field(default_factory=dict)
+    _last_command: dict[str, float] = field(
+        default_factory=lambda: dict.fromkeys(JOINT_GROUPS, -math.inf)
+    )
 
     @property
     def moving_allowed(self) -> bool:
@@ -100,7 +102,7 @@ class Controller:
         when it is not watching (only while motion is allowed)."""
         if not self.moving_allowed:
             return None
-        oldest = min(self._last_command.get(g, -math.inf) for g in JOINT_GROUPS)
+        oldest = min(self._last_command.values())
         return oldest + self.config.watchdog_timeout_s
 
     # -- transitions ----------------------------------------------------------------------

@@ -12,6 +12,7 @@ joint 1 .. 6, SI units.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,6 +22,17 @@ from .config import EmulatorConfig
 
 REST_EPS_RAD_S = 1e-12
 """A ramp's speed cap below this is zero (rounding would leave a joint creeping)."""
+
+
+class _Joint(NamedTuple):
+    tau: float
+    a_max: float
+    v_max: float
+    deadband: float
+    lower: float
+    upper: float
+    """The hard stops, rad (infinite for a continuous joint)."""
+    continuous: bool
 
 
 class Plant:
@@ -54,17 +66,19 @@ class Plant:
         self._ramp: tuple[float, list[float], list[float]] | None = None  # start, |v0|, decel
         # Per joint, as Python floats: six joints are too few for NumPy's per-call cost
         # to pay off, and `step` runs a few hundred times a second.
-        self._joints = list(
-            zip(
+        self._joints = [
+            _Joint(*values)
+            for values in zip(
                 self.tau.tolist(),
                 self.a_max.tolist(),
                 self.v_max.tolist(),
                 self.deadband.tolist(),
                 self.lower.tolist(),
                 self.upper.tolist(),
+                self.continuous.tolist(),
                 strict=True,
             )
-        )
+        ]
         self._target = [0.0] * 6
         """The lag's target speed per joint: the demand through the deadband."""
 
@@ -72,8 +86,8 @@ class Plant:
     def command(self, velocities: np.ndarray) -> None:
         """A new valve demand; leaves any stop ramp (only the controller calls this)."""
         self._target = [
-            _valve_target(demand, v_max, deadband)
-            for demand, (_, _, v_max, deadband, _, _) in zip(
+            _valve_target(demand, joint.v_max, joint.deadband)
+            for demand, joint in zip(
                 np.asarray(velocities, dtype=float).tolist(), self._joints, strict=True
             )
         ]
@@ -106,7 +120,7 @@ class Plant:
         caps = self._ramp_caps(now)
         stuck = self.stuck.tolist()
         v_after, q_after = [], []
-        for i, (tau, a_max, v_max, _, lower, upper) in enumerate(self._joints):
+        for i, (tau, a_max, v_max, _, lower, upper, _) in enumerate(self._joints):
             v0, q0 = v_before[i], q_before[i]
             v, q = _lag(v0, q0, self._target[i], tau, a_max, dt)
             v = min(max(v, -v_max), v_max)
@@ -158,10 +172,16 @@ class Plant:
 
     def measured_positions(self) -> np.ndarray:
         """Resolver readings: noisy, quantised, clipped to the stops, roll wrapped to [-pi, pi)."""
-        q = self.q + self.rng.normal(0.0, self.noise, 6) if self.noise else self.q.copy()
-        q = np.round(q / self.lsb) * self.lsb
-        q = np.where(self.continuous, (q + math.pi) % (2 * math.pi) - math.pi, q)
-        return np.where(self.continuous, q, np.clip(q, self.lower, self.upper))
+        q = self.q + self.rng.normal(0.0, self.noise, 6) if self.noise else self.q
+        readings = []
+        for value, joint in zip(
+            (np.round(q / self.lsb) * self.lsb).tolist(), self._joints, strict=True
+        ):
+            if joint.continuous:
+                readings.append((value + math.pi) % (2 * math.pi) - math.pi)
+            else:
+                readings.append(min(max(value, joint.lower), joint.upper))
+        return np.array(readings)
 
     def measured_velocities(self) -> np.ndarray:
         return self.v.copy()
