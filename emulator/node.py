@@ -29,7 +29,7 @@ import can
 import numpy as np
 
 from protocol.codec import Codec, Frame
-from protocol.e2e import E2EReceiver, Verdict
+from protocol.e2e import E2EReceiver, Verdict, is_classic_data
 from protocol.messages import (
     ControllerState,
     ControllerStatus,
@@ -263,6 +263,10 @@ class EmulatorNode(Reports):
         return now
 
     def handle(self, msg: can.Message, now: float) -> Verdict:
+        if not is_classic_data(msg):
+            # Only classic data frames with an 11-bit ID are the protocol's: an extended
+            # frame with a command's number, a remote, FD or error frame is never one.
+            return self.receiver.refuse(Verdict.UNKNOWN_ID)
         verdict = self.receiver.check(msg.arbitration_id, msg.data, now)
         name = self.codec.name_of(msg.arbitration_id)
         # Stopping is always safe: a stop with a good CRC is obeyed even when its
@@ -281,6 +285,7 @@ class EmulatorNode(Reports):
         frame = self.codec.decode(msg)
         if self.codec.out_of_range(frame):
             self.range_errors += 1
+            self.receiver.take_back(msg.arbitration_id, verdict)  # it changes nothing
             return verdict
         self._apply(frame, now)
         return verdict

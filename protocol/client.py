@@ -15,7 +15,7 @@ from typing import Any
 import can
 
 from .codec import Codec, Frame
-from .e2e import E2EReceiver, Verdict
+from .e2e import E2EReceiver, Verdict, is_classic_data
 from .messages import (
     ControllerState,
     ControllerStatus,
@@ -104,7 +104,9 @@ class UW3Client:
         msg = self.bus.recv(timeout)
         while msg is not None:
             now = self.clock()
-            if self.receiver.check(msg.arbitration_id, msg.data, now).accepted:
+            if not is_classic_data(msg):  # never the controller's: counted, not read
+                self.receiver.refuse(Verdict.UNKNOWN_ID)
+            elif self.receiver.check(msg.arbitration_id, msg.data, now).accepted:
                 frame = self.codec.decode(msg)
                 self.latest[frame.name] = frame
                 self.received_at[frame.name] = now

@@ -35,6 +35,8 @@ import enum
 from collections import deque
 from dataclasses import dataclass, field
 
+import can
+
 COUNTER_MODULO = 16
 
 
@@ -75,6 +77,11 @@ def counter_of(payload: bytes | bytearray) -> int:
     return payload[1] & 0x0F
 
 
+def is_classic_data(msg: can.Message) -> bool:
+    """A classic CAN data frame with an 11-bit ID: the only kind the protocol uses."""
+    return not (msg.is_extended_id or msg.is_remote_frame or msg.is_fd or msg.is_error_frame)
+
+
 class Verdict(enum.Enum):
     """What the receiver made of one frame; only OK and LOST frames may be applied."""
 
@@ -106,6 +113,8 @@ class ProtectedMessage:
 class _Sequence:
     last_counter: int | None = None
     last_time: float = float("-inf")
+    taken_over: tuple[int | None, float] = (None, float("-inf"))
+    """(counter, time) before the last accepted frame: what `take_back` restores."""
     broke: deque[bool] | None = None
     """Cyclic IDs only: whether each of the last ``window`` frames with a good CRC broke
     sequence, newest last."""
@@ -158,8 +167,25 @@ class E2EReceiver:
             return Verdict.REPEATED
         if delta > self.max_delta:
             return Verdict.SEQUENCE
+        seq.taken_over = (seq.last_counter, seq.last_time)
         seq.last_counter, seq.last_time = counter, now
         return Verdict.OK if delta == 1 else Verdict.LOST
+
+    def take_back(self, frame_id: int, verdict: Verdict) -> None:
+        """The frame just accepted as ``verdict`` was refused after all (its content is out
+        of range): it changes nothing, so its counter is not taken either, and the next
+        frame is judged as if it had never come."""
+        seq = self._sequences.get(frame_id)
+        if seq is None or not verdict.accepted:
+            return
+        seq.last_counter, seq.last_time = seq.taken_over
+        self.counts[verdict] -= 1
+
+    def refuse(self, verdict: Verdict) -> Verdict:
+        """Count a frame refused before its ID and data are looked at (not a classic data
+        frame: extended ID, remote, FD or error frame) under ``verdict``."""
+        self.counts[verdict] += 1
+        return verdict
 
     def restart_streams(self) -> None:
         """Forget the cyclic IDs' sequences and supervision windows (a new session, after
