@@ -146,7 +146,7 @@ def _announce(rig: Rig, spec, emulator: EmulatorConfig, backend: BackendConfig, 
         api_url = f"http://{backend.api.host}:{rig.api_url.rsplit(':', 1)[-1]}"
         fragment = f"/#token={token}" if token else "/"
         print(f"  page:      {api_url}{fragment}", flush=True)
-        print(f"  api:       {api_url}/docs", flush=True)
+        print(f"  api:       {api_url}/api/v1/openapi.json (with a token)", flush=True)
     print(f"  watch it:  uw3hil can monitor -i {spec.interface} -c {spec.channel}", flush=True)
     if rig.video_url is not None:
         print(f"  cameras:   {rig.video_url}/cameras", flush=True)

@@ -12,7 +12,10 @@ from fastapi import FastAPI, WebSocket
 from fastapi.staticfiles import StaticFiles
 
 from . import errors, routes_command, routes_read, routes_trials
+from .deps import Caller
 from .guard import RequestGuard
+from .headers import SecurityHeaders
+from .security import Permission
 from .station import Station
 from .ws import Hub
 
@@ -22,7 +25,8 @@ FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
 DESCRIPTION = """The UW3 operator station: state, cameras, touch-based target estimation,
 planning with a preview, assisted motion, tele-operation, stop and e-stop, and the control
 lock. SI units (m, rad, s) unless a field says otherwise. Every request needs a bearer
-token; stop and e-stop are accepted from every role. See docs/api.md."""
+token (this description too: GET /api/v1/openapi.json); stop and e-stop are accepted
+from every role. See docs/api.md and docs/security.md."""
 
 
 def create_app(station: Station) -> FastAPI:
@@ -45,13 +49,23 @@ def create_app(station: Station) -> FastAPI:
         version="1.0",
         description=DESCRIPTION,
         lifespan=lifespan,
-        docs_url="/docs",
+        # The schema is for callers with a token (below); no docs page, which would load
+        # its scripts from a CDN at run time.
+        openapi_url=None,
+        docs_url=None,
         redoc_url=None,
     )
     app.state.station = station
     app.state.hub = hub
     errors.install(app)
     app.add_middleware(RequestGuard, station=station, max_body_bytes=station.config.max_body_bytes)
+    app.add_middleware(SecurityHeaders)
+
+    @app.get(f"{API_PREFIX}/openapi.json", include_in_schema=False)
+    def openapi(who: Caller) -> dict:
+        station.require(who, Permission.READ, "reading the API description")
+        return app.openapi()
+
     app.include_router(routes_read.router, prefix=API_PREFIX)
     app.include_router(routes_command.router, prefix=API_PREFIX)
     app.include_router(routes_trials.router, prefix=API_PREFIX)

@@ -100,7 +100,13 @@ def install(app: FastAPI) -> None:
             # FastAPI's answer to a body that is not even text (bytes that are not UTF-8).
             return await refuse_request(request, "the body is not UTF-8 JSON; send a JSON object")
         kinds = {404: "not_found", 405: "method_not_allowed"}
-        return problem(exc.status_code, kinds.get(exc.status_code, "http"), str(exc.detail))
+        kind = kinds.get(exc.status_code, "http")
+        # Keep the exception's own headers; a 405 says which methods are allowed (the
+        # page's static files, which raise it without saying, take GET and HEAD).
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            headers.setdefault("Allow", "GET, HEAD")
+        return problem(exc.status_code, kind, str(exc.detail), **headers)
 
     app.add_exception_handler(e.BackendError, on_domain_error)
     app.add_exception_handler(ValueError, on_domain_error)

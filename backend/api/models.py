@@ -17,6 +17,9 @@ from ..control.supervisor import Mode
 Number = Annotated[float, Field(strict=True)]
 Flag = Annotated[bool, Field(strict=True)]
 Pixel = tuple[Number, Number]
+# Answers give pixels as two-item lists: a valid JSON schema everywhere (a tuple's
+# "prefixItems" inside "items" is not valid OpenAPI 3.0 for every tool that reads it).
+PixelOut = Annotated[list[float], Field(min_length=2, max_length=2)]
 Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 Valve = Literal["stop", "open", "close"]
@@ -117,10 +120,10 @@ class PoseOut(BaseModel):
 class FramePixels(BaseModel):
     """A frame drawn into an image: origin and the axis tips 0.1 m from it, px."""
 
-    origin: Pixel | None
-    x: Pixel | None
-    y: Pixel | None
-    z: Pixel | None
+    origin: PixelOut | None
+    x: PixelOut | None
+    y: PixelOut | None
+    z: PixelOut | None
 
 
 class Overlay(BaseModel):
@@ -152,7 +155,7 @@ class PathSampleOut(BaseModel):
 class PreviewOut(BaseModel):
     duration_s: float
     samples: list[PathSampleOut] = Field(description="TCP path, every 0.1 s and the end")
-    path: dict[str, list[Pixel | None]] = Field(
+    path: dict[str, list[PixelOut | None]] = Field(
         description="the TCP path projected into each view, px (null behind the camera)"
     )
     min_sigma: float = Field(description="closest approach to a singularity on the path")
@@ -163,7 +166,7 @@ class PreviewOut(BaseModel):
 
 class EpipolarOut(BaseModel):
     camera: CameraName = Field(description="the view the curve is drawn in")
-    points: list[Pixel] = Field(description="the curve, px, inside that image")
+    points: list[PixelOut] = Field(description="the curve, px, inside that image")
 
 
 class ControlOut(BaseModel):

@@ -53,5 +53,9 @@ def serve(station: Station) -> None:
             access_log=False,
         )
     )
-    log.info("operator station on http://%s:%d/ (API docs at /docs)", api.host, api.port)
+    log.info(
+        "operator station on http://%s:%d/ (API schema: /api/v1/openapi.json, with a token)",
+        api.host,
+        api.port,
+    )
     server.run()

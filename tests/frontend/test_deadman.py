@@ -134,16 +134,14 @@ def test_the_stop_keys_work_with_the_speed_slider_focused(
 ) -> None:
     page.keyboard.down("KeyQ")
     moves(page, sim, "joint 1 to move while Q is held")
-    page.keyboard.up("KeyQ")
-    page.keyboard.down("KeyQ")
-    page.locator("#jog-speed").focus()
+    page.locator("#jog-speed").focus()  # Q stays down: only the stop key can end it
     page.keyboard.press(keys)
-    page.keyboard.up("KeyQ")
     if expected == "ESTOP":
         wait_until(lambda: sim.truth()["controller_state"] == "ESTOP", UI_TIMEOUT_S, "the e-stop")
     else:
         wait_until(lambda: state(page)["activity"] == "hold", UI_TIMEOUT_S, "the stop")
-    stops_and_stays(page, sim, f"the arm to stop on {keys}")
+    stops_and_stays(page, sim, f"the arm to stop on {keys}, Q still held")
+    page.keyboard.up("KeyQ")
 
 
 def test_estop_goes_over_rest_at_once_too(page: Any, sim: Any) -> None:

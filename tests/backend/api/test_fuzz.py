@@ -116,7 +116,7 @@ def fuzz(
     ``who``; ``restore`` runs before each example. The true arm is watched throughout;
     the statuses, counted. Operations whose path ends in one of ``skip`` are left out."""
     app = create_app(api.station)
-    document = without_prefix_items(api.client.get("/openapi.json").json())
+    document = without_prefix_items(api.get("/openapi.json", "viewer").json())
     schema = schemathesis.openapi.from_dict(document)
     operations = [result.ok() for result in schema.get_all_operations()]
     operations = [op for op in operations if not op.path.endswith(skip or ("\0",))]
@@ -224,7 +224,7 @@ def test_fuzz_in_control_moves_the_arm_only_as_commanded(fuzz_api: Api) -> None:
 
 
 def test_the_openapi_documents_the_error_answers(api: Api) -> None:
-    document = api.client.get("/openapi.json").json()
+    document = api.get("/openapi.json", "viewer").json()
     for path, item in document["paths"].items():
         for method, operation in item.items():
             if path.endswith("/health"):
@@ -236,7 +236,7 @@ def test_the_openapi_documents_the_error_answers(api: Api) -> None:
 
 
 def test_the_openapi_describes_every_endpoint_of_docs_api(api: Api) -> None:
-    paths = api.client.get("/openapi.json").json()["paths"]
+    paths = api.get("/openapi.json", "viewer").json()["paths"]
     documented = {
         ("get", "/health"), ("get", "/state"), ("get", "/events"), ("get", "/cameras"),
         ("get", "/cameras/{camera}/frame.jpg"), ("post", "/vision/epipolar"),
