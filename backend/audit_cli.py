@@ -17,11 +17,10 @@ from pathlib import Path
 
 from backend.api import audit_chain
 from backend.api.audit import AuditLog
+from backend.api.server import DAY_S
 from backend.config import BackendConfig
 from protocol.cli_args import add_config_argument
 from protocol.config import load_section
-
-DAY_S = 86_400.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -161,6 +161,12 @@ class ApiConfig(Section):
         10.0, ge=1.0, le=300.0, description="an unanswered hand-over request is granted after, s"
     )
     audit_db: str = Field("uw3hil-audit.sqlite3", description="SQLite file of the audit log")
+    audit_retention_days: float | None = Field(
+        365.0,
+        gt=0.0,
+        description="audit rows older than this are deleted at start-up, days (none: kept"
+        " for ever); the hash chain stays checkable",
+    )
     frontend_dir: str | None = Field(None, description="the page's files; none = frontend/")
 
 

@@ -24,8 +24,12 @@ services:
     <<: *rig
     build: { context: .., dockerfile: docker/Dockerfile }
     command: ["emulator", "--interface", "socketcan", "--channel", "vcan0"]
+    # No bus server here; the token guards the camera streams and the test harness.
+    environment: &bus-token
+      UW3HIL_BUS_TOKEN_FILE: /run/secrets/uw3hil_bus_token
+    secrets: [uw3hil_bus_token]
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras/left.jpg', timeout=3)"]
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras', timeout=3)"]
       interval: 15s
       timeout: 5s
       start_period: 30s
@@ -36,7 +40,8 @@ services:
     depends_on: { emulator: { condition: service_healthy } }
     environment:
       UW3HIL_BACKEND__API__TOKENS_FILE: '"/run/secrets/uw3hil_tokens"'
-    secrets: [uw3hil_tokens]
+      UW3HIL_BUS_TOKEN_FILE: /run/secrets/uw3hil_bus_token
+    secrets: [uw3hil_tokens, uw3hil_bus_token]
     volumes: ["uw3hil-data:/var/lib/uw3hil"]
     healthcheck:
       # 503 (unhealthy) while the CAN link or the control loop is down, not only when
@@ -46,9 +51,12 @@ services:
       timeout: 5s
       start_period: 20s
 
+# Readable by the image's user, uid 10001 (chown 10001, mode 0400): see docker/README.md.
 secrets:
   uw3hil_tokens:
     file: ./secrets/tokens.toml
+  uw3hil_bus_token:
+    file: ./secrets/bus-token
 
 volumes:
   uw3hil-data:

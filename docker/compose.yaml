@@ -39,8 +39,8 @@ services:
     environment: *bus-token
     secrets: [uw3hil_bus_token]
     healthcheck:
-      # Healthy while its camera streams answer (the process is up and rendering).
-      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras/left.jpg', timeout=3)"]
+      # Healthy while its camera server answers (the listing needs no token).
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras', timeout=3)"]
       interval: 15s
       timeout: 5s
       start_period: 30s

@@ -49,7 +49,10 @@ log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
-SECTIONS = ("emulator", "cost", "render", "replay", "backend", "video", "operator", "task", "soak")
+SECTIONS = (
+    "emulator", "cost", "render", "replay", "backend", "video", "operator", "task", "security",
+    "soak",
+)  # fmt: skip
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "soak")  # the soak takes 10 minutes
 
 
@@ -265,6 +268,10 @@ def run(args: argparse.Namespace) -> int:
         from .bench_task import task_figures
 
         figures |= task_figures()
+    if "security" in sections:
+        from .bench_security import security_figures
+
+        figures |= security_figures()
     if "soak" in sections:
         from .bench_soak import soak_figures
 

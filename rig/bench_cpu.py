@@ -26,19 +26,25 @@ def _table() -> dict[int, tuple[int, float]]:
     return table
 
 
-def tree_cpu_s(pid: int, table: dict[int, tuple[int, float]] | None = None) -> float:
-    """CPU time of ``pid`` and of its descendants that still run, s."""
+def process_tree(pid: int, table: dict[int, tuple[int, float]] | None = None) -> list[int]:
+    """``pid`` and its descendants that still run."""
     table = _table() if table is None else table
     children: dict[int, list[int]] = {}
     for child, (parent, _) in table.items():
         children.setdefault(parent, []).append(child)
-    total, queue = 0.0, [pid]
+    found, queue = [], [pid]
     while queue:
         this = queue.pop()
         if this in table:
-            total += table[this][1]
+            found.append(this)
         queue.extend(children.get(this, []))
-    return total
+    return found
+
+
+def tree_cpu_s(pid: int, table: dict[int, tuple[int, float]] | None = None) -> float:
+    """CPU time of ``pid`` and of its descendants that still run, s."""
+    table = _table() if table is None else table
+    return sum(table[this][1] for this in process_tree(pid, table))
 
 
 def rig_cpu_percent(rig: Rig, seconds: float) -> dict[str, float]:

@@ -363,6 +363,7 @@ class _Starter:
         args = (*self.bus_args, *self.config_args, "--api-port", str(api_port))
         self.spawn("backend", *args, env=_backend_settings(options, rig))
         wait_for_http(f"{rig.api_url}/api/v1/health", rig.children, API_TIMEOUT_S)
+        rig.starters["backend"] = self.backend
 
 
 def start_rig(options: RigOptions, observer: Observer | None = None) -> Rig:

@@ -21,6 +21,7 @@ log = logging.getLogger("uw3hil.backend.api")
 # The transport's own hard cap; messages between the API's limit (ws_max_message_bytes)
 # and this get an `error` message, larger ones close that one connection (1009).
 WS_TRANSPORT_MAX_BYTES = 64 * 1024
+DAY_S = 86_400.0
 
 
 def build_station(backend: Backend, api: ApiConfig) -> Station:
@@ -32,7 +33,10 @@ def build_station(backend: Backend, api: ApiConfig) -> Station:
             " (`uw3hil sim` makes them for a local run)"
         )
     trials = TrialRecorder(TrialStore(backend.config.trials.db))
-    return Station(backend, api, tokens, AuditLog(api.audit_db), trials=trials)
+    audit = AuditLog(api.audit_db)
+    if api.audit_retention_days is not None:
+        audit.prune(api.audit_retention_days * DAY_S)
+    return Station(backend, api, tokens, audit, trials=trials)
 
 
 def serve(station: Station) -> None:

@@ -34,6 +34,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from urllib.parse import urlsplit
 
+from protocol import bus_token
+
 from .multipart import MultipartParser, StreamError, boundary_of
 
 __all__ = ["CameraStream", "MultipartParser", "StreamError", "StreamFrame", "boundary_of"]
@@ -247,7 +249,11 @@ class CameraStream:
             if self._closed.is_set():
                 return
         path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
-        connection.request("GET", path, headers={"Accept": "multipart/x-mixed-replace"})
+        headers = {"Accept": "multipart/x-mixed-replace"}
+        token = bus_token.read_token()  # the emulator's streams admit the rig's own clients
+        if token:
+            headers["Authorization"] = f"Bearer {token}"
+        connection.request("GET", path, headers=headers)
         response = connection.getresponse()
         if response.status != 200:
             text = response.read(200).decode("latin-1", "replace").strip()

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol import bus_token
 from protocol.timing import go_normal
 
 from .frames import LatestFrame
@@ -276,7 +277,10 @@ def _child_main(
     try:
         names, render = build_renderer(factory_path, config)
         sources = {name: LatestFrame() for name in names}
-        server = MjpegServer(host, port, cameras=sources, max_frame_age_s=max_frame_age_s).start()
+        token = bus_token.ensure_token()  # the backend's camera client brings it
+        server = MjpegServer(
+            host, port, cameras=sources, max_frame_age_s=max_frame_age_s, token=token
+        ).start()
     except Exception as exc:
         control.send(("error", f"{type(exc).__name__}: {exc}"))
         return

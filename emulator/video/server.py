@@ -21,6 +21,7 @@ streamed.
 from __future__ import annotations
 
 import contextlib
+import hmac
 import json
 import logging
 import re
@@ -65,6 +66,12 @@ def encode_part(frame: Frame, served_time: float | None = None) -> bytes:
     return f"--{BOUNDARY}\r\n{head}\r\n".encode("ascii") + frame.jpeg + b"\r\n"
 
 
+def _authorized(authorization: str | None, token: str) -> bool:
+    parts = (authorization or "").split()
+    given = parts[1] if len(parts) == 2 and parts[0].lower() == "bearer" else ""
+    return hmac.compare_digest(given.encode(), token.encode())
+
+
 def wait_drained(conn: socket.socket, timeout: float) -> bool:
     """Until every byte written to ``conn`` has left its send buffer for the peer (with
     ``TCP_NOTSENT_LOWAT`` of 1, "writable" means exactly that); False after ``timeout`` s."""
@@ -81,9 +88,12 @@ def _fresh(frame: Frame, max_age_s: float | None) -> bool:
 class MjpegServer:
     """Serves each camera of ``cameras`` (name -> `LatestFrame`) over HTTP on host:port.
 
-    ``port=0`` picks a free port; read `port` after `start`. Binds loopback by default:
-    the streams are unauthenticated. At most ``max_clients_per_camera`` streams per
-    camera (503 beyond), because each one costs a thread and a copy of the bandwidth.
+    ``port=0`` picks a free port; read `port` after `start`. Binds loopback by default.
+    With ``token``, a stream or a snapshot needs ``Authorization: Bearer <token>`` (the
+    rig's bus token): no stranger can watch, nor take the slots the backend needs when it
+    reconnects (the listing of names stays open). At most ``max_clients_per_camera``
+    streams per camera (503 beyond), because each one costs a thread and a copy of the
+    bandwidth.
     ``send_buffer_bytes`` bounds the kernel's send buffer per stream (Linux doubles it):
     about one VGA frame, so a write never commits more than the frame at hand; the next
     part waits until this one has left it. ``max_frame_age_s``: a frame whose capture is
@@ -101,6 +111,7 @@ class MjpegServer:
         send_buffer_bytes: int | None = 32 * 1024,
         write_timeout_s: float = 10.0,
         max_frame_age_s: float | None = None,
+        token: str | None = None,
     ) -> None:
         for name in cameras:
             if not _NAME.match(name):
@@ -114,6 +125,7 @@ class MjpegServer:
         self.send_buffer_bytes = send_buffer_bytes
         self.write_timeout_s = write_timeout_s
         self.max_frame_age_s = max_frame_age_s
+        self.token = token
         self.stale_skipped = 0  # frames not streamed because they were too old
         self.stopping = threading.Event()
         self._lock = threading.Lock()
@@ -231,6 +243,11 @@ class _Handler(BaseHTTPRequestHandler):
             self._send_text(404, f"no such resource: {path}; {hint}")
             return
         name, kind = match.groups()
+        if owner.token is not None and not _authorized(
+            self.headers.get("Authorization"), owner.token
+        ):
+            self._send_text(401, "the camera streams need Authorization: Bearer <the bus token>")
+            return
         try:
             if kind == "jpg":
                 self._send_snapshot(name, owner.cameras[name])

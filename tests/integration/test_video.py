@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from backend.vision.stream import CameraStream
+from emulator.harness import client_headers
 from protocol.messages import MotionCommand
 from rig.processes import remote_rig
 
@@ -102,7 +103,8 @@ def test_the_backend_reads_both_streams_without_re_encoding(video_rig):
             stream, compared = backend.streams[name], 0
             frame = frame_after(stream, 0, 10.0)
             for _ in range(40):  # until a snapshot and a streamed frame are the same frame
-                with urllib.request.urlopen(f"{base}/{name}.jpg", timeout=5) as reply:
+                request = urllib.request.Request(f"{base}/{name}.jpg", headers=client_headers())
+                with urllib.request.urlopen(request, timeout=5) as reply:
                     sequence, snapshot = int(reply.headers["X-Sequence"]), reply.read()
                 frame = stream.latest()
                 if sequence == frame.sequence:

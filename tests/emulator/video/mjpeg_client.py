@@ -9,6 +9,7 @@ from __future__ import annotations
 import socket
 
 from emulator.video.server import BOUNDARY
+from protocol import bus_token
 
 
 class PartReader:
@@ -22,7 +23,9 @@ class PartReader:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
         self.sock.settimeout(timeout)
         self.sock.connect(("127.0.0.1", port))
-        self.sock.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+        token = bus_token.read_token()  # the emulator's camera process asks for it
+        auth = f"Authorization: Bearer {token}\r\n" if token else ""
+        self.sock.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}\r\n".encode())
         self.file = self.sock.makefile("rb")
         status_line = self.file.readline().decode("latin-1")
         self.status = int(status_line.split()[1])
