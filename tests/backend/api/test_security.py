@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import pytest
@@ -351,4 +352,5 @@ def test_lookup_compares_every_entry(monkeypatch: pytest.MonkeyPatch, store: Tok
 
     monkeypatch.setattr(security.hmac, "compare_digest", counting)
     assert store.lookup(ANN) == Principal("ann", Role.OPERATOR)  # the first entry
-    assert compared == [ANN.encode(), BOB.encode(), VIC.encode()]
+    # Digests are compared, never the secrets themselves: one per entry, in order.
+    assert compared == [hashlib.sha256(t.encode()).digest() for t in (ANN, BOB, VIC)]
