@@ -139,6 +139,16 @@ def server_token(host: str, allow_remote: bool, token_file: Path | None) -> str:
     return bus_token.ensure_token(token_file)
 
 
+def _token_source(token_file: Path | None) -> str:
+    """Where the clients find the token (never the token itself: this goes in the log)."""
+    if token_file is not None:
+        return f"from {token_file}"
+    if os.environ.get(bus_token.TOKEN_ENV):
+        return f"${bus_token.TOKEN_ENV}"
+    named = os.environ.get(bus_token.TOKEN_FILE_ENV)
+    return f"from {named or bus_token.token_file()}"
+
+
 def run(args: argparse.Namespace) -> int:
     for name in ("can_remote", "can_remote.server", "can_remote.protocol"):
         logging.getLogger(name).setLevel(logging.WARNING)
@@ -154,11 +164,12 @@ def run(args: argparse.Namespace) -> int:
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     log.info(
-        "CAN bus server on ws://%s:%d/ (%s channel %r)",
+        "CAN bus server on ws://%s:%d/ (%s channel %r); clients bring the bus token (%s)",
         args.host,
         server.server_port,
         args.serve_interface,
         args.serve_channel,
+        _token_source(args.token_file),
     )
     stop.wait()
     server.shutdown()
