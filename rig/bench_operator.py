@@ -51,6 +51,12 @@ RIG_START_ATTEMPTS = 2  # a cold start on a busy machine can outlast the launche
 PAGE_READY_TIMEOUT_S = 60.0
 CPU_SETTLE_S, CPU_WINDOW_S = 3.0, 10.0  # after start-up; the window the CPU is read over
 VIEWER_CLIENTS = 4
+# The load runs put twenty-odd viewers on one token, past the station's per-token cap (8):
+# the caps are raised for them, the rest of the configuration is as shipped.
+LOAD_SETTINGS = {
+    "UW3HIL_BACKEND__API__WS_MAX_CONNECTIONS_PER_TOKEN": "64",
+    "UW3HIL_BACKEND__API__WS_MAX_CONNECTIONS": "128",
+}
 WINDOW_S = 5.0
 STOP_RUNS = 20
 STOP_AT_PROGRESS = 0.35  # the assisted motion is at speed here (quintic profile)
@@ -450,7 +456,7 @@ def operator_figures(workdir: Path | None = None) -> dict:
 
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="uw3hil-")))
         _progress("operator station: the whole rig with cameras, 4 viewers, Chromium")
-        rig = stack.enter_context(running_sim(workdir, tokens))
+        rig = stack.enter_context(running_sim(workdir, tokens, settings=LOAD_SETTINGS))
         time.sleep(CPU_SETTLE_S)
         _progress(f"rig CPU over {CPU_WINDOW_S:.0f} s: cameras streaming, no browser")
         idle = rig_cpu_percent(rig, CPU_WINDOW_S)

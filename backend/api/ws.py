@@ -48,11 +48,19 @@ def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number this API accepts")
 
 
-def _is_stop(text: str) -> bool:
+def _stop_of(text: str) -> dict | None:
+    """The bare stop or e-stop ``text`` asks for (its type and id, nothing else), if it
+    is one: a stop acts whatever else the message carries or however large it is."""
     with contextlib.suppress(ValueError, RecursionError):
         data = json.loads(text)
-        return isinstance(data, dict) and data.get("type") in ("stop", "estop")
-    return False
+        if isinstance(data, dict) and data.get("type") in ("stop", "estop"):
+            ident = data.get("id")
+            return {"type": data["type"], "id": ident if isinstance(ident, int | str) else None}
+    return None
+
+
+def _is_stop(text: str) -> bool:
+    return _stop_of(text) is not None
 
 
 class Client:
@@ -253,6 +261,9 @@ class Hub:
                 client.reply(_error(None, "invalid", "binary messages are not accepted: send JSON"))
                 continue
             if len(text.encode()) > limit:
+                if (stop := _stop_of(text)) is not None:
+                    self._handle(client, json.dumps(stop))
+                    continue
                 client.reply(
                     _error(
                         None,

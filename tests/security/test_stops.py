@@ -85,6 +85,17 @@ def test_a_websocket_stop_with_extra_fields_stops_the_assisted_motion(
     assert_stopped_for_good(api)
 
 
+@pytest.mark.parametrize("kind", ["stop", "estop"])
+def test_a_websocket_stop_over_the_message_size_limit_still_stops(api: Api, kind: str) -> None:
+    """Over `ws_max_message_bytes` (4 KiB) other messages are refused; a stop is obeyed."""
+    start_assisted_motion(api)
+    with _ws(api, "viewer") as ws:
+        ws.send_text(json.dumps({"type": kind, "id": 8, "note": "x" * 20_000}))
+        answer = _first_answer(ws, 8)
+    assert answer["type"] == "ack", answer
+    assert_stopped_for_good(api)
+
+
 def _first_answer(ws, ident: int) -> dict:
     """The ack or error of message ``ident``, skipping pushed state."""
     for _ in range(200):
