@@ -29,8 +29,9 @@ BODIES = [
     ("one megabyte", b"x" * MEGABYTE, "application/octet-stream"),
 ]
 CALLERS = ["viewer", "op2"]  # op holds the lock and drives; neither of these does
-# Every body from a viewer, the gravest two from an operator without the lock.
-REST_STOPS = [("viewer", *b) for b in BODIES] + [("op2", *BODIES[0]), ("op2", *BODIES[-1])]
+# Stopping a real motion: the gravest bodies from each caller. Every body is also checked
+# to be taken as a stop (answered, audited) without a motion, which is quicker.
+REST_STOPS = [(who, *b) for who in CALLERS for b in (BODIES[0], BODIES[2], BODIES[-1])]
 
 
 def _post(api: Api, path: str, who: str, body: bytes, media: str | None):
@@ -48,6 +49,15 @@ def test_a_rest_stop_with_any_body_stops_the_assisted_motion(
     response = _post(api, "/stop", who, body, media)
     assert response.status_code == 200, response.text
     assert_stopped_for_good(api)
+
+
+@pytest.mark.parametrize(("name", "body", "media"), BODIES, ids=[b[0] for b in BODIES])
+def test_every_body_is_taken_as_a_stop(api: Api, name: str, body: bytes, media: str | None) -> None:
+    for path, command in (("/stop", "stop"), ("/estop", "estop")):
+        response = _post(api, path, "viewer", body, media)
+        assert response.status_code == 200, (path, response.text)
+        newest = api.audit(limit=1)[0]
+        assert (newest["command"], newest["result"]) == (command, "ok"), newest
 
 
 @pytest.mark.parametrize(
