@@ -9,6 +9,7 @@ import pytest
 
 from tests.backend.api.conftest import Api, assert_problem, taps_of
 from tests.backend.api.test_rest import FAR_OBJECT
+from tests.frontend.test_page import OTHER_OBJECT
 
 NOTHING_MOVES_S = 0.5
 
@@ -60,12 +61,12 @@ def test_go_without_a_plan_id_is_refused(planned: tuple[Api, dict], body: dict |
 
 
 def test_a_newer_preview_supersedes_the_one_shown(planned: tuple[Api, dict]) -> None:
-    """A second preview (another page of the holder's, say) replaces the pending plan:
-    Go with the first one's id is refused, with its own it runs."""
+    """A second preview (another page of the holder's, say, to another target) replaces
+    the pending plan: Go with the first one's id is refused, with its own it runs."""
     api, first = planned
+    api.ok("POST", "/targets", "op", json=taps_of(api.rig, OTHER_OBJECT))
     second = api.ok("POST", "/plan", "op", json={})
-    if second["plan_id"] == first["plan_id"]:
-        pytest.skip("both previews came out identical: nothing to tell apart")
+    assert second["plan_id"] != first["plan_id"]
     assert_go_refused_and_still(api, {"plan_id": first["plan_id"]}, 409, "stale_plan")
     api.ok("POST", "/go", "op", json={"plan_id": second["plan_id"]})
     api.ok("POST", "/stop", "op")
