@@ -22,7 +22,6 @@ post a fault to it with a cross-site form. It is for tests only: never expose it
 
 from __future__ import annotations
 
-import hmac
 import json
 import logging
 import threading
@@ -32,7 +31,7 @@ from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
-from protocol import bus_token
+from protocol.bearer import bearer_matches
 
 from .faults import FaultSpec
 
@@ -118,17 +117,6 @@ class HarnessServer:
         raise HarnessError(404, f"no route {method} /faults")
 
 
-def client_headers() -> dict[str, str]:
-    """What a test client sends to change the simulation: this user's bus token."""
-    token = bus_token.read_token()
-    return {"Authorization": f"Bearer {token}"} if token else {}
-
-
-def bearer(authorization: str | None) -> str | None:
-    parts = (authorization or "").split()
-    return parts[1] if len(parts) == 2 and parts[0].lower() == "bearer" else None
-
-
 def _spec_json(spec: FaultSpec) -> dict:
     duration = None if spec.duration_s == float("inf") else spec.duration_s
     return {"kind": spec.kind, "value": spec.value, "start_s": spec.start_s, "duration_s": duration}
@@ -156,8 +144,7 @@ class _Handler(BaseHTTPRequestHandler):
             self._reply(500, {"error": f"internal error: {exc}"})
 
     def _authorize(self) -> None:
-        given = bearer(self.headers.get("Authorization"))
-        if given is None or not hmac.compare_digest(given.encode(), self.harness.token.encode()):
+        if not bearer_matches(self.headers.get("Authorization"), self.harness.token):
             raise HarnessError(
                 401, "changing the simulation needs Authorization: Bearer <bus token>"
             )

@@ -71,7 +71,8 @@ class Transmitter:
             try:
                 self.bus.send(frame)
             except Exception:
-                for name in list(message.frames())[index:]:
+                for unsent in frames[index:]:
+                    name = self.codec.name_of(unsent.arbitration_id)
                     if name in before:
                         self.counters[name] = before[name]
                     else:

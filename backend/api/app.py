@@ -58,7 +58,12 @@ def create_app(station: Station) -> FastAPI:
     app.state.station = station
     app.state.hub = hub
     errors.install(app)
-    app.add_middleware(RequestGuard, station=station, max_body_bytes=station.config.max_body_bytes)
+    app.add_middleware(
+        RequestGuard,
+        station=station,
+        max_body_bytes=station.config.max_body_bytes,
+        api_prefix=API_PREFIX,
+    )
     app.add_middleware(SecurityHeaders)
 
     @app.get(f"{API_PREFIX}/openapi.json", include_in_schema=False)

@@ -31,21 +31,24 @@ Receive = Callable[[], Awaitable[Message]]
 Send = Callable[[Message], Awaitable[None]]
 App = Callable[[Scope, Receive, Send], Awaitable[None]]
 
-STOP_ROUTES = frozenset({"/api/v1/stop", "/api/v1/estop"})
-API_ROOT = "/api/"
 JSON_TYPES = ("application/json",)
 
 
 class RequestGuard:
-    def __init__(self, app: App, station: Station, max_body_bytes: int) -> None:
+    """``api_prefix``: the API's routes (a token is checked for their bodies); its
+    ``/stop`` and ``/estop`` never have their bodies read."""
+
+    def __init__(self, app: App, station: Station, max_body_bytes: int, api_prefix: str) -> None:
         self.app, self.station, self.max_body_bytes = app, station, max_body_bytes
+        self.api_root = api_prefix.rstrip("/") + "/"
+        self.stop_routes = frozenset({f"{self.api_root}stop", f"{self.api_root}estop"})
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
         path = scope["path"]
-        if path in STOP_ROUTES:
+        if path in self.stop_routes:
             await self.app(scope, _unread(receive), send)
             return
         refusal = self._judge(scope)
@@ -97,7 +100,7 @@ class RequestGuard:
         if length > self.max_body_bytes:
             return self._too_large()
         has_body = length > 0 or b"transfer-encoding" in headers
-        if not has_body or not scope["path"].startswith(API_ROOT):
+        if not has_body or not scope["path"].startswith(self.api_root):
             return None
         authorization = headers.get(b"authorization", [b""])[0].decode("latin-1")
         try:

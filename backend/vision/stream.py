@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from urllib.parse import urlsplit
 
-from protocol import bus_token
+from protocol.bearer import bus_authorization
 
 from .multipart import MultipartParser, StreamError, boundary_of
 
@@ -249,10 +249,8 @@ class CameraStream:
             if self._closed.is_set():
                 return
         path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
-        headers = {"Accept": "multipart/x-mixed-replace"}
-        token = bus_token.read_token()  # the emulator's streams admit the rig's own clients
-        if token:
-            headers["Authorization"] = f"Bearer {token}"
+        # The emulator's streams admit the rig's own clients: the bus token.
+        headers = {"Accept": "multipart/x-mixed-replace", **bus_authorization()}
         connection.request("GET", path, headers=headers)
         response = connection.getresponse()
         if response.status != 200:

@@ -21,7 +21,6 @@ streamed.
 from __future__ import annotations
 
 import contextlib
-import hmac
 import json
 import logging
 import re
@@ -32,6 +31,8 @@ import threading
 import time
 from collections.abc import Mapping
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+from protocol.bearer import bearer_matches
 
 from .frames import Frame, LatestFrame
 
@@ -64,12 +65,6 @@ def encode_part(frame: Frame, served_time: float | None = None) -> bytes:
     """One multipart part: delimiter line, headers, blank line, the JPEG, CRLF."""
     head = "".join(f"{k}: {v}\r\n" for k, v in frame_headers(frame, served_time).items())
     return f"--{BOUNDARY}\r\n{head}\r\n".encode("ascii") + frame.jpeg + b"\r\n"
-
-
-def _authorized(authorization: str | None, token: str) -> bool:
-    parts = (authorization or "").split()
-    given = parts[1] if len(parts) == 2 and parts[0].lower() == "bearer" else ""
-    return hmac.compare_digest(given.encode(), token.encode())
 
 
 def wait_drained(conn: socket.socket, timeout: float) -> bool:
@@ -243,7 +238,7 @@ class _Handler(BaseHTTPRequestHandler):
             self._send_text(404, f"no such resource: {path}; {hint}")
             return
         name, kind = match.groups()
-        if owner.token is not None and not _authorized(
+        if owner.token is not None and not bearer_matches(
             self.headers.get("Authorization"), owner.token
         ):
             self._send_text(401, "the camera streams need Authorization: Bearer <the bus token>")

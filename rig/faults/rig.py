@@ -25,8 +25,8 @@ from pathlib import Path
 
 import httpx
 
-from emulator.harness import client_headers
 from protocol import timing
+from protocol.bearer import bus_authorization
 
 from ..processes import (
     TOLERANT_SETTINGS,
@@ -88,7 +88,7 @@ class Harness:
 
     def _call(self, method: str, path: str, body: dict | None = None) -> object:
         data = None if body is None else json.dumps(body).encode()
-        headers = {"Content-Type": "application/json", **client_headers()}
+        headers = {"Content-Type": "application/json", **bus_authorization()}
         request = urllib.request.Request(
             f"{self.url}{path}", data=data, method=method, headers=headers
         )

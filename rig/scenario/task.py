@@ -31,9 +31,9 @@ from scipy.spatial.transform import Rotation
 from backend.config import BackendConfig
 from backend.ik import WdlsSolver
 from emulator.faults import KINDS
-from emulator.harness import client_headers
 from emulator.world.config import SceneConfig
 from emulator.world.tasks import cable_grip_tcp_pose, handle_grasp_pose
+from protocol.bearer import bus_authorization
 from protocol.cameras import Cameras
 
 from ..scenes import ideal_taps
@@ -55,7 +55,8 @@ class Harness:
     """The emulator's test-harness endpoint (simulation truth; never the backend's)."""
 
     def __init__(self, url: str) -> None:
-        self.http = httpx.Client(base_url=url.rstrip("/"), headers=client_headers(), timeout=15.0)
+        headers = bus_authorization()
+        self.http = httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=15.0)
 
     def call(self, method: str, path: str, body: dict | None = None) -> Any:
         response = self.http.request(method, path, json=body)

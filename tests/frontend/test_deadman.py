@@ -141,6 +141,11 @@ def test_the_stop_keys_work_with_the_speed_slider_focused(
     else:
         wait_until(lambda: state(page)["activity"] == "hold", UI_TIMEOUT_S, "the stop")
     stops_and_stays(page, sim, f"the arm to stop on {keys}, Q still held")
+    assert truth_still(sim), sim.truth()["joint_speeds_rad_s"]
+    if expected == "ESTOP":
+        assert sim.truth()["controller_state"] == "ESTOP"
+    else:
+        assert state(page)["activity"] == "hold"
     page.keyboard.up("KeyQ")
 
 

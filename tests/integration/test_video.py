@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from backend.vision.stream import CameraStream
-from emulator.harness import client_headers
+from protocol.bearer import bus_authorization
 from protocol.messages import MotionCommand
 from rig.processes import remote_rig
 
@@ -103,7 +103,7 @@ def test_the_backend_reads_both_streams_without_re_encoding(video_rig):
             stream, compared = backend.streams[name], 0
             frame = frame_after(stream, 0, 10.0)
             for _ in range(40):  # until a snapshot and a streamed frame are the same frame
-                request = urllib.request.Request(f"{base}/{name}.jpg", headers=client_headers())
+                request = urllib.request.Request(f"{base}/{name}.jpg", headers=bus_authorization())
                 with urllib.request.urlopen(request, timeout=5) as reply:
                     sequence, snapshot = int(reply.headers["X-Sequence"]), reply.read()
                 frame = stream.latest()

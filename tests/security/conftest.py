@@ -8,3 +8,4 @@ tests use the emulator's own fixtures.
 
 from tests.backend.api.conftest import api, make_api, make_rig, rig  # noqa: F401
 from tests.emulator.conftest import harness, make_harness  # noqa: F401
+from tests.emulator.test_harness import server  # noqa: F401 (the harness's HTTP server)

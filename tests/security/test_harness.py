@@ -8,18 +8,9 @@ import socket
 
 import pytest
 
-from emulator.harness import HarnessServer
 from tests.emulator.test_harness import AUTHORIZED, TOKEN, call
 
 FAULT = {"spec": "stuck=3"}
-
-
-@pytest.fixture
-def server(harness):
-    server = HarnessServer(harness.node, TOKEN)
-    server.start()
-    yield server
-    server.stop()
 
 
 def faults(server) -> list:

@@ -39,15 +39,27 @@ def _post(api: Api, path: str, who: str, body: bytes, media: str | None):
     return api.post(path, who, content=body, headers=headers)
 
 
+# (path, who, body name, body, type): the stops of a real motion
+MOTION_STOPS = [("/stop", *s) for s in REST_STOPS] + [
+    ("/estop", "viewer", *BODIES[2]),
+    ("/estop", "op2", *BODIES[1]),
+    ("/estop", "viewer", *BODIES[-1]),
+]
+
+
 @pytest.mark.parametrize(
-    ("who", "name", "body", "media"), REST_STOPS, ids=[f"{s[0]}-{s[1]}" for s in REST_STOPS]
+    ("path", "who", "name", "body", "media"),
+    MOTION_STOPS,
+    ids=[f"{s[0][1:]}-{s[1]}-{s[2]}" for s in MOTION_STOPS],
 )
 def test_a_rest_stop_with_any_body_stops_the_assisted_motion(
-    api: Api, who: str, name: str, body: bytes, media: str | None
+    api: Api, path: str, who: str, name: str, body: bytes, media: str | None
 ) -> None:
     start_assisted_motion(api)
-    response = _post(api, "/stop", who, body, media)
+    response = _post(api, path, who, body, media)
     assert response.status_code == 200, response.text
+    if path == "/estop":
+        assert wait_for(lambda: api.rig.controller_state() == ControllerState.ESTOP, 3.0)
     assert_stopped_for_good(api)
 
 
@@ -58,21 +70,6 @@ def test_every_body_is_taken_as_a_stop(api: Api, name: str, body: bytes, media: 
         assert response.status_code == 200, (path, response.text)
         newest = api.audit(limit=1)[0]
         assert (newest["command"], newest["result"]) == (command, "ok"), newest
-
-
-@pytest.mark.parametrize(
-    ("who", "name", "body", "media"),
-    [("viewer", *BODIES[2]), ("op2", *BODIES[1]), ("viewer", *BODIES[-1])],
-    ids=["viewer-text", "op2-array", "viewer-1MB"],
-)
-def test_a_rest_estop_with_any_body_latches(
-    api: Api, who: str, name: str, body: bytes, media: str | None
-) -> None:
-    start_assisted_motion(api)
-    response = _post(api, "/estop", who, body, media)
-    assert response.status_code == 200, response.text
-    assert wait_for(lambda: api.rig.controller_state() == ControllerState.ESTOP, 3.0)
-    assert_stopped_for_good(api)
 
 
 def _ws(api: Api, who: str):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import socket
 
 from emulator.video.server import BOUNDARY
-from protocol import bus_token
+from protocol.bearer import bus_authorization
 
 
 class PartReader:
@@ -23,8 +23,8 @@ class PartReader:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer)
         self.sock.settimeout(timeout)
         self.sock.connect(("127.0.0.1", port))
-        token = bus_token.read_token()  # the emulator's camera process asks for it
-        auth = f"Authorization: Bearer {token}\r\n" if token else ""
+        # The emulator's camera process asks for the bus token.
+        auth = "".join(f"{k}: {v}\r\n" for k, v in bus_authorization().items())
         self.sock.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}\r\n".encode())
         self.file = self.sock.makefile("rb")
         status_line = self.file.readline().decode("latin-1")
