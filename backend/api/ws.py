@@ -285,6 +285,11 @@ class Hub:
     async def _close_flooder(self, client: Client) -> None:
         rate = client.budget.rate
         log.warning("closing %s's WebSocket: over %g messages/s", client.principal.name, rate)
+        # The replies still queued go first: a receive loop fed as fast as this one may not
+        # have let the sender run, and the flooder is owed the error that says why.
+        with contextlib.suppress(Exception):
+            while client.replies:
+                await client.websocket.send_text(client.replies.popleft())
         await client.websocket.close(1008, f"over {rate:g} messages/s")
 
     def _drop(self, client: Client) -> None:
