@@ -1,5 +1,6 @@
 """`uw3hil bus`: a loopback python-can-remote server sharing one CAN channel between
-processes; the rig's bus where the kernel has no SocketCAN.
+processes; the rig's bus where the kernel has no SocketCAN. The relay itself
+(rig/bus_relay.py) is the bus; with ``--serve-interface`` it also bridges a real one.
 
 Whoever joins the bus can move the arm, so the server admits only clients that bring the
 bus token (protocol/bus_token.py), serves nothing else (python-can-remote's own trace page
@@ -12,17 +13,18 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import sys
 import threading
 from pathlib import Path
 
-from can_remote.server import ClientRequestHandler, RemoteServer
+import can
 
 from protocol import bus_token
 from protocol.bus import REMOTE_PORT, VIRTUAL_CHANNEL
 from protocol.errors import ConfigError
 from protocol.signals import StopSignals
 from protocol.timing import go_realtime
+
+from .bus_relay import BusRelay
 
 log = logging.getLogger("uw3hil.bus")
 
@@ -49,7 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--serve-interface",
         default="virtual",
-        help="the python-can interface the server bridges (virtual: a shared in-memory bus)",
+        help="a python-can interface to bridge the clients to (default virtual: the relay"
+        " alone is the bus)",
     )
     parser.add_argument("--serve-channel", default=VIRTUAL_CHANNEL, help="its channel")
     parser.add_argument(
@@ -61,60 +64,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-# A client that goes away (a node stopped, or killed by a fault test) breaks its
-# connection's threads in the server with these: a line in the log, not a traceback.
-GONE = OSError  # a broken pipe, a reset, "transport endpoint is not connected"
-
-
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 REFUSALS_LOGGED_PER_CLIENT = 1
 
 
-class TokenHandler(ClientRequestHandler):
-    """A CAN client over WebSocket with the bus token as its path, or nothing."""
+class Refusals:
+    """Log a refused client once per address, then count: a stranger retrying in a loop
+    must not fill the disk."""
 
-    server: BusServer
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
 
-    def do_GET(self) -> None:
-        if self.headers.get("Upgrade", "").lower() != "websocket":
-            self.send_error(404, "only CAN clients (WebSocket) are served here")
-            return
-        if not bus_token.admits(self.path, self.server.token):
-            self.server.refused(self.client_address)
-            self.send_error(401, "a valid bus token is needed as the URL path")
-            return
-        self.start_websocket()
-
-
-class BusServer(RemoteServer):
-    def __init__(self, host: str, port: int, token: str, **config: object) -> None:
-        self.token = token
-        self._refused: dict[str, int] = {}
-        super().__init__(host, port, **config)
-        self.RequestHandlerClass = TokenHandler
-
-    def refused(self, client_address: tuple) -> None:
-        """Log a refused client once per address, then count: a stranger retrying in a
-        loop must not fill the disk."""
+    def __call__(self, client_address: tuple) -> None:
         host = client_address[0]
-        count = self._refused.get(host, 0) + 1
-        self._refused[host] = count
-        if count <= REFUSALS_LOGGED_PER_CLIENT:
+        self.counts[host] = self.counts.get(host, 0) + 1
+        if self.counts[host] <= REFUSALS_LOGGED_PER_CLIENT:
             log.warning("refused a bus client from %s: no valid bus token", host)
-
-    def handle_error(self, request: object, client_address: tuple) -> None:
-        exc = sys.exc_info()[1]
-        if isinstance(exc, GONE):
-            log.info("client %s:%d went away (%s)", *client_address[:2], exc)
-        else:
-            super().handle_error(request, client_address)
-
-
-def _quiet_gone_clients(hook: threading.ExceptHookArgs) -> None:
-    if isinstance(hook.exc_value, GONE):
-        log.info("a client's sender stopped: %s", hook.exc_value)
-    else:
-        threading.__excepthook__(hook)
 
 
 def server_token(host: str, allow_remote: bool, token_file: Path | None) -> str:
@@ -150,28 +115,33 @@ def _token_source(token_file: Path | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    for name in ("can_remote", "can_remote.server", "can_remote.protocol"):
-        logging.getLogger(name).setLevel(logging.WARNING)
-    # Every client connection opens its own bus on this one channel; for `virtual`
-    # that is what joins them into one bus.
-    threading.excepthook = _quiet_gone_clients
     token = server_token(args.host, args.allow_remote, args.token_file)
-    server = BusServer(
-        args.host, args.port, token, interface=args.serve_interface, channel=args.serve_channel
+    bridged = None
+    if args.serve_interface != "virtual":  # `virtual`: the relay itself is the bus
+        bridged = can.Bus(interface=args.serve_interface, channel=args.serve_channel)
+    relay = BusRelay(
+        args.host,
+        args.port,
+        admits=lambda path: bus_token.admits(path, token),
+        refused=Refusals(),
+        bridged=bridged,
+        channel_info=f"uw3hil bus ({args.serve_interface} channel {args.serve_channel!r})",
     )
-    go_realtime(args.realtime_priority, "the bus server")  # its client threads inherit it
+    go_realtime(args.realtime_priority, "the bus server")  # its relay thread inherits it
     stop = StopSignals()
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread = threading.Thread(target=relay.serve_forever, name="relay", daemon=True)
     thread.start()
     log.info(
         "CAN bus server on ws://%s:%d/ (%s channel %r); clients bring the bus token (%s)",
         args.host,
-        server.server_port,
+        relay.server_port,
         args.serve_interface,
         args.serve_channel,
         _token_source(args.token_file),
     )
     stop.wait()
-    server.shutdown()
-    server.server_close()
+    relay.shutdown()
+    thread.join(5.0)
+    if bridged is not None:
+        bridged.shutdown()
     return 0
