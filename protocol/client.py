@@ -15,7 +15,7 @@ from typing import Any
 import can
 
 from .codec import Codec, Frame
-from .e2e import E2EReceiver, Verdict, is_classic_data
+from .e2e import COUNTER_MODULO, E2EReceiver, Verdict, is_classic_data
 from .messages import (
     ControllerState,
     ControllerStatus,
@@ -56,7 +56,7 @@ class Transmitter:
         """The frames of ``message``, each with its message's next alive counter."""
         out = []
         for name, signals in message.frames().items():
-            counter = (self.counters.get(name, -1) + 1) % 16
+            counter = (self.counters.get(name, -1) + 1) % COUNTER_MODULO
             self.counters[name] = counter
             out.append(self.codec.encode(name, signals, counter))
         return out

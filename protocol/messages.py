@@ -11,7 +11,12 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cache
 from typing import ClassVar
+
+from cantools.database.can import Signal
+
+from .codec import load_database
 
 N_JOINTS = 6
 Signals = Mapping[str, float]
@@ -79,6 +84,24 @@ class EStopSource(enum.IntEnum):
     OPERATOR_CONSOLE = 1
     SHIP_SYSTEM = 2
     TEST_TOOL = 3
+
+
+@cache
+def _signal(message: str, name: str) -> Signal:
+    return load_database().get_message_by_name(message).get_signal_by_name(name)
+
+
+def _wrapped(message: str, name: str, value: float) -> float:
+    """A counting signal (an uptime, a count) past its range starts again from its
+    minimum, as the DBC's width and scale make it."""
+    signal = _signal(message, name)
+    steps = round((signal.maximum - signal.minimum) / signal.scale) + 1
+    return signal.minimum + (int((value - signal.minimum) / signal.scale) % steps) * signal.scale
+
+
+def _capped(message: str, name: str, value: float) -> float:
+    """A measured signal past its range reads as its maximum."""
+    return min(value, _signal(message, name).maximum)
 
 
 def _joint_frames(prefix: str, suffix: str, values: tuple[float, ...]) -> FrameSignals:
@@ -328,9 +351,11 @@ class Heartbeat:
             "UW3_Heartbeat": {
                 "State": int(self.state),
                 "ProtocolVersion": self.protocol_version,
-                "Uptime": (int(self.uptime_s * 10) % (1 << 20)) / 10,
-                "CycleJitterP99": min(self.cycle_jitter_p99_s, 0.01023),
-                "LoopOverruns": self.loop_overruns % 1024,
+                "Uptime": _wrapped("UW3_Heartbeat", "Uptime", self.uptime_s),
+                "CycleJitterP99": _capped(
+                    "UW3_Heartbeat", "CycleJitterP99", self.cycle_jitter_p99_s
+                ),
+                "LoopOverruns": int(_wrapped("UW3_Heartbeat", "LoopOverruns", self.loop_overruns)),
             }
         }
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from emulator.config import EmulatorConfig
 from protocol.client import UW3Client
+from protocol.e2e import COUNTER_MODULO, counter_of
 from protocol.messages import (
     ControllerState,
     Heartbeat,
@@ -106,7 +107,7 @@ class CommandStream:
         while deadline < end:
             frames = self.client.command(command)
             self.last_sent = time.monotonic()
-            self.sent_at[frames[0].data[1] & 0xF] = self.last_sent
+            self.sent_at[counter_of(frames[0].data)] = self.last_sent
             if inject is not None:
                 inject()
             deadline += PERIOD_S
@@ -184,7 +185,7 @@ def measure_corruption(client: UW3Client, count: int) -> tuple[int, int]:
 
     def inject() -> None:
         genuine = client.tx.frames(ZERO)  # the next counters, never sent intact
-        client.tx.counters = {k: (v - 1) % 16 for k, v in client.tx.counters.items()}
+        client.tx.counters = {k: (v - 1) % COUNTER_MODULO for k, v in client.tx.counters.items()}
         for _ in range(min(6, len(pending))):
             bits = pending.pop()
             original = genuine[len(pending) % 2]

@@ -14,7 +14,7 @@ from cantools.logreader import Parser
 from protocol import PACKAGE_DIR
 from protocol.cli_args import add_bus_arguments, bus_from_args
 from protocol.codec import Codec
-from protocol.e2e import E2EReceiver, Verdict
+from protocol.e2e import E2EReceiver, Verdict, counter_of
 from protocol.table import load_summary, markdown_table, text_table, with_table
 
 
@@ -62,7 +62,7 @@ def describe(codec: Codec, frame_id: int, data: bytes, verdict: Verdict) -> str:
     name = codec.name_of(frame_id)
     if name is None:
         return f"0x{frame_id:03X}  unknown id  {data.hex(' ')}"
-    head = f"0x{frame_id:03X}  {name}  ctr={data[1] & 0xF if len(data) > 1 else '-'}"
+    head = f"0x{frame_id:03X}  {name}  ctr={counter_of(data) if len(data) > 1 else '-'}"
     if verdict not in (Verdict.OK, Verdict.LOST):
         return f"{head}  REJECTED ({verdict.value})  {data.hex(' ')}"
     message = codec.message(name)

@@ -32,6 +32,7 @@ from collections.abc import Callable
 import can
 
 from protocol.bus import open_bus
+from protocol.e2e import COUNTER_MODULO, counter_of
 from protocol.messages import ControlMode, MotionCommand, Request
 
 from .cases import (
@@ -110,11 +111,11 @@ def accepted_by_rule(frames: list[tuple[float, can.Message]], cyclic: set[int]) 
     last: dict[int, tuple[int, float]] = {}
     out = []
     for at, msg in frames:
-        counter, ident = msg.data[1] & 0x0F, msg.arbitration_id
+        counter, ident = counter_of(msg.data), msg.arbitration_id
         previous = last.get(ident)
         silent = previous is not None and at - previous[1] > EMULATOR.e2e_resync_s
         fresh = previous is None or (ident in cyclic and silent)
-        delta = 1 if fresh else (counter - previous[0]) % 16
+        delta = 1 if fresh else (counter - previous[0]) % COUNTER_MODULO
         ok = 1 <= delta <= EMULATOR.e2e_max_delta
         if ok:
             last[ident] = (counter, at)
@@ -128,9 +129,9 @@ def _key(msg: can.Message) -> bytes:
 
 def _aligned(commands: list[can.Message], live_counter: int, a_id: int) -> list[can.Message]:
     """The recording from the first A frame ``LEAD`` ahead of the live sender's counter."""
-    want = (live_counter + LEAD) % 16
+    want = (live_counter + LEAD) % COUNTER_MODULO
     for k, msg in enumerate(commands):
-        if msg.arbitration_id == a_id and msg.data[1] & 0x0F == want:
+        if msg.arbitration_id == a_id and counter_of(msg.data) == want:
             return commands[k:]
     return commands
 

@@ -397,3 +397,27 @@ def test_rx_error_counts_wrap_examples():
     # Independent arithmetic: 1024 wraps to 0 in a 10-bit field, 300 to 44 in an 8-bit one.
     back = RxErrorCounts.from_frames(encode_decode(RxErrorCounts(crc=1025, repeated=300)))
     assert (back.crc, back.repeated) == (1, 44)
+
+
+@SETTINGS
+@given(
+    uptime=st.floats(0.0, 1e7),
+    jitter=st.floats(0.0, 1.0),
+    overruns=st.integers(0, 10**6),
+)
+def test_a_heartbeat_past_its_signals_widths_wraps_counts_and_caps_measures(
+    uptime, jitter, overruns
+) -> None:
+    """Uptime and overrun count wrap at the span their bit widths give (2**length steps of
+    their scale); the jitter figure reads as its maximum beyond it: never an EncodeError."""
+    signals = {s.name: s for s in MESSAGES["UW3_Heartbeat"].signals}
+    beat = Heartbeat(ControllerState.ENABLED, 1, uptime, jitter, overruns)
+    frame = CODEC.decode(CODEC.encode("UW3_Heartbeat", beat.frames()["UW3_Heartbeat"], 0))
+    scale = signals["Uptime"].scale
+    span = (1 << signals["Uptime"].length) * scale
+    apart = (frame.signals["Uptime"] - uptime) % span  # on the circle the span makes
+    assert min(apart, span - apart) <= scale * 1.01
+    assert frame.signals["LoopOverruns"] == overruns % (1 << signals["LoopOverruns"].length)
+    assert frame.signals["CycleJitterP99"] == pytest.approx(
+        min(jitter, signals["CycleJitterP99"].maximum), abs=signals["CycleJitterP99"].scale
+    )
