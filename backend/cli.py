@@ -140,10 +140,9 @@ def run_loop(backend: Backend, args: argparse.Namespace) -> int:
     seen = 0
     try:
         while not stop.wait(0.2):
-            events = list(backend.supervisor.events)
-            for event in events[seen:]:
+            for event in backend.supervisor.events_after(seen):
                 log.info("%s: %s", event.kind, event.text)
-            seen = len(events)
+                seen = event.seq
     finally:
         backend.close()
         backend.hardware.client.bus.shutdown()

@@ -17,8 +17,6 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from protocol.messages import ControllerState, ControlMode, Request
 
 from ..config import AssistConfig
@@ -53,6 +51,12 @@ class Event:
     time: float
     kind: str
     text: str
+    seq: int = 0
+    """The supervisor's running number of the event (from 1): a reader follows the log by
+    it, as the log itself keeps only its newest `EVENTS_KEPT`."""
+
+
+EVENTS_KEPT = 200
 
 
 @dataclass
@@ -66,7 +70,8 @@ class Supervisor:
     assist: AssistController | None = None
     pending_plan: object | None = None
     last_state: ArmState | None = None
-    events: deque[Event] = field(default_factory=lambda: deque(maxlen=200))
+    events: deque[Event] = field(default_factory=lambda: deque(maxlen=EVENTS_KEPT))
+    events_logged: int = 0
     outbox: list[str | tuple[Request, ControlMode]] = field(default_factory=list)
     """Requests for the controller, sent by the manager: (request, mode) or "estop"."""
     assist_config: AssistConfig = field(default_factory=AssistConfig)
@@ -269,11 +274,14 @@ class Supervisor:
             raise NotReady(f"the controller is {status.state.name}: enable it first")
 
     def _event(self, kind: str, text: str) -> None:
-        self.events.append(Event(self.now, kind, text))
+        self.events_logged += 1
+        self.events.append(Event(self.now, kind, text, self.events_logged))
+
+    def events_after(self, seq: int) -> list[Event]:
+        """The kept events after number ``seq`` (those pushed out of the log are gone).
+        Safe beside the loop's thread: the log is copied in one step before it is read."""
+        return [event for event in list(self.events) if event.seq > seq]
 
     @property
     def moving(self) -> bool:
         return self.activity != Activity.HOLD
-
-    def joint_targets(self) -> np.ndarray | None:
-        return None if self.hold.target is None else self.hold.target.copy()
