@@ -16,16 +16,9 @@ from protocol.messages import (
     MotionCommand,
     Request,
 )
+from tests.fakes import FakeClock
 
 INTERNAL_PERIOD = 0.001
-
-
-class FakeClock:
-    def __init__(self, start: float = 1000.0) -> None:
-        self.now = start
-
-    def __call__(self) -> float:
-        return self.now
 
 
 class Harness:

@@ -11,6 +11,7 @@ import threading
 import pytest
 
 from protocol.timing import TimedLatenessStats, go_realtime, realtime
+from tests.fakes import FakeClock
 
 pytestmark = pytest.mark.skipif(
     not hasattr(os, "sched_getscheduler"), reason="no POSIX scheduling on this OS"
@@ -77,14 +78,6 @@ def test_reset_on_fork_starts_children_at_normal_priority():
 
 
 # -- the scheduled runner, on a fake clock --------------------------------------------------
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
 def scheduled(lateness: list[float], period: float = 0.01, tolerance: float = 0.002):
     """A ScheduledRunner whose cycle asks for ``period`` and whose waits overshoot each
     deadline by the next of ``lateness``; returns (runner, wake-up times)."""

@@ -10,6 +10,7 @@ import pytest
 from backend.api.control_lock import ControlLock, HandoverRequest
 from backend.api.security import Principal, Role
 from backend.errors import NotInControl
+from tests.fakes import FakeClock
 
 ANN = Principal("ann", Role.OPERATOR)
 BOB = Principal("bob", Role.OPERATOR)
@@ -18,17 +19,9 @@ CAT = Principal("cat", Role.SYSTEM)
 Change = tuple[Principal | None, Principal | None, str]
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
 @pytest.fixture
 def clock() -> FakeClock:
-    return FakeClock()
+    return FakeClock(1000.0)
 
 
 @pytest.fixture

@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 from backend.api.budget import MessageBudget
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
+from tests.fakes import FakeClock
 
 
 def test_a_seconds_worth_at_once_then_one_per_period():
-    clock = Clock()
+    clock = FakeClock()
     budget = MessageBudget(10.0, clock)
     assert all(budget.take() for _ in range(10))
     assert not budget.take()
@@ -23,14 +16,14 @@ def test_a_seconds_worth_at_once_then_one_per_period():
 
 
 def test_idle_time_never_saves_up_more_than_a_second():
-    clock = Clock()
+    clock = FakeClock()
     budget = MessageBudget(10.0, clock)
     clock.now += 3600.0
     assert sum(budget.take() for _ in range(50)) == 10
 
 
 def test_exhausted_only_after_another_seconds_worth_over_it():
-    clock = Clock()
+    clock = FakeClock()
     budget = MessageBudget(10.0, clock)
     for _ in range(10):
         budget.take()
@@ -40,7 +33,7 @@ def test_exhausted_only_after_another_seconds_worth_over_it():
 
 
 def test_room_again_forgives_the_run_over_it():
-    clock = Clock()
+    clock = FakeClock()
     budget = MessageBudget(10.0, clock)
     for _ in range(15):
         budget.take()

@@ -17,17 +17,10 @@ from emulator.node import EmulatorNode
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ControllerState
+from tests.fakes import FakeClock
 
 EMULATOR_PERIOD = 0.001
 _channels = itertools.count()
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 500.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 class Loop:
@@ -35,7 +28,7 @@ class Loop:
         channel = f"loop-{next(_channels)}"
         self.emulator_bus = can.Bus(interface="virtual", channel=channel)
         self.backend_bus = can.Bus(interface="virtual", channel=channel)
-        self.clock = FakeClock()
+        self.clock = FakeClock(500.0)
         self.node = EmulatorNode(
             self.emulator_bus, emulator_config, clock=self.clock, rng=np.random.default_rng(2)
         )

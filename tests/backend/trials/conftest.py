@@ -26,6 +26,7 @@ from backend.config import ApiConfig, ApiToken, BackendConfig, StreamsConfig
 from backend.trials import Trial, TrialRecorder, TrialStore
 from protocol.cameras import Cameras
 from protocol.config import load_section
+from tests.fakes import FakeClock
 
 API = "/api/v1"
 TOKENS = {
@@ -43,20 +44,6 @@ PAPER_MEANS = {
 }
 PAPER_REDUCTION_PCT = {"approaching": 18.62, "seizing": 41.69, "displacing": 19.64, "total": 22.41}
 _channels = itertools.count()
-
-
-class FakeClock:
-    """Epoch seconds that only move when a test says so."""
-
-    def __init__(self, now: float = T0) -> None:
-        self.now = now
-
-    def __call__(self) -> float:
-        return self.now
-
-    def advance(self, seconds: float) -> float:
-        self.now += seconds
-        return self.now
 
 
 def paper_like_trials(
@@ -105,7 +92,7 @@ def store(tmp_path: Path) -> Iterator[TrialStore]:
 
 @pytest.fixture
 def clock() -> FakeClock:
-    return FakeClock()
+    return FakeClock(T0)
 
 
 @pytest.fixture
