@@ -17,7 +17,7 @@ import numpy as np
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ValveCommand
-from protocol.timing import FixedRateRunner
+from protocol.timing import FixedRateRunner, wait_until
 
 from .assist import Plan, Target, make_plan, make_target
 from .config import BackendConfig
@@ -33,16 +33,6 @@ from .vision import Camera, PoseEstimate, Taps, estimate_pose
 from .vision.stream import CameraStream
 
 ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
-
-
-def wait_until(predicate: Callable[[], bool], timeout: float, poll_s: float = 0.005) -> bool:
-    """Whether ``predicate`` became true within ``timeout`` s (polled every ``poll_s``)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return predicate()
 
 
 def load_cameras(config: BackendConfig, path: str | None = None) -> Cameras:

@@ -21,13 +21,27 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
+from typing import TypeVar
 
 import numpy as np
 
 log = logging.getLogger(__name__)
 
+T = TypeVar("T")
+
 Cycle = Callable[[float, float], None]
 """One loop iteration: ``cycle(now, period)`` with ``now`` on the monotonic clock."""
+
+
+def wait_until(predicate: Callable[[], T], timeout: float, poll_s: float = 0.005) -> T:
+    """The first truthy value of ``predicate`` within ``timeout`` s (polled every
+    ``poll_s``), else its last, falsy, value: asked once more at the deadline."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value or time.monotonic() >= deadline:
+            return value
+        time.sleep(poll_s)
 
 
 def go_normal() -> None:

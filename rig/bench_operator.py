@@ -38,7 +38,7 @@ import numpy as np
 from protocol.bus import open_bus
 from protocol.client import JOINT_PAIRS, UW3Client
 from protocol.messages import ControllerState, ControlMode, JointVelocities
-from protocol.timing import go_realtime
+from protocol.timing import go_realtime, wait_until
 
 from .bench_cpu import rig_cpu_percent
 from .processes import ApiToken, Rig, RigError, RigOptions, make_tokens, start_rig, stop_rig
@@ -283,14 +283,9 @@ def open_page(browser: Any, url: str, init_script: str | None = None) -> Any:
 
 
 def wait(predicate: Callable[[], Any], timeout: float, what: str, poll_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(poll_s)
+    if value := wait_until(predicate, timeout, poll_s):
+        return value
+    raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 # -- the measurements ----------------------------------------------------------------------

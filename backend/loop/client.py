@@ -30,8 +30,9 @@ import can
 
 from protocol.messages import ValveCommand
 from protocol.resilient_bus import BusDown
+from protocol.timing import wait_until
 
-from ..app import checked_teleop, make_limits, open_streams, plan_from_state, wait_until
+from ..app import checked_teleop, make_limits, open_streams, plan_from_state
 from ..assist import Plan, Target, make_target
 from ..config import BackendConfig
 from ..control.supervisor import Event, Mode

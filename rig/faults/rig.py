@@ -27,6 +27,7 @@ import httpx
 
 from protocol import timing
 from protocol.bearer import bus_authorization
+from protocol.timing import wait_until
 
 from ..processes import (
     TOLERANT_SETTINGS,
@@ -182,13 +183,8 @@ class TruthRecorder:
         start = len(self.samples)
         if since is not None:
             start = next((k for k, s in enumerate(self.samples) if s.t >= since), start)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for sample in self.samples[start:]:
-                if predicate(sample):
-                    return sample
-            time.sleep(TRUTH_PERIOD_S)
-        return None
+        found = lambda: next((s for s in self.samples[start:] if predicate(s)), None)  # noqa: E731
+        return wait_until(found, timeout, TRUTH_PERIOD_S)
 
     def first_rest_after(self, t0: float) -> Sample | None:
         """The first at-rest sample after ``t0`` (emulator time) that stays at rest

@@ -24,6 +24,7 @@ import httpx
 import numpy as np
 
 from backend.kinematics import ArmKinematics, axis_angle_error
+from protocol.timing import wait_until
 
 TELEOP_HZ = 20.0
 JOG_GAIN = 1.5  # 1/s near the target: ~35 deg phase margin with 0.25 s lag + 0.4 s latency
@@ -95,15 +96,16 @@ class Operator:
 
     def wait_for(self, predicate: Callable[[dict], bool], timeout: float, what: str) -> dict:
         """Poll the state until ``predicate`` holds; OperatorError after ``timeout`` s."""
-        end = min(time.monotonic() + timeout, self.deadline)
-        while True:
-            state = self.state()
-            if predicate(state):
-                return state
-            if time.monotonic() > end:
-                hint = f"fault: {state['fault']}; hint: {state['hint']}"
-                raise OperatorError(f"gave up waiting for {what} after {timeout:.0f} s ({hint})")
-            time.sleep(0.1)
+        last: dict = {}
+
+        def met() -> bool:
+            last.update(self.state())
+            return predicate(last)
+
+        if wait_until(met, min(timeout, self.deadline - time.monotonic()), poll_s=0.1):
+            return last
+        hint = f"fault: {last['fault']}; hint: {last['hint']}"
+        raise OperatorError(f"gave up waiting for {what} after {timeout:.0f} s ({hint})")
 
     # -- getting ready, and back after a fault ------------------------------------------------
     def take_control(self) -> None:

@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from backend.kinematics import ArmKinematics
 from emulator.world.tasks import handle_grasp_pose
+from protocol import timing
 from rig.bench_operator import chromium_executable
 from rig.scenes import DEFAULT_OBJECT, ideal_taps
 
@@ -73,21 +74,16 @@ OTHER_OBJECT[:3, 3] += (0.0, -0.3, 0.0)
 def wait_until(predicate: Callable[[], Any], timeout: float, what: str, page: Any = None) -> Any:
     """The first truthy value of ``predicate``; fails the test after ``timeout`` s, saying
     what the station showed then when ``page`` is given."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            shown = ""
-            if page is not None:
-                s = state(page)
-                shown = (
-                    f"; the page shows activity {s['activity']!r}, fault {s['fault']!r}, "
-                    f"message {page.locator('#message').inner_text()!r}"
-                )
-            pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}{shown}")
-        time.sleep(0.05)
+    if value := timing.wait_until(predicate, timeout, poll_s=0.05):
+        return value
+    shown = ""
+    if page is not None:
+        s = state(page)
+        shown = (
+            f"; the page shows activity {s['activity']!r}, fault {s['fault']!r}, "
+            f"message {page.locator('#message').inner_text()!r}"
+        )
+    pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}{shown}")
 
 
 def js(page: Any, expression: str, arg: Any = None) -> Any:

@@ -30,6 +30,7 @@ from emulator.config import EmulatorConfig
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ControllerState, Request
+from protocol.timing import wait_until
 from rig.processes import (
     TOLERANT_SETTINGS,
     Rig,
@@ -52,12 +53,7 @@ STARTUP_TIMEOUT_S = 60.0  # generous: a loaded machine imports SciPy and OpenCV 
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, period: float = 0.02) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if value := predicate():
-            return value
-        time.sleep(period)
-    return predicate()
+    return wait_until(predicate, timeout, period)
 
 
 @dataclass

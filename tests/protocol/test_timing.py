@@ -189,3 +189,19 @@ def test_lateness_stats_can_be_read_while_the_loop_adds_to_them() -> None:
         sys.setswitchinterval(switch)
     assert not errors, errors
     assert stats.cycles == 200_000
+
+
+def test_wait_until_gives_the_first_truthy_value() -> None:
+    from protocol.timing import wait_until
+
+    answers = iter([0, None, "", 7, 8])
+    assert wait_until(lambda: next(answers), timeout=5.0, poll_s=0.0) == 7
+    assert next(answers) == 8  # asked no more once it held
+
+
+def test_wait_until_gives_the_last_falsy_value_after_asking_at_the_deadline() -> None:
+    from protocol.timing import wait_until
+
+    asked = []
+    assert wait_until(lambda: asked.append(1) or [], timeout=0.05, poll_s=0.01) == []
+    assert len(asked) >= 2

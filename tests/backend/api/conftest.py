@@ -43,6 +43,7 @@ from emulator.node import EmulatorNode
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ControllerState
+from protocol.timing import wait_until
 from rig.scenes import DEFAULT_OBJECT, ideal_taps
 
 API = "/api/v1"
@@ -90,12 +91,7 @@ _channels = itertools.count()
 
 def wait_for(predicate: Callable[[], Any], timeout: float, period: float = 0.01) -> bool:
     """Poll ``predicate`` until it is truthy or ``timeout`` s have passed; whether it was."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period)
-    return bool(predicate())
+    return bool(wait_until(predicate, timeout, period))
 
 
 @dataclass

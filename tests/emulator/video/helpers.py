@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from emulator.video import Frame, LatestFrame
+from protocol import timing
 
 VGA = (480, 640)
 
@@ -63,9 +64,4 @@ class Producer:
 
 def wait_until(predicate: Callable[[], object], timeout: float = 3.0, step: float = 0.01) -> bool:
     """Liveness helper: poll ``predicate`` until true or ``timeout`` s have passed."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step)
-    return bool(predicate())
+    return bool(timing.wait_until(predicate, timeout, step))
