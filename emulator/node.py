@@ -49,6 +49,7 @@ from .config import EmulatorConfig
 from .controller import Controller
 from .faults import Faults, FaultSpec
 from .gripper import Actuator
+from .incoming import FrameDecoder
 from .outgoing import FrameEncoder, Reports
 from .plant import Plant
 from .world.meshes import SceneState
@@ -78,6 +79,7 @@ class EmulatorNode(Reports):
         rng = rng or np.random.default_rng(self.config.resolver.seed)
         self.codec = Codec()
         self.encoder = FrameEncoder(self.codec)
+        self.decoder = FrameDecoder(self.codec)
         consumed = self.codec.protected_messages(sender="Backend")
         self.receiver = E2EReceiver(
             consumed,
@@ -282,8 +284,8 @@ class EmulatorNode(Reports):
             return verdict
         if not verdict.accepted:
             return verdict
-        frame = self.codec.decode(msg)
-        if self.codec.out_of_range(frame):
+        frame = self.decoder.decode(msg)
+        if self.decoder.out_of_range(frame):
             self.range_errors += 1
             self.receiver.take_back(msg.arbitration_id, verdict)  # it changes nothing
             return verdict
