@@ -408,9 +408,9 @@ class EmulatorNode(Reports):
     def _step_world(self, elapsed: float) -> None:
         """The world sees the true arm; what lies between the fingers blocks them."""
         world = self.world
-        world.step(
+        world.step_arm(
             elapsed,
-            {"tcp": world.tcp_frame(self.plant.q, self.jaw.opening / 2)},
+            self.plant.q.tolist(),
             self.jaw.opening,
             self.jaw.command == ValveCommand.CLOSE,
             self.tool.opening,

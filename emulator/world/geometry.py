@@ -156,6 +156,22 @@ class LinkPose:
         inputs = [*self._names, "jaw"]
         self._sources = [_source(j, inputs) for j in self._joints]
         """Per chain joint: which input drives it (None: none), the factor, revolute?"""
+        self._length_m = sum(math.hypot(*joint.origin.xyz) for joint in chain)
+        arm = range(len(self._names))
+        self._turns = [(i, factor) for i, factor, _ in self._sources if i is not None]
+        self._turns_with_arm_only = all(
+            i is None or (i in arm and revolute) for i, _, revolute in self._sources
+        )
+
+    def shift_bound_m(self, before: Sequence[float], after: Sequence[float]) -> float:
+        """At most how far (m) the link's origin is from where it was when the six arm
+        joint angles (rad) go from ``before`` to ``after``, whatever the finger travel.
+        Turned one joint at a time, a turn by ``a`` moves the origin along an arc of at
+        most ``a`` times its distance from that joint, and no distance along the chain
+        exceeds the chain's length; infinite where a slide or the fingers move the link."""
+        if not self._turns_with_arm_only:
+            return math.inf
+        return self._length_m * sum(abs(f * (after[i] - before[i])) for i, f in self._turns)
 
     def __call__(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
         """The pose for the six arm joint angles (rad) and the finger travel (m)."""

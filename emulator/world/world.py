@@ -54,6 +54,7 @@ EventKind = Literal[
     "object_placed",
 ]
 JAW_MOTION_EPS_M = 1e-5  # smaller opening changes between steps are not motion
+REACH_ROUNDING_M = 1e-6  # far above the rounding of a computed distance, far below a grasp
 TOOL_MOTION_EPS = 1e-4  # the same for the tool, as a fraction of its stroke
 ROTATION_TOLERANCE = 1e-6  # a placed pose's rotation must be orthonormal to this
 
@@ -121,6 +122,11 @@ class World:
         self.events: list[WorldEvent] = []
         self._now_s = 0.0
         self._cable_memo: tuple[bytes, Fit, float] | None = None
+        self._last_fit: tuple[bytes, float] = (b"", 0.0)
+        """The last handle fit's tool pose and how much farther than the position tolerance
+        the TCP then was from the handle (negative: within it), m."""
+        self._reach_memo: tuple[list[float], bytes, float] | None = None
+        """(joint angles, tool pose, clearance) at the last TCP pose `step_arm` computed."""
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -162,21 +168,69 @@ class World:
         base; only "tcp" is used), the jaw's opening (m, = 2 x finger travel), the tool's
         opening (0..1), and whether each is commanded to close."""
         with self._lock:
-            self._now_s = now_s
             tcp = np.asarray(link_frames["tcp"], dtype=float)
-            jaw_turn, jaw_fell = self._jaw_motion.update(jaw_opening_m)
-            if jaw_turn:
-                self._event(f"jaw_{jaw_turn}", opening_m=jaw_opening_m)
-            tool_turn, tool_fell = self._tool_motion.update(tool_opening)
-            if tool_turn:
-                self._event(f"tool_{tool_turn}", opening=tool_opening)
-            if self.tool_in_tcp is not None:
-                self.tool_pose = tcp @ self.tool_in_tcp
-            self._step_handle(tcp, jaw_opening_m, jaw_closing or jaw_fell)
-            self._step_cable(tool_opening, tool_closing or tool_fell)
+            self._advance(now_s, tcp, jaw_opening_m, jaw_closing, tool_opening, tool_closing)
 
-    def _step_handle(self, tcp: np.ndarray, opening_m: float, closing: bool) -> None:
+    def step_arm(
+        self,
+        now_s: float,
+        joint_positions: Sequence[float],
+        jaw_opening_m: float,
+        jaw_closing: bool,
+        tool_opening: float,
+        tool_closing: bool,
+    ) -> None:
+        """`step` with the arm's six joint angles (rad) for its link frames. The TCP pose
+        and the handle's fit, most of a step's cost, are left out while the jaw provably
+        cannot reach the handle: nothing is seized or between the fingers, the tool has
+        not moved, and the TCP has moved less since its last pose computed here than it
+        then stood outside the handle's position tolerance (the fit's distance is the TCP
+        point's to the handle's axis segment, which moves no more than the point does)."""
+        with self._lock:
+            q = [float(v) for v in joint_positions]
+            tcp = None if self._out_of_reach(q) else self.tcp_frame(q, jaw_opening_m / 2)
+            self._advance(now_s, tcp, jaw_opening_m, jaw_closing, tool_opening, tool_closing)
+            if tcp is not None:
+                self._reach_memo = (q, *self._last_fit)
+
+    def _out_of_reach(self, joint_positions: list[float]) -> bool:
+        memo = self._reach_memo
+        if memo is None or self.tool_in_tcp is not None or self._jaw.held or self._jaw.between:
+            return False
+        q, pose, clearance = memo
+        if pose != self.tool_pose.tobytes():
+            return False
+        return self._tcp.shift_bound_m(q, joint_positions) < clearance - REACH_ROUNDING_M
+
+    def _advance(
+        self,
+        now_s: float,
+        tcp: np.ndarray | None,
+        jaw_opening_m: float,
+        jaw_closing: bool,
+        tool_opening: float,
+        tool_closing: bool,
+    ) -> None:
+        """The step, ``tcp`` None where the jaw is out of the handle's reach."""
+        self._now_s = now_s
+        jaw_turn, jaw_fell = self._jaw_motion.update(jaw_opening_m)
+        if jaw_turn:
+            self._event(f"jaw_{jaw_turn}", opening_m=jaw_opening_m)
+        tool_turn, tool_fell = self._tool_motion.update(tool_opening)
+        if tool_turn:
+            self._event(f"tool_{tool_turn}", opening=tool_opening)
+        if self.tool_in_tcp is not None:
+            self.tool_pose = tcp @ self.tool_in_tcp
+        self._step_handle(tcp, jaw_opening_m, jaw_closing or jaw_fell)
+        self._step_cable(tool_opening, tool_closing or tool_fell)
+
+    def _step_handle(self, tcp: np.ndarray | None, opening_m: float, closing: bool) -> None:
+        if tcp is None:  # out of reach, so not within: the clamp judges it so
+            self._jaw.update(False, False, opening_m, closing)
+            return
         fit = handle_fit(self.scene, self._faces, self.tool_pose, tcp)
+        tolerance_m = self.scene.grasp.handle_position_tolerance_mm / 1000
+        self._last_fit = (self.tool_pose.tobytes(), fit.distance_m - tolerance_m)
         fits = fit.fits(self.scene.tool.handle.radius_m, opening_m)
         change = self._jaw.update(fit.within, fits, opening_m, closing)
         if change == "held":
