@@ -240,9 +240,7 @@ class GLRenderer:
         image, bands = self._lensed.copy(), self._no_bands
         if moving.any():  # what moved drawn over the layer, only its bands read and bent
             bands = self._dirty.pinhole_bands(primitives, parts, moving)
-            boxes = [
-                self._dirty.band_box(b, bands) for b in np.flatnonzero(bands[:, 1] > bands[:, 0])
-            ]
+            boxes = self._dirty.boxes(bands)
             for box in boxes:
                 self.gl.copy_rect(self._target, self._still, box)
             self._draw_scene(primitives, parts, moving)
@@ -282,9 +280,9 @@ class GLRenderer:
         layer's with the boxes read back over it, and only the image rectangles their
         taps reach are remapped."""
         frame, still = self._frame_pinhole, self._still_pinhole
-        now = {y0: (x0, x1) for x0, y0, x1, _ in boxes}
+        now = {(y0, y1): (x0, x1) for x0, y0, x1, y1 in boxes}
         for x0, y0, x1, y1 in self._read_boxes:  # the last frame's spans: the layer again,
-            a, b = now.get(y0, (x1, x1))  # but for the part read anew
+            a, b = now.get((y0, y1), (x1, x1))  # but for the part read anew (same rows)
             for left, right in ((x0, min(x1, a)), (max(x0, b), x1)):
                 frame[y0:y1, left:right] = still[y0:y1, left:right]
         for x0, y0, x1, y1 in boxes:  # contiguous reads: llvmpipe's fast path

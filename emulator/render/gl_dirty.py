@@ -88,15 +88,28 @@ class DirtyRegion:
         bands[rows, 1] = np.minimum(last[rows] * CELL_PX, self.pinhole.width)
         return bands
 
-    def band_box(self, band: int, bands: Bands) -> tuple[int, int, int, int]:
-        """Pinhole pixels x0, y0, x1, y1 (exclusive) of one band's dirty span."""
-        y0 = int(band) * self.band_px
-        return (
-            int(bands[band, 0]),
-            y0,
-            int(bands[band, 1]),
-            min(y0 + self.band_px, self.pinhole.height),
-        )
+    def boxes(self, bands: Bands) -> list[tuple[int, int, int, int]]:
+        """Pinhole pixels x0, y0, x1, y1 (exclusive) holding every band's dirty span: one
+        box per run of bands, neighbours joined where that adds little area
+        (`MERGE_AREA`), since each box costs a copy and a read-back of its own."""
+        boxes: list[list[int]] = []
+        needed: list[int] = []  # per box, the area of its bands' own spans
+        height = self.pinhole.height
+        for band in np.flatnonzero(bands[:, 1] > bands[:, 0]).tolist():
+            x0, x1 = int(bands[band, 0]), int(bands[band, 1])
+            y0 = band * self.band_px
+            y1 = min(y0 + self.band_px, height)
+            area = (x1 - x0) * (y1 - y0)
+            if boxes and boxes[-1][3] == y0:
+                p0, q0, p1, _ = boxes[-1]
+                joined = (min(p0, x0), max(p1, x1))
+                if (y1 - q0) * (joined[1] - joined[0]) <= MERGE_AREA * (needed[-1] + area):
+                    boxes[-1] = [joined[0], q0, joined[1], y1]
+                    needed[-1] += area
+                    continue
+            boxes.append([x0, y0, x1, y1])
+            needed.append(area)
+        return [(x0, y0, x1, y1) for x0, y0, x1, y1 in boxes]
 
     def rects(self, bands: Bands) -> list[Rect]:
         """Image rectangles that hold every pixel whose bilinear taps can fall in the

@@ -205,3 +205,32 @@ def test_culling_the_faces_a_solid_turns_away_changes_no_pixel(rig_cameras, monk
     enable = ctx.enable
     monkeypatch.setattr(ctx, "enable", lambda flags: enable(flags & ~moderngl.CULL_FACE))
     np.testing.assert_array_equal(culled, whole.render(parts, 0.2))
+
+
+@needs_gl
+def test_frames_of_an_arm_in_motion_are_those_a_fresh_renderer_draws():
+    """The arm sweeping shoulder and elbow, so that the regions drawn and read anew change
+    shape from frame to frame (joined boxes, boxes split again, rows left behind): every
+    checked frame equals what a renderer that has drawn nothing before gives for it."""
+    from emulator.cameras import make_renderers, renderer_config
+    from emulator.config import EmulatorConfig
+    from emulator.world import geometry as geo
+    from emulator.world.meshes import SceneState
+    from protocol.cameras import Cameras
+    from protocol.config import load_section
+
+    config = load_section("emulator", EmulatorConfig)
+    made = renderer_config(config.scene, load_section("cameras", Cameras), config.look, "gl")
+    tool = geo.initial_tool_pose(config.scene)
+
+    def state(k: int) -> dict:
+        t = 0.05 * k
+        q = (0.4 * np.sin(2.0 * t), 0.35 + 0.2 * np.sin(1.3 * t), -1.0, 0.6, 0.0, 0.2)
+        return SceneState(t, q, 0.03, 1.0, tool).to_dict()
+
+    _, kept = make_renderers(made)
+    for k in range(24):
+        frame = kept(state(k), "left")
+        if k in (5, 13, 23):
+            _, fresh = make_renderers(made)
+            np.testing.assert_array_equal(frame, fresh(state(k), "left"), err_msg=f"frame {k}")
