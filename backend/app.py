@@ -148,11 +148,20 @@ class Backend:
             self.streams = open_streams(self.config)
 
     def close(self) -> None:
+        """Stop the loop and the camera streams, then close the bus it was given; again
+        is nothing."""
         self.runner.stop()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         for stream in self.streams.values():
             stream.close()
+        self.hardware.close()
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
 
     # -- state --------------------------------------------------------------------------------
     @property

@@ -145,7 +145,6 @@ def run_loop(backend: Backend, args: argparse.Namespace) -> int:
                 seen = event.seq
     finally:
         backend.close()
-        backend.hardware.client.bus.shutdown()
     return 0
 
 
@@ -168,7 +167,6 @@ def run_assist(args: argparse.Namespace) -> int:
         report = assist_once(backend, taps, holding_tool, args.timeout)
     finally:
         backend.close()
-        backend.hardware.client.bus.shutdown()
     print(json.dumps(report, indent=2))
     return 0 if report["result"] == "goal reached" else 1
 

@@ -92,7 +92,11 @@ def run(args: argparse.Namespace) -> int:
     # The receive thread must hand the GIL to the control loop promptly (a physics step).
     sys.setswitchinterval(min(sys.getswitchinterval(), 1.0 / config.internal_rate_hz))
     try:
-        node = EmulatorNode(bus, config)
+        node = EmulatorNode(bus, config)  # it owns the bus from here
+    except BaseException:
+        bus.shutdown()
+        raise
+    with node:
         harness = camera_process = publisher = None
         if config.harness.enabled:
             token = bus_token.ensure_token()
@@ -122,6 +126,4 @@ def run(args: argparse.Namespace) -> int:
         for part in (publisher, camera_process, harness):
             if part is not None:
                 part.stop()
-    finally:
-        bus.shutdown()
     return 0

@@ -115,6 +115,7 @@ class EmulatorNode(Reports):
         self.world = World(self.config.scene, self.robot)
         self._rx_thread: threading.Thread | None = None
         self._loop_thread: threading.Thread | None = None
+        self.closed = False
 
     def _make_runner(self, clock: Callable[[], float]) -> ScheduledRunner | FixedRateRunner:
         config = self.config
@@ -146,6 +147,19 @@ class EmulatorNode(Reports):
         for thread in (self._loop_thread, self._rx_thread):
             if thread is not None:
                 thread.join(timeout=2.0)
+
+    def close(self) -> None:
+        """Stop, then shut down the bus it was given; again is nothing."""
+        self.stop()
+        if not self.closed:
+            self.closed = True
+            self.bus.shutdown()
+
+    def __enter__(self) -> EmulatorNode:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
 
     def receive_forever(self) -> None:
         while not self.runner.stopped:

@@ -3,7 +3,8 @@ talk to the controller with nothing but the DBC.
 
 It keeps an alive counter per message, checks every received frame through an
 `E2EReceiver`, and keeps the newest decoded value of every controller frame with its
-receive time. It owns no thread: call `poll` to take in what has arrived.
+receive time. It owns no thread: call `poll` to take in what has arrived. It owns its
+bus: `close` (or leaving a ``with`` block) shuts it down, once.
 """
 
 from __future__ import annotations
@@ -97,6 +98,19 @@ class UW3Client:
         self.latest: dict[str, Frame] = {}
         self.received_at: dict[str, float] = {}
         self.listeners: list[Callable[[Frame, float], None]] = []
+        self.closed = False
+
+    def close(self) -> None:
+        """Shut the bus down; again is nothing (as python-can's `BusABC.shutdown`)."""
+        if not self.closed:
+            self.closed = True
+            self.bus.shutdown()
+
+    def __enter__(self) -> UW3Client:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
 
     # -- receiving --------------------------------------------------------------------
     def poll(self, timeout: float = 0.0) -> int:

@@ -221,7 +221,7 @@ def run_bench(duration: float, corrupt: int) -> dict:
             injected, accepted = measure_corruption(client, corrupt)
             heartbeat = client.get(Heartbeat)
         finally:
-            client.bus.shutdown()
+            client.close()
     ms = 1000.0
     return {
         "emulator_cycle_jitter_ms_p99": round(float(np.median(jitter)) * ms, 3),

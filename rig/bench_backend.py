@@ -70,7 +70,6 @@ def control_jitter_ms_p99(rate_hz: float, seconds: float) -> float:
             samples = backend.runner.stats.samples()[first:]
         finally:
             backend.close()
-            backend.hardware.client.bus.shutdown()
     return float(np.percentile(samples, 99)) * 1000
 
 
@@ -97,7 +96,6 @@ def assist_figures() -> dict:
             tcp, goal = backend.tcp_pose(), target.goal
         finally:
             backend.close()
-            backend.hardware.client.bus.shutdown()
     rotation = np.linalg.norm(axis_angle_error(goal[:3, :3], tcp[:3, :3]))
     return {
         "assist_final_pos_err_mm": round(float(np.linalg.norm(tcp[:3, 3] - goal[:3, 3])) * 1e3, 3),

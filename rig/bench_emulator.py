@@ -110,7 +110,7 @@ def measure(seconds: float = 10.0, loop: str | None = None) -> dict:
             heartbeat = client.get(Heartbeat)
             state = client.status.state.name if client.status else None
         finally:
-            client.bus.shutdown()
+            client.close()
     cycle_cpu = None
     if info0 is not None and info1 is not None:
         wakeups = (info1["wakeups"] - info0["wakeups"]) / span

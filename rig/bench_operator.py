@@ -237,7 +237,7 @@ class FeedbackWatch(threading.Thread):
         self.join(timeout=2.0)
         # python-can-remote reads one more message at shutdown and fails on a binary one
         with contextlib.suppress(UnicodeDecodeError):
-            self.client.bus.shutdown()
+            self.client.close()
 
 
 # -- the page ------------------------------------------------------------------------------

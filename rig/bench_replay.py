@@ -86,7 +86,7 @@ def record(directory: Path) -> list[Path]:
                     raise RuntimeError("the emulator refused to enable")
                 CommandStream(client).run(RECORD_S)
         finally:
-            client.bus.shutdown()
+            client.close()
             tap.shutdown()
     return paths
 

@@ -86,7 +86,7 @@ def video_figures(seconds: float = 8.0) -> dict:
         finally:
             for stream in streams:
                 stream.close()
-            client.bus.shutdown()
+            client.close()
     return {
         "video_fps": fps,
         "video_latency_ms_p95": round(float(np.percentile(latencies, 95)) * 1000, 2),

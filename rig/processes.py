@@ -137,13 +137,10 @@ def wait_for_bus(
 
 def wait_for_controller(interface: str, channel: str, timeout: float) -> bool:
     """True once the controller reports a state past BOOT."""
-    bus = open_bus(interface, channel)
-    try:
-        return UW3Client(bus).wait_for(
+    with UW3Client(open_bus(interface, channel)) as client:
+        return client.wait_for(
             lambda c: c.status is not None and c.status.state != ControllerState.BOOT, timeout
         )
-    finally:
-        bus.shutdown()
 
 
 def _get_json(url: str) -> object | None:

@@ -72,6 +72,10 @@ class CanHardware:
         self.started = clock()
         self.last_command: MotionCommand | None = None
 
+    def close(self) -> None:
+        """Close the bus it was given (once)."""
+        self.client.close()
+
     def read(self, now: float) -> ArmState:
         self.client.poll(0.0)
         positions = self.client.get(JointPositions)

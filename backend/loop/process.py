@@ -61,5 +61,4 @@ def run(args: argparse.Namespace) -> int:
     finally:
         server.close()
         backend.close()
-        backend.hardware.client.bus.shutdown()
     return 0

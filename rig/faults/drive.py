@@ -120,7 +120,7 @@ class CanDriver:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
-        self.client.bus.shutdown()
+        self.client.close()
 
     # -- from the case's thread --------------------------------------------------------------
     def request(self, request: Request, mode: ControlMode = ControlMode.VELOCITY) -> None:

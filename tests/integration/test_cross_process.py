@@ -69,7 +69,7 @@ def test_estop_from_a_second_client_latches(rig, client):
         assert client.status.state == ControllerState.ESTOP
         assert not any(client.get(JointVelocities).velocities)
     finally:
-        other.bus.shutdown()
+        other.close()
 
 
 def test_malformed_frames_are_counted_and_never_applied(rig, client):
@@ -109,7 +109,7 @@ def test_silence_fault_stops_all_frames():
             client.poll(0.2)
             assert client.poll(0.5) == 0, "the emulator kept transmitting while silenced"
         finally:
-            client.bus.shutdown()
+            client.close()
 
 
 def test_protocol_readme_example_drives_the_emulator(rig, client):

@@ -53,7 +53,6 @@ def backend(request, rig, cameras):
         yield backend
     finally:
         backend.close()
-        backend.hardware.client.bus.shutdown()
 
 
 def taps_for(cameras: Cameras, pose: np.ndarray) -> Taps:
@@ -153,4 +152,4 @@ def test_uw3hil_assist_refuses_degenerate_taps_and_the_arm_stays(rig, cameras, t
         after = watcher.get(JointPositions).positions
         assert np.allclose(after, before, atol=STILL_RAD)
     finally:
-        watcher.bus.shutdown()
+        watcher.close()

@@ -53,7 +53,7 @@ def record_a_run(directory: Path) -> tuple[Path, Path, int]:
                     client.wait_for(lambda c: False, PERIOD_S)
             assert recorder.error is None
         finally:
-            client.bus.shutdown()
+            client.close()
             bus.shutdown()
     return log, asc, recorder.frames
 

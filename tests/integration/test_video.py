@@ -115,4 +115,3 @@ def test_the_backend_reads_both_streams_without_re_encoding(video_rig):
             assert stream.status == "live"
     finally:
         backend.close()
-        backend.hardware.client.bus.shutdown()
