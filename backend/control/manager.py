@@ -45,7 +45,7 @@ class ControlManager:
                 velocities = self.limits.compensate_deadband(demand.velocities)
             except Exception as exc:  # the loop must outlive any defect
                 log.exception("control cycle failed")
-                self.supervisor._latch(f"internal error in the control cycle: {exc}")
+                self.supervisor.latch_fault(f"internal error in the control cycle: {exc}")
                 demand, velocities = Demand.zero(), np.zeros(6)
             self.command = demand.velocities
             self.cycles += 1

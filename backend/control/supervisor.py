@@ -16,6 +16,7 @@ import enum
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from protocol.messages import ControllerState, ControlMode, Request
 
@@ -29,6 +30,9 @@ from .controllers import (
     TeleopController,
 )
 from .hardware import ArmState
+
+if TYPE_CHECKING:  # the assist package plans with the kinematics; the loop only keeps it
+    from ..assist import Plan
 
 LATCHED = (ControllerState.WATCHDOG, ControllerState.ESTOP, ControllerState.FAULT)
 ENABLE_RETRY_S = 0.25
@@ -68,7 +72,7 @@ class Supervisor:
     activity: Activity = Activity.HOLD
     fault: str | None = None
     assist: AssistController | None = None
-    pending_plan: object | None = None
+    pending_plan: Plan | None = None
     last_state: ArmState | None = None
     events: deque[Event] = field(default_factory=lambda: deque(maxlen=EVENTS_KEPT))
     events_logged: int = 0
@@ -169,7 +173,7 @@ class Supervisor:
         demand = assist.update(state, now, period)
         limit_mm = self.assist_config.max_tracking_error_mm
         if assist.tracking_error_m * 1000 > limit_mm:
-            self._latch(
+            self.latch_fault(
                 f"tracking error {assist.tracking_error_m * 1000:.0f} mm exceeds "
                 f"{limit_mm:.0f} mm during the assisted motion"
             )
@@ -196,13 +200,13 @@ class Supervisor:
 
     def _check_faults(self, state: ArmState) -> None:
         if state.fault is not None:
-            self._latch(state.fault)
+            self.latch_fault(state.fault)
             return
         status = state.status
         if status is not None and status.state in LATCHED and self.fault is None:
             moving = self.activity != Activity.HOLD
             if moving or self._enable_since is None:
-                self._latch(f"the controller is in {status.state.name}")
+                self.latch_fault(f"the controller is in {status.state.name}")
 
     def _drive_enable(self, state: ArmState, now: float) -> None:
         if self._enable_since is None or state.status is None:
@@ -215,7 +219,7 @@ class Supervisor:
             return
         if now - self._enable_since > ENABLE_TIMEOUT_S:
             self._enable_since = None
-            self._latch(f"enable failed: the controller stayed in {controller.name}")
+            self.latch_fault(f"enable failed: the controller stayed in {controller.name}")
             return
         if now - self._last_request_at >= ENABLE_RETRY_S:
             request = Request.ENABLE if controller == ControllerState.DISABLED else Request.RESET
@@ -251,7 +255,8 @@ class Supervisor:
         self._holding_goal = False
         self._last_mode_request_at = -math.inf  # ask for HOLD at once
 
-    def _latch(self, reason: str | None) -> None:
+    def latch_fault(self, reason: str | None) -> None:
+        """Latch a fault (the first one stays): the arm holds until Enable."""
         if self.fault is None:
             self.fault = reason or "fault"
             self._event("fault", self.fault)

@@ -61,7 +61,7 @@ class Camera:
     ) -> Camera:
         """A camera from K (3x3, px), dist (5,), R (base <- camera), centre (3,) m and size."""
         camera = cls.__new__(cls)
-        camera._setup(K, dist, R, centre, width, height)
+        cls._setup(camera, K, dist, R, centre, width, height)
         return camera
 
     def _setup(
@@ -86,11 +86,13 @@ class Camera:
         # World -> camera transform in the form cv2.projectPoints takes.
         self._rvec = _frozen(cv2.Rodrigues(np.ascontiguousarray(self.R.T))[0].ravel())
         self._tvec = _frozen(-self.R.T @ self.centre)
-        # Python-float copies for the per-tap arithmetic of the estimator (package-private).
-        self._rows = tuple(tuple(row) for row in self.R.tolist())
-        self._centre = tuple(self.centre.tolist())
-        self._focal = (float(self.K[0, 0]), float(self.K[1, 1]))
-        self._intrinsics = (tuple(self.K.ravel().tolist()), tuple(self.dist.tolist()))
+        # Python-float copies for the estimator's per-tap arithmetic (NumPy costs more than
+        # it saves on 3-vectors): R's rows, the centre, (fx, fy), and the intrinsics as one
+        # comparable value (K's entries, dist).
+        self.rows_R = tuple(tuple(row) for row in self.R.tolist())
+        self.centre_xyz = tuple(self.centre.tolist())
+        self.focal_px = (float(self.K[0, 0]), float(self.K[1, 1]))
+        self.intrinsics = (tuple(self.K.ravel().tolist()), tuple(self.dist.tolist()))
 
     def undistort(self, pixels: np.ndarray) -> np.ndarray:
         """Distorted pixels (N, 2) px -> undistorted normalised coordinates (N, 2).

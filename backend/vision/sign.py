@@ -29,8 +29,8 @@ def axis_evidence_px(camera: Camera, t_star: Vec, n: Vec, tap_t: Point2, tap_x: 
     T* in the camera frame), so no point of the axis can fall behind the camera.
     ``tap_t``, ``tap_x``: the undistorted normalised taps of that image.
     """
-    (r0, r1, r2), c = camera._rows, camera._centre
-    fx, fy = camera._focal
+    (r0, r1, r2), c = camera.rows_R, camera.centre_xyz
+    fx, fy = camera.focal_px
     d = (t_star[0] - c[0], t_star[1] - c[1], t_star[2] - c[2])
     # Camera-frame coordinates: R^T v, i.e. the dot products with R's columns.
     px = d[0] * r0[0] + d[1] * r1[0] + d[2] * r2[0]
@@ -51,7 +51,7 @@ def paper_sign(camera: Camera, n: Vec, tap_t: Point2, tap_x: Point2) -> float:
 
     P_X1 - P_T1 = R_1 [dx, dy, 0] (eq. 1), so the product is (R_1^T n)_xy . [dx, dy].
     """
-    r0, r1, r2 = camera._rows
+    r0, r1, r2 = camera.rows_R
     nx = n[0] * r0[0] + n[1] * r1[0] + n[2] * r2[0]
     ny = n[0] * r0[1] + n[1] * r1[1] + n[2] * r2[1]
     return 1.0 if nx * (tap_x[0] - tap_t[0]) + ny * (tap_x[1] - tap_t[1]) >= 0.0 else -1.0

@@ -107,6 +107,26 @@ def _connect(receive_buffer_bytes: int | None) -> Callable[..., socket.socket]:
     return create
 
 
+class _BoundedReceive:
+    """An http.client connection whose socket gets its receive buffer bounded before it
+    connects (through `_create_connection`, the hook http.client's `connect` calls)."""
+
+    receive_buffer_bytes: int | None = None
+
+    def _create_connection(
+        self, address: tuple[str, int], timeout: float | None = None, source: object = None
+    ) -> socket.socket:
+        return _connect(self.receive_buffer_bytes)(address, timeout, source)
+
+
+class _BoundedHTTPConnection(_BoundedReceive, http.client.HTTPConnection):
+    pass
+
+
+class _BoundedHTTPSConnection(_BoundedReceive, http.client.HTTPSConnection):
+    pass
+
+
 def _readable(sock: socket.socket | None) -> bool:
     """Data waits in the socket now (no waiting)."""
     if sock is None:
@@ -238,10 +258,10 @@ class CameraStream:
     def _read_stream(self) -> None:
         parts = urlsplit(self.url)
         https = parts.scheme == "https"
-        kind = http.client.HTTPSConnection if https else http.client.HTTPConnection
+        kind = _BoundedHTTPSConnection if https else _BoundedHTTPConnection
         # The socket timeout is the stall timeout: a read that waits longer is a stall.
         connection = kind(parts.hostname, parts.port, timeout=self.stall_timeout_s)
-        connection._create_connection = _connect(self.receive_buffer_bytes)  # type: ignore[attr-defined]
+        connection.receive_buffer_bytes = self.receive_buffer_bytes
         connection.connect()
         with self._condition:
             # Kept apart: http.client drops connection.sock once the response owns it.

@@ -106,7 +106,7 @@ def _views(
 ) -> tuple[_View, _View]:
     """Checks the taps, undistorts them (one cv2 call when the intrinsics agree), eq. 1."""
     pixels = _pixels("left", left, taps.left, config) + _pixels("right", right, taps.right, config)
-    if left._intrinsics == right._intrinsics:
+    if left.intrinsics == right.intrinsics:
         src = np.array(pixels).reshape(6, 1, 2)
         points = cv2.undistortPoints(src, left.K, left.dist, criteria=UNDISTORT_CRITERIA)
         points = points.reshape(6, 2).tolist()
@@ -116,7 +116,7 @@ def _views(
 
 
 def _view(side: str, camera: Camera, points: list[list[float]]) -> _View:
-    r0, r1, r2 = camera._rows
+    r0, r1, r2 = camera.rows_R
     rays = [  # eq. 1: the direction R [x, y, 1]
         unit(
             [
@@ -180,7 +180,7 @@ def _pixel(side: str, camera: Camera, name: str, tap: object) -> tuple[float, fl
 
 def _nearest_point(v1: _View, v2: _View, config: EstimationConfig) -> tuple[Vec, float]:
     """T*: the midpoint of the common perpendicular of the rays through T, and its length."""
-    c1, c2 = v1.camera._centre, v2.camera._centre
+    c1, c2 = v1.camera.centre_xyz, v2.camera.centre_xyz
     d1, d2 = v1.rays[0], v2.rays[0]
     b = dot(d1, d2)
     sin_angle = math.sqrt(max(0.0, 1.0 - b * b))
@@ -197,8 +197,8 @@ def _nearest_point(v1: _View, v2: _View, config: EstimationConfig) -> tuple[Vec,
     p1, p2 = add(c1, scale(d1, s)), add(c2, scale(d2, u))
     t_star = scale(add(p1, p2), 0.5)
     for view in (v1, v2):
-        r0, r1, r2 = view.camera._rows  # depth: the component along the camera's z axis
-        depth = dot(sub(t_star, view.camera._centre), (r0[2], r1[2], r2[2]))
+        r0, r1, r2 = view.camera.rows_R  # depth: the component along the camera's z axis
+        depth = dot(sub(t_star, view.camera.centre_xyz), (r0[2], r1[2], r2[2]))
         if depth <= 0.0:
             raise DegenerateTaps(
                 f"the rays through the T taps meet behind the {view.side} camera (depth "

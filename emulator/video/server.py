@@ -183,7 +183,8 @@ class MjpegServer:
             return self._clients[camera]
 
     # bookkeeping used by the handlers
-    def _join(self, camera: str, conn: socket.socket) -> bool:
+    def open_stream(self, camera: str, conn: socket.socket) -> bool:
+        """Count a stream in on ``camera``; False when it has its limit already."""
         with self._lock:
             if self._clients[camera] >= self.max_clients_per_camera:
                 return False
@@ -191,10 +192,14 @@ class MjpegServer:
             self._connections.add(conn)
             return True
 
-    def _leave(self, camera: str, conn: socket.socket) -> None:
+    def close_stream(self, camera: str, conn: socket.socket) -> None:
         with self._lock:
             self._clients[camera] -= 1
             self._connections.discard(conn)
+
+    def skipped_stale(self) -> None:
+        with self._lock:
+            self.stale_skipped += 1
 
 
 class _HTTPServer(ThreadingHTTPServer):
@@ -273,7 +278,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _send_stream(self, name: str, owner: MjpegServer) -> None:
         conn = self.connection
-        if not owner._join(name, conn):
+        if not owner.open_stream(name, conn):
             limit = owner.max_clients_per_camera
             self._send_text(503, f"camera {name} already has {limit} streams (the limit)")
             return
@@ -289,7 +294,7 @@ class _Handler(BaseHTTPRequestHandler):
             self.wfile.flush()
             self._pump(owner.cameras[name], owner)
         finally:
-            owner._leave(name, conn)
+            owner.close_stream(name, conn)
 
     def _pump(self, source: LatestFrame, owner: MjpegServer) -> None:
         """Write the newest frame whenever there is one newer than the last one written and
@@ -303,8 +308,7 @@ class _Handler(BaseHTTPRequestHandler):
                 continue
             sent = frame.sequence
             if not _fresh(frame, owner.max_frame_age_s):
-                with owner._lock:
-                    owner.stale_skipped += 1
+                owner.skipped_stale()
                 continue
             self.connection.sendall(encode_part(frame))
             if not wait_drained(self.connection, owner.write_timeout_s):
