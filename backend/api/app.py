@@ -71,6 +71,7 @@ def create_app(station: Station) -> FastAPI:
         station.require(who, Permission.READ, "reading the API description")
         return app.openapi()
 
+    app.include_router(routes_read.public, prefix=API_PREFIX)
     app.include_router(routes_read.router, prefix=API_PREFIX)
     app.include_router(routes_command.router, prefix=API_PREFIX)
     app.include_router(routes_trials.router, prefix=API_PREFIX)

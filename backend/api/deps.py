@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from .security import Principal
+from .security import Permission, Principal
 from .station import Station
 
 _bearer = HTTPBearer(auto_error=False, description="a token of role viewer, operator or system")
@@ -26,3 +26,13 @@ def get_principal(
 
 StationDep = Annotated[Station, Depends(get_station)]
 Caller = Annotated[Principal, Depends(get_principal)]
+
+
+def permission(needed: Permission) -> Any:
+    """A dependency (for a router's or a route's ``dependencies``) that refuses a caller
+    whose role lacks ``needed`` (403, saying what the role may do), before the handler."""
+
+    def check(request: Request, station: StationDep, who: Caller) -> None:
+        station.require(who, needed, f"{request.method} {request.url.path}")
+
+    return Depends(check)

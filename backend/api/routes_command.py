@@ -24,10 +24,14 @@ from .models import (
     ToolPossessionIn,
 )
 
+# Each route's name is its command (`station.COMMANDS`): what a refused request is audited
+# as, before its handler runs (api/errors.py), whatever the function is called.
 router = APIRouter(responses=PROBLEMS)
 
 
-@router.post("/targets", summary="Estimate the object pose from six taps (eqs. 1-6)")
+@router.post(
+    "/targets", name="estimate", summary="Estimate the object pose from six taps (eqs. 1-6)"
+)
 def estimate(body: TapsIn, station: StationDep, who: Caller) -> TargetOut:
     taps = body.model_dump()
     return TargetOut(
@@ -35,18 +39,20 @@ def estimate(body: TapsIn, station: StationDep, who: Caller) -> TargetOut:
     )
 
 
-@router.delete("/targets/current", summary="Forget the current target")
+@router.delete("/targets/current", name="clear_target", summary="Forget the current target")
 def clear_target(station: StationDep, who: Caller) -> Ack:
     station.execute(who, "rest", "clear_target", None, station.clear_target)
     return Ack(detail="target cleared")
 
 
-@router.post("/plan", summary="Plan and check a path to the current target (a preview)")
+@router.post(
+    "/plan", name="plan", summary="Plan and check a path to the current target (a preview)"
+)
 def plan(station: StationDep, who: Caller, body: Empty | None = None) -> PreviewOut:
     return PreviewOut(**station.execute(who, "rest", "plan", None, station.plan))
 
 
-@router.post("/go", summary="Start the pending plan, named by its preview's plan_id")
+@router.post("/go", name="go", summary="Start the pending plan, named by its preview's plan_id")
 def go(body: GoIn, station: StationDep, who: Caller) -> Ack:
     params = body.model_dump()
     started = station.execute(who, "rest", "go", params, lambda: station.go(body.plan_id))
@@ -57,7 +63,9 @@ def go(body: GoIn, station: StationDep, who: Caller) -> Ack:
 
 # Stop and e-stop take no body: whatever is sent is ignored unread (api/guard.py), so
 # neither its content, its type nor its size can refuse or delay a stop.
-@router.post("/stop", summary="End any motion and hold (every role, always; any body ignored)")
+@router.post(
+    "/stop", name="stop", summary="End any motion and hold (every role, always; any body ignored)"
+)
 def stop(station: StationDep, who: Caller) -> Ack:
     instead = station.execute(who, "rest", "stop", None, lambda: station.stop(who))
     return Ack(detail=instead or "stopped: holding")
@@ -65,6 +73,7 @@ def stop(station: StationDep, who: Caller) -> Ack:
 
 @router.post(
     "/estop",
+    name="estop",
     summary="Controller e-stop, latched until enable (every role, always; any body ignored)",
 )
 def estop(station: StationDep, who: Caller) -> Ack:
@@ -72,20 +81,24 @@ def estop(station: StationDep, who: Caller) -> Ack:
     return Ack(detail="e-stop sent: press Enable / reset to recover")
 
 
-@router.post("/enable", summary="Reset a latched controller and enable it")
+@router.post("/enable", name="enable", summary="Reset a latched controller and enable it")
 def enable(station: StationDep, who: Caller, body: Empty | None = None) -> Ack:
     station.execute(who, "rest", "enable", None, station.enable)
     return Ack(detail="controller enabled")
 
 
-@router.put("/mode", summary="Mode selection: teleop or assist (stops any motion)")
+@router.put("/mode", name="mode", summary="Mode selection: teleop or assist (stops any motion)")
 def mode(body: ModeIn, station: StationDep, who: Caller) -> Ack:
     params = {"mode": body.mode.value}
     station.execute(who, "rest", "mode", params, lambda: station.set_mode(body.mode))
     return Ack(detail=f"mode {body.mode.value}")
 
 
-@router.put("/tool-possession", summary="Whether the arm holds the tool (stops any motion)")
+@router.put(
+    "/tool-possession",
+    name="tool_possession",
+    summary="Whether the arm holds the tool (stops any motion)",
+)
 def tool_possession(body: ToolPossessionIn, station: StationDep, who: Caller) -> Ack:
     params = body.model_dump()
     station.execute(
@@ -98,7 +111,9 @@ def tool_possession(body: ToolPossessionIn, station: StationDep, who: Caller) ->
     return Ack(detail="holding the tool" if body.holding_tool else "not holding the tool")
 
 
-@router.post("/teleop", summary="Joint velocities, jaw and tool, valid for the deadman time")
+@router.post(
+    "/teleop", name="teleop", summary="Joint velocities, jaw and tool, valid for the deadman time"
+)
 def teleop(body: TeleopIn, station: StationDep, who: Caller) -> Ack:
     params = body.model_dump()
     station.execute(

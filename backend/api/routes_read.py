@@ -1,4 +1,7 @@
-"""REST routes that only read: state, events, cameras, the current target, control, audit."""
+"""REST routes that only read: state, events, cameras, the current target, control, audit.
+
+Every one needs a token of a role that may read (the router's dependency), the audit log
+one that may audit; only the health check is open (`public`)."""
 
 from __future__ import annotations
 
@@ -8,15 +11,16 @@ from fastapi import APIRouter, Query, Response
 
 from ..errors import NotReady
 from . import serialize
-from .deps import Caller, StationDep
+from .deps import StationDep, permission
 from .models import PROBLEMS, ControlOut, EpipolarIn, EpipolarOut, TargetOut, problem_response
 from .security import Permission
 from .serialize import events_out
 
-router = APIRouter(responses=PROBLEMS)
+public = APIRouter(responses=PROBLEMS)
+router = APIRouter(responses=PROBLEMS, dependencies=[permission(Permission.READ)])
 
 
-@router.get(
+@public.get(
     "/health",
     summary="Whether the backend can command the arm: 200 ok, 503 down (no token needed)",
     responses={503: {"description": "the CAN link or the control loop is not working"}},
@@ -32,20 +36,17 @@ def health(station: StationDep, response: Response) -> dict:
 
 
 @router.get("/state", summary="Joints, TCP pose, mode, faults, link health, loop timing")
-def state(station: StationDep, who: Caller) -> dict:
-    station.require(who, Permission.READ, "reading the state")
+def state(station: StationDep) -> dict:
     return station.state()
 
 
 @router.get("/events", summary="The backend's recent events (up to 200), oldest first")
-def events(station: StationDep, who: Caller) -> list[dict]:
-    station.require(who, Permission.READ, "reading events")
+def events(station: StationDep) -> list[dict]:
     return events_out(station.backend)
 
 
 @router.get("/cameras", summary="Both calibrations and stream status")
-def cameras(station: StationDep, who: Caller) -> dict:
-    station.require(who, Permission.READ, "reading the cameras")
+def cameras(station: StationDep) -> dict:
     return station.cameras_out()
 
 
@@ -55,8 +56,7 @@ def cameras(station: StationDep, who: Caller) -> dict:
     response_class=Response,
     responses={200: {"content": {"image/jpeg": {}}}},
 )
-def frame(camera: Literal["left", "right"], station: StationDep, who: Caller) -> Response:
-    station.require(who, Permission.READ, "reading the cameras")
+def frame(camera: Literal["left", "right"], station: StationDep) -> Response:
     stream = station.backend.streams.get(camera)
     latest = stream.latest() if stream is not None else None
     if latest is None:
@@ -66,8 +66,7 @@ def frame(camera: Literal["left", "right"], station: StationDep, who: Caller) ->
 
 
 @router.post("/vision/epipolar", summary="The other view's epipolar curve of a pixel")
-def epipolar(body: EpipolarIn, station: StationDep, who: Caller) -> EpipolarOut:
-    station.require(who, Permission.READ, "epipolar guidance")
+def epipolar(body: EpipolarIn, station: StationDep) -> EpipolarOut:
     return EpipolarOut(**station.epipolar(body.camera, body.pixel))
 
 
@@ -76,20 +75,19 @@ def epipolar(body: EpipolarIn, station: StationDep, who: Caller) -> EpipolarOut:
     summary="The current target, with the present tool possession",
     responses={404: problem_response("not_found: no target yet: tap T, X and Y on both views")},
 )
-def current_target(station: StationDep, who: Caller) -> TargetOut:
-    station.require(who, Permission.READ, "reading the target")
+def current_target(station: StationDep) -> TargetOut:
     return TargetOut(**station.current_target())
 
 
 @router.get("/control", summary="Who holds the control lock, and any hand-over request")
-def control(station: StationDep, who: Caller) -> ControlOut:
-    station.require(who, Permission.READ, "reading the control lock")
+def control(station: StationDep) -> ControlOut:
     return ControlOut(**station.control.snapshot())
 
 
-@router.get("/audit", summary="The newest audit entries (role system)")
-def audit(
-    station: StationDep, who: Caller, limit: Annotated[int, Query(ge=1, le=1000)] = 100
-) -> list[dict]:
-    station.require(who, Permission.AUDIT, "reading the audit log")
+@router.get(
+    "/audit",
+    summary="The newest audit entries (role system)",
+    dependencies=[permission(Permission.AUDIT)],
+)
+def audit(station: StationDep, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict]:
     return station.audit.recent(limit)

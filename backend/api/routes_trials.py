@@ -19,12 +19,13 @@ from ..errors import BackendError, NotReady
 from ..trials import Trial, TrialRecorder, format_table3, table3
 from ..trials.csvio import export_csv
 from ..trials.recorder import current_step
-from .deps import Caller, StationDep
+from .deps import Caller, StationDep, permission
 from .models import PROBLEMS, Request
 from .security import Permission, Principal
 from .station import Station
 
 router = APIRouter(prefix="/trials", tags=["trials"], responses=PROBLEMS)
+READ = permission(Permission.READ)  # every GET here; the changes audit (`_audited`)
 Result = TypeVar("Result")
 Mode = Literal["conventional", "assisted"]
 Status = Literal["running", "complete", "aborted"]
@@ -133,35 +134,33 @@ def abort(station: StationDep, who: Caller, body: TrialAbortIn | None = None) ->
     return trial_out(trial)
 
 
-@router.get("", summary="The trials, oldest first")
+@router.get("", dependencies=[READ], summary="The trials, oldest first")
 def list_trials(
-    station: StationDep,
-    who: Caller,
     recorder: RecorderDep,
     status: Status | None = None,
     mode: Mode | None = None,
     operator: Annotated[str | None, Query(max_length=64)] = None,
 ) -> list[TrialOut]:
-    station.require(who, Permission.READ, "reading the trials")
     return [trial_out(t) for t in recorder.store.list(status, mode, operator)]
 
 
-@router.get("/current", summary="The running trial, or null")
-def current(station: StationDep, who: Caller, recorder: RecorderDep) -> TrialOut | None:
-    station.require(who, Permission.READ, "reading the trials")
+@router.get("/current", dependencies=[READ], summary="The running trial, or null")
+def current(recorder: RecorderDep) -> TrialOut | None:
     trial = recorder.current
     return None if trial is None else trial_out(trial)
 
 
-@router.get("/report", summary="Table 3: mean step times by mode, reduction, paired t-test")
-def report(station: StationDep, who: Caller, recorder: RecorderDep) -> dict[str, Any]:
-    station.require(who, Permission.READ, "reading the trials")
+@router.get(
+    "/report",
+    dependencies=[READ],
+    summary="Table 3: mean step times by mode, reduction, paired t-test",
+)
+def report(recorder: RecorderDep) -> dict[str, Any]:
     table = table3(recorder.store.list())
     return table.to_dict() | {"text": format_table3(table)}
 
 
-def _figure(station: Station, who: Principal, recorder: TrialRecorder, kind: str) -> Response:
-    station.require(who, Permission.READ, "reading the trials")
+def _figure(recorder: TrialRecorder, kind: str) -> Response:
     # matplotlib is imported on the first figure, not when the backend starts.
     from ..trials import plots
 
@@ -173,32 +172,34 @@ def _figure(station: Station, who: Principal, recorder: TrialRecorder, kind: str
 
 @router.get(
     "/boxplot.svg",
+    dependencies=[READ],
     summary="Figure 12: box plots of the step times by mode (SVG)",
     response_class=Response,
     responses={200: {"content": {"image/svg+xml": {}}}},
 )
-def boxplot_svg(station: StationDep, who: Caller, recorder: RecorderDep) -> Response:
-    return _figure(station, who, recorder, "svg")
+def boxplot_svg(recorder: RecorderDep) -> Response:
+    return _figure(recorder, "svg")
 
 
 @router.get(
     "/boxplot.png",
+    dependencies=[READ],
     summary="Figure 12: box plots of the step times by mode (PNG)",
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}},
 )
-def boxplot_png(station: StationDep, who: Caller, recorder: RecorderDep) -> Response:
-    return _figure(station, who, recorder, "png")
+def boxplot_png(recorder: RecorderDep) -> Response:
+    return _figure(recorder, "png")
 
 
 @router.get(
     "/export.csv",
+    dependencies=[READ],
     summary="Every trial as CSV (docs/trials.md has the columns)",
     response_class=Response,
     responses={200: {"content": {"text/csv": {}}}},
 )
-def export(station: StationDep, who: Caller, recorder: RecorderDep) -> Response:
-    station.require(who, Permission.READ, "reading the trials")
+def export(recorder: RecorderDep) -> Response:
     headers = NO_CACHE | {"Content-Disposition": 'attachment; filename="uw3hil-trials.csv"'}
     return Response(
         export_csv(recorder.store.list()), media_type="text/csv; charset=utf-8", headers=headers

@@ -1,0 +1,42 @@
+"""How the REST routes are declared: a command route is named by its command, so a
+request refused before its handler runs is audited as that command whatever the handler
+is called; every read route needs a token that may read, the health check none."""
+
+from __future__ import annotations
+
+from fastapi.routing import APIRoute
+
+from backend.api import routes_command, routes_read, routes_trials
+from backend.api.station import COMMANDS
+
+
+def routes(router) -> list[APIRoute]:
+    return [r for r in router.routes if isinstance(r, APIRoute)]
+
+
+def test_every_command_route_is_named_by_a_command_and_every_command_has_one() -> None:
+    names = [r.name for r in routes(routes_command.router)]
+    assert set(names) <= set(COMMANDS), set(names) - set(COMMANDS)
+    assert set(COMMANDS) <= set(names), set(COMMANDS) - set(names)
+    assert len(names) == len(set(names))
+
+
+def checks(route: APIRoute) -> list[str]:
+    """The permission checks among a route's dependencies (`deps.permission`)."""
+    return [
+        d.call.__qualname__
+        for d in route.dependant.dependencies
+        if d.call is not None and d.call.__qualname__.startswith("permission.")
+    ]
+
+
+def test_every_read_route_checks_a_permission_and_the_health_check_none() -> None:
+    gets = [
+        r
+        for r in [*routes(routes_read.router), *routes(routes_trials.router)]
+        if "GET" in r.methods
+    ]
+    assert len(gets) >= 10
+    assert all(checks(r) for r in gets), [r.path for r in gets if not checks(r)]
+    (health,) = routes(routes_read.public)
+    assert health.path == "/health" and not checks(health)
