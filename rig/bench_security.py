@@ -54,7 +54,25 @@ def security_figures() -> dict:
             figures = _ping_figures(rig)
             figures["unauth_control_paths"] = _unauthenticated_ways_in(rig)
             figures |= _audit_figures(rig)
+        figures["audit_record_us_p50"] = _audit_record_us(Path(workdir) / "bench-audit.sqlite3")
     return figures
+
+
+def _audit_record_us(path: Path, rows: int = 2000) -> float:
+    """The median time of one `AuditLog.record` on the caller's thread (the row queued
+    for the writer, not yet on disk), µs."""
+    from backend.api.audit import AuditLog
+    from backend.api.security import Principal, Role
+
+    audit, who, times = AuditLog(path), Principal("bench", Role.OPERATOR), []
+    try:
+        for i in range(rows):
+            start = time.perf_counter()
+            audit.record(who, "ws", "teleop", {"i": i}, "ok")
+            times.append((time.perf_counter() - start) * 1e6)
+    finally:
+        audit.close()
+    return round(float(np.median(times)), 1)
 
 
 # -- the API's responsiveness under large unauthenticated bodies -----------------------------

@@ -167,7 +167,7 @@ def test_socketcan_vcan0_exchanges_a_frame():
     try:
         b = open_bus("socketcan", "vcan0")
         try:
-            assert exchange(a, b) is not None
+            assert exchange(a, b).arbitration_id == 0x123  # exchange checks the rest
         finally:
             b.shutdown()
     finally:

@@ -197,13 +197,14 @@ def test_the_database_uses_wal_and_the_documented_schema(audit: AuditLog, db: Pa
     ]
 
 
-def test_record_does_not_wait_for_the_disk(audit: AuditLog) -> None:
-    start = time.perf_counter()
+def test_record_queues_the_row_and_the_writer_stores_every_one(audit: AuditLog, db: Path) -> None:
+    """Recording hands the row to the writer (the time it takes is a benchmark figure,
+    `audit_record_us_p50`); every queued row reaches the disk, read back by another
+    connection."""
     for i in range(2000):
         audit.record(ANN, "ws", "teleop", {"i": i}, "ok")
-    queued_in = time.perf_counter() - start
-    assert queued_in < 1.0
-    assert len(audit) == 2000
+    audit.flush()
+    assert raw_query(db, "SELECT COUNT(*) FROM audit")[0][0] == 2000
 
 
 def test_rows_reach_the_disk_without_a_flush(audit: AuditLog, db: Path) -> None:

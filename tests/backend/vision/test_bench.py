@@ -22,5 +22,15 @@ def test_bench_taps_recover_the_bench_target(left, right):
     np.testing.assert_allclose(estimate.rotation, truth, atol=ROTATION_TOL)
 
 
-def test_bench_estimate_returns_a_time():
-    assert bench_estimate(n=5) > 0.0
+def test_bench_estimate_times_every_call_it_makes(monkeypatch):
+    """The figure is the median of one timing per estimate (after a warm-up): n calls
+    timed, the median of their (here: fake) durations returned, in µs."""
+    import backend.vision.bench as bench
+
+    ticks = iter(range(0, 10**9, 1000))  # every clock read 1 µs after the last
+    monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
+    calls = []
+    real = bench.estimate_pose
+    monkeypatch.setattr(bench, "estimate_pose", lambda *a: calls.append(1) or real(*a))
+    assert bench_estimate(n=7) == 1.0
+    assert len(calls) == 7 + 7  # the warm-up, then the timed ones
