@@ -19,7 +19,7 @@ COMMANDS = {
     "assist": ("backend.assist_cli", "estimate from six taps, plan, check and go, once"),
     "can": ("rig.can_tools", "frame table, log decoding, live monitor, recording"),
     "study": ("rig.study", "reproduce the paper's studies on this rig (estimation: Table 1)"),
-    "bench": ("rig.bench", "measure the rig's timing figures on real processes"),
+    "bench": ("rig.bench.cli", "measure the rig's timing figures on real processes"),
     "run": ("rig.run_cli", "run a scripted HIL scenario (the cable gripping task) and report"),
     "replay": ("rig.replay", "play a recorded CAN log back onto a bus with its original timing"),
     "trials": ("rig.trials_cli", "trial records: Table 3 and box plots of step times by mode"),

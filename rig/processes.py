@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import secrets
 import signal
@@ -30,6 +31,8 @@ from protocol import bus_token
 from protocol.bus import open_bus
 from protocol.client import UW3Client
 from protocol.messages import ControllerState
+
+log = logging.getLogger("uw3hil.rig")
 
 # Generous, because a cold start on a busy two-core machine imports OpenCV and SciPy
 # slowly; a healthy machine is up in a few seconds.
@@ -411,3 +414,32 @@ def remote_rig(
     return running_rig(
         RigOptions(emulator=with_emulator, video=video, emulator_args=emulator_args, quiet=quiet)
     )
+
+
+RIG_START_ATTEMPTS = 2  # a cold start on a busy machine can outlast the launcher's waits
+
+
+@contextlib.contextmanager
+def running_sim(
+    workdir: Path, tokens: dict[str, ApiToken], settings: dict[str, str] | None = None
+) -> Iterator[Rig]:
+    """The whole rig as `uw3hil sim` starts it (bus server, emulator with both cameras,
+    backend with the API and the page), through the same launcher, on free loopback ports,
+    with ``tokens`` as its only tokens, working in ``workdir`` (its logs and databases land
+    there, nothing in the source tree). ``settings``: configuration overrides
+    (``UW3HIL_SECTION__KEY``); none by default, so what is measured is the rig as shipped."""
+    options = RigOptions(
+        video=True, backend=True, tokens=tokens, settings=settings or {}, workdir=workdir
+    )
+    for attempt in range(1, RIG_START_ATTEMPTS + 1):
+        try:
+            rig = start_rig(options)
+            break
+        except RigError:
+            if attempt == RIG_START_ATTEMPTS:
+                raise
+            log.warning("the rig did not come up (logs in %s); trying again", workdir)
+    try:
+        yield rig
+    finally:
+        stop_rig(rig)

@@ -19,8 +19,8 @@ from emulator.config import EmulatorConfig
 from emulator.world.config import SceneConfig
 from protocol.cameras import Cameras
 from protocol.config import load_section
-from rig.bench_operator import launch_chromium, open_page, running_sim
-from rig.processes import ApiToken, Rig, make_tokens
+from rig.browser import launch_chromium, open_page
+from rig.processes import ApiToken, Rig, make_tokens, running_sim
 
 # Fewer camera frames than the rig's 20/s: on two shared cores the renderer, the relay and
 # a browser decoding up to three pages' streams would otherwise leave the page too little

@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
-from rig.bench_operator import chromium_executable, open_page, running_sim
-from rig.processes import make_tokens
+from rig.browser import chromium_executable, open_page
+from rig.processes import make_tokens, running_sim
 
 pytestmark = [
     pytest.mark.browser,

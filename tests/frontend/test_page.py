@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 from backend.kinematics import ArmKinematics
 from emulator.world.tasks import handle_grasp_pose
 from protocol import timing
-from rig.bench_operator import chromium_executable
+from rig.browser import chromium_executable
 from rig.scenes import DEFAULT_OBJECT, ideal_taps
 
 pytestmark = [

@@ -43,7 +43,7 @@ def served(api) -> Iterator[tuple[str, Any]]:
 @pytest.fixture
 def chromium() -> Iterator[Any]:
     sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed")
-    from rig.bench_operator import launch_chromium
+    from rig.browser import launch_chromium
 
     with sync_api.sync_playwright() as playwright:
         try:

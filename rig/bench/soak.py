@@ -28,22 +28,19 @@ from typing import Any
 import httpx
 import numpy as np
 
-from .bench_operator import (
+from ..browser import launch_chromium, open_page
+from ..processes import Rig, make_tokens, running_sim
+from .stops import (
     STOP_MARKS_JS,
-    _at_rest,
-    _go_to,
-    _ok,
-    _prepare_operator,
-    _progress_at_least,
-    _stop_poses,
-    launch_chromium,
-    open_page,
-    rest,
-    running_sim,
-    viewers,
+    at_rest,
+    go_to,
+    json_of,
+    prepare_operator,
+    progress_at_least,
+    stop_poses,
     wait,
 )
-from .processes import Rig, make_tokens
+from .viewers import rest, viewers
 
 JOG_RAD_S = 0.1  # joint 1, well inside its limit
 JOG_S = 2.0
@@ -91,26 +88,27 @@ class Watch(threading.Thread):
 
 
 def _jog(client: httpx.Client) -> None:
-    _ok(client.put("/mode", json={"mode": "teleop"}), "mode teleop")
-    sign = -1.0 if _ok(client.get("/state"), "GET /state")["joints"][0]["position_rad"] > 0 else 1.0
+    json_of(client.put("/mode", json={"mode": "teleop"}), "mode teleop")
+    joint_1 = json_of(client.get("/state"), "GET /state")["joints"][0]["position_rad"]
+    sign = -1.0 if joint_1 > 0 else 1.0
     end = time.monotonic() + JOG_S
     while time.monotonic() < end:
         velocities = [sign * JOG_RAD_S, 0.0, 0.0, 0.0, 0.0, 0.0]
-        _ok(client.post("/teleop", json={"velocities_rad_s": velocities}), "POST /teleop")
+        json_of(client.post("/teleop", json={"velocities_rad_s": velocities}), "POST /teleop")
         time.sleep(TELEOP_PERIOD_S)
-    wait(lambda: _at_rest(client), 10.0, "the jog to end")
+    wait(lambda: at_rest(client), 10.0, "the jog to end")
 
 
 def _round(page: Any, client: httpx.Client, poses: list[dict], k: int) -> None:
     """One round of the pattern: jog, an assisted motion to its goal, one stopped."""
     _jog(client)
-    _ok(client.put("/mode", json={"mode": "assist"}), "mode assist")
-    duration = _go_to(client, poses[k % 2])
-    wait(lambda: _at_rest(client), duration + 30.0, "the motion to reach its goal")
-    _go_to(client, poses[(k + 1) % 2])
-    wait(lambda: _progress_at_least(client, 0.5), 60.0, "the motion half way")
+    json_of(client.put("/mode", json={"mode": "assist"}), "mode assist")
+    duration = go_to(client, poses[k % 2])
+    wait(lambda: at_rest(client), duration + 30.0, "the motion to reach its goal")
+    go_to(client, poses[(k + 1) % 2])
+    wait(lambda: progress_at_least(client, 0.5), 60.0, "the motion half way")
     page.locator("#btn-stop").click()
-    wait(lambda: _at_rest(client), 15.0, "the arm to hold after the stop")
+    wait(lambda: at_rest(client), 15.0, "the arm to hold after the stop")
     time.sleep(PAUSE_S)
 
 
@@ -118,7 +116,7 @@ def soak_figures(minutes: float = 10.0, workdir: Path | None = None) -> dict:
     from playwright.sync_api import sync_playwright
 
     tokens = make_tokens(("soak-operator", "operator"), ("soak-viewer", "viewer"))
-    poses = _stop_poses()
+    poses = stop_poses()
     with contextlib.ExitStack() as stack:
         if workdir is None:
             workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="uw3hil-")))
@@ -132,7 +130,7 @@ def soak_figures(minutes: float = 10.0, workdir: Path | None = None) -> dict:
         watch.start()
         stack.callback(watch.close)
         client = stack.enter_context(rest(rig, "soak-operator"))
-        _prepare_operator(client)
+        prepare_operator(client)
         start, rounds, failed = time.monotonic(), 0, []
         while time.monotonic() - start < minutes * 60.0:
             try:
@@ -140,8 +138,8 @@ def soak_figures(minutes: float = 10.0, workdir: Path | None = None) -> dict:
             except RuntimeError as exc:  # reported, and the operator carries on
                 failed.append(str(exc)[:200])
                 _progress(f"round {rounds + 1} failed: {exc}")
-                _ok(client.post("/stop", json={}), "POST /stop")
-                _prepare_operator(client)
+                json_of(client.post("/stop", json={}), "POST /stop")
+                prepare_operator(client)
             rounds += 1
             _progress(f"round {rounds}, {(time.monotonic() - start) / 60:.1f} min")
         time.sleep(1.5)  # the watch's last look

@@ -1,7 +1,6 @@
-"""`uw3hil bench`: the rig's timing figures, measured on real processes.
-
-Starts `uw3hil bus` and `uw3hil emulator` as separate processes on a loopback port of
-their own and drives the emulator over the `remote` bus, as a backend would:
+"""The controller over the wire, for `uw3hil bench` (section "emulator"): `uw3hil bus` and
+`uw3hil emulator` as separate processes on a loopback port of their own, the emulator
+driven over the `remote` bus as a backend would:
 
 - round trip: a command frame sent -> the first UW3_Status echoing its alive counter;
 - emulator cycle jitter: the p99 of the emulator's own loop lateness, as it reports it
@@ -10,20 +9,11 @@ their own and drives the emulator over the `remote` bus, as a backend would:
   velocity zero, against the budget watchdog timeout + stop ramp;
 - E2E: 1-, 2- and 3-bit corruptions of genuine command frames injected into the live
   command stream; accepted = injected - rejections the emulator counted.
-
-Then the replay's timing on a log recorded off the rig (`bench_replay`), the backend's
-figures (`bench_backend`), the cameras' (`bench_video`) and the
-operator station's (`bench_operator`: the whole rig with viewers and the page in Chromium,
-the rig's CPU, then `bench_load` under load), the scripted task's (`bench_task`), the
-emulator's own cost (`bench_emulator`, section "cost"), the renderer's (`bench_render`), and
-on request the 10-minute soak (`bench_soak`). `--only SECTION` picks sections.
 """
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import logging
 import random
 import sys
@@ -44,36 +34,12 @@ from protocol.messages import (
     RxErrorCounts,
 )
 
-from .processes import remote_rig
+from ..processes import remote_rig
 
 log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ZERO = MotionCommand((0.0,) * 6)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
-SECTIONS = (
-    "emulator", "cost", "render", "replay", "backend", "video", "operator", "task", "security",
-    "soak",
-)  # fmt: skip
-DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "soak")  # the soak takes 10 minutes
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print one JSON object only")
-    parser.add_argument("--duration", type=float, default=10.0, help="round-trip run, s")
-    parser.add_argument("--corrupt", type=int, default=3000, help="corrupted frames to inject")
-    parser.add_argument(
-        "--emulator-only", action="store_true", help="only the emulator's and the bus's figures"
-    )
-    parser.add_argument(
-        "--only",
-        action="append",
-        choices=SECTIONS,
-        metavar="SECTION",
-        help=f"only these sections (repeatable): {', '.join(SECTIONS)}; default: all but soak",
-    )
-    parser.add_argument(
-        "--soak-minutes", type=float, default=10.0, help="how long the soak runs, min"
-    )
 
 
 def _progress(text: str) -> None:
@@ -236,50 +202,3 @@ def run_bench(duration: float, corrupt: int) -> dict:
         "e2e_corrupt_frames_injected": injected,
         "e2e_corrupt_frames_accepted": accepted,
     }
-
-
-def run(args: argparse.Namespace) -> int:
-    sections = args.only or (["emulator"] if args.emulator_only else DEFAULT_SECTIONS)
-    figures = run_bench(args.duration, args.corrupt) if "emulator" in sections else {}
-    if "cost" in sections:
-        from .bench_emulator import emulator_figures
-
-        figures |= emulator_figures()
-    if "render" in sections:
-        from .bench_render import render_figures
-
-        figures |= render_figures()
-    if "replay" in sections:
-        from .bench_replay import replay_figures
-
-        figures |= replay_figures()
-    if "backend" in sections:
-        from .bench_backend import backend_figures  # the backend pulls in OpenCV
-
-        figures |= backend_figures()
-    if "video" in sections:
-        from .bench_video import video_figures
-
-        figures |= video_figures()
-    if "operator" in sections:
-        from .bench_operator import operator_figures
-
-        figures |= operator_figures()
-    if "task" in sections:
-        from .bench_task import task_figures
-
-        figures |= task_figures()
-    if "security" in sections:
-        from .bench_security import security_figures
-
-        figures |= security_figures()
-    if "soak" in sections:
-        from .bench_soak import soak_figures
-
-        figures |= soak_figures(args.soak_minutes)
-    if args.json:
-        print(json.dumps(figures))
-    else:
-        for key, value in figures.items():
-            print(f"{key:45s} {value}")
-    return 0

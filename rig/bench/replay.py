@@ -30,10 +30,10 @@ import numpy as np
 from protocol.bus import open_bus
 from protocol.timing import realtime
 
-from .bench import CommandStream
-from .processes import remote_rig
-from .recording import Recorder
-from .replay import REALTIME_PRIORITY, Player, Result, read_log, schedule
+from ..processes import remote_rig
+from ..recording import Recorder
+from ..replay import REALTIME_PRIORITY, Player, Result, read_log, schedule
+from .wire import CommandStream
 
 RECORD_S = 4.0
 FORMATS = (".log", ".asc")

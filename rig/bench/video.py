@@ -17,7 +17,7 @@ import numpy as np
 from backend.vision.stream import CameraStream
 from protocol.messages import Heartbeat
 
-from .processes import remote_rig
+from ..processes import remote_rig
 
 CAMERAS = ("left", "right")
 

@@ -21,8 +21,8 @@ from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.timing import FixedRateRunner, realtime
 
-from .processes import remote_rig
-from .scenes import DEFAULT_OBJECT, as_taps, ideal_taps
+from ..processes import remote_rig
+from ..scenes import DEFAULT_OBJECT, as_taps, ideal_taps
 
 
 def _progress(text: str) -> None:

@@ -32,8 +32,8 @@ import httpx
 import numpy as np
 from websockets.sync.client import connect
 
-from .bench_cpu import process_tree
-from .processes import TOLERANT_SETTINGS, Rig, RigError, RigOptions, make_tokens, running_rig
+from ..processes import TOLERANT_SETTINGS, Rig, RigError, RigOptions, make_tokens, running_rig
+from .cpu import process_tree
 
 LARGE_BODY_BYTES = 12 * 1024 * 1024
 PING_PERIOD_S = 0.05

@@ -25,7 +25,7 @@ from protocol.client import UW3Client
 from protocol.messages import Heartbeat, MotionCommand
 from protocol.timing import realtime
 
-from .processes import remote_rig
+from ..processes import remote_rig
 
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
 ROLL_SPEED = 0.3  # rad/s on the continuous wrist roll: moves for ever, never on a stop

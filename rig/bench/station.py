@@ -31,7 +31,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from .bench_operator import Viewer
+from .viewers import Viewer
 
 STRESS_VIEWERS = 20
 SLOW_READ_S = 2.0

@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .scenario import load_scenario
+from ..scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 MODES = ("assisted", "conventional")
@@ -28,7 +28,7 @@ def _progress(text: str) -> None:
 
 def task_figures(config: str | None = None) -> dict:
     """``{"task_assisted_s", "task_conventional_s", "task_simulated": True}``, s."""
-    from .scenario.run import run_scenario  # the backend's imports, only when measured
+    from ..scenario.run import run_scenario  # the backend's imports, only when measured
 
     figures: dict = {}
     for mode in MODES:

@@ -8,7 +8,7 @@ import os
 import time
 from pathlib import Path
 
-from .processes import Rig
+from ..processes import Rig
 
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 

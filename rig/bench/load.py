@@ -1,4 +1,4 @@
-"""The figures under load for `uw3hil bench`: the rig of `bench_operator` (``uw3hil sim``,
+"""The figures under load for `uw3hil bench`: the rig of `operator` (``uw3hil sim``,
 the page in Chromium as the operator) with 20 WebSocket viewers, each receiving the state
 and both cameras, and a REST client polling ``GET /state`` at 10 Hz, while the operator
 runs assisted motions and stops them from the page. The added viewers run in a process
@@ -9,9 +9,9 @@ times the stops, and the figure would be the probe's backlog.
   over its own 1-s windows as ``GET /state`` reports it (``loop.jitter_ms_p99``), read
   by the poller; the median window during the load, and the worst window as ``..._worst``.
   ``control_period_jitter_ms_p99_quiet`` is the same reading in the same run before the
-  load starts (the page and `bench_operator`'s four viewers only): the baseline.
+  load starts (the page and `operator`'s four viewers only): the baseline.
 - ``stop_latency_ms_p99_load``: Stop clicked on the page during an assisted motion -> the
-  first all-zero joint feedback on the bus, as `bench_operator.measure_stop_latency`
+  first all-zero joint feedback on the bus, as `stops.measure_stop_latency`
   measures it, `LOAD_STOP_RUNS` times under the load.
 """
 
@@ -24,8 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from .bench_operator import Viewer, measure_stop_latency, rest
-from .processes import Rig
+from ..processes import Rig
+from .stops import measure_stop_latency
+from .viewers import Viewer, rest
 
 LOAD_VIEWERS = 20
 POLL_HZ = 10.0
@@ -103,7 +104,7 @@ def load_figures(rig: Rig, page: Any, operator: str, viewer: str, present: list[
 
 
 class ViewerProcess:
-    """``count`` viewers (`bench_operator.Viewer`) in a child process, until the block
+    """``count`` viewers (`viewers.Viewer`) in a child process, until the block
     ends; `failure` is the first viewer's error, or None."""
 
     def __init__(self, rig: Rig, name: str, count: int) -> None:

@@ -1,0 +1,91 @@
+"""`uw3hil bench`: the rig's timing figures, measured on real processes, by section.
+
+- emulator: the controller over the wire (`wire`); cost: the emulator's own CPU
+  (`emulator`); render: the camera renderer (`render`);
+- replay: a log recorded off the rig played back (`replay`); backend: the control loop
+  and the assisted motion (`backend`); video: the cameras (`video`);
+- operator: the whole rig with viewers and the page in Chromium, the rig's CPU, then under
+  load (`operator`, `load`, `station`); task: the scripted task (`task`); security: the
+  API under hostile input (`security`); soak, on request: 10 minutes of use (`soak`).
+
+`--only SECTION` picks sections; the figures print as one JSON object with ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from .wire import run_bench
+
+SECTIONS = (
+    "emulator", "cost", "render", "replay", "backend", "video", "operator", "task", "security",
+    "soak",
+)  # fmt: skip
+DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "soak")  # the soak takes 10 minutes
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    parser.add_argument("--duration", type=float, default=10.0, help="round-trip run, s")
+    parser.add_argument("--corrupt", type=int, default=3000, help="corrupted frames to inject")
+    parser.add_argument(
+        "--emulator-only", action="store_true", help="only the emulator's and the bus's figures"
+    )
+    parser.add_argument(
+        "--only",
+        action="append",
+        choices=SECTIONS,
+        metavar="SECTION",
+        help=f"only these sections (repeatable): {', '.join(SECTIONS)}; default: all but soak",
+    )
+    parser.add_argument(
+        "--soak-minutes", type=float, default=10.0, help="how long the soak runs, min"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    sections = args.only or (["emulator"] if args.emulator_only else DEFAULT_SECTIONS)
+    figures = run_bench(args.duration, args.corrupt) if "emulator" in sections else {}
+    if "cost" in sections:
+        from .emulator import emulator_figures
+
+        figures |= emulator_figures()
+    if "render" in sections:
+        from .render import render_figures
+
+        figures |= render_figures()
+    if "replay" in sections:
+        from .replay import replay_figures
+
+        figures |= replay_figures()
+    if "backend" in sections:
+        from .backend import backend_figures  # the backend pulls in OpenCV
+
+        figures |= backend_figures()
+    if "video" in sections:
+        from .video import video_figures
+
+        figures |= video_figures()
+    if "operator" in sections:
+        from .operator import operator_figures
+
+        figures |= operator_figures()
+    if "task" in sections:
+        from .task import task_figures
+
+        figures |= task_figures()
+    if "security" in sections:
+        from .security import security_figures
+
+        figures |= security_figures()
+    if "soak" in sections:
+        from .soak import soak_figures
+
+        figures |= soak_figures(args.soak_minutes)
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        for key, value in figures.items():
+            print(f"{key:45s} {value}")
+    return 0
