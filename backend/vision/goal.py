@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .touch import PoseEstimate
+from .taps import PoseEstimate
 
 
 def offset_length(t_o_m: float, tool_length_m: float, holding_tool: bool) -> float:
