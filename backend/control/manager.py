@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 
-from protocol.messages import MotionCommand
+from protocol.messages import EStop, MotionCommand
 from protocol.resilient_bus import BusDown
 
 from .controllers import Demand
@@ -62,10 +62,10 @@ class ControlManager:
         outbox, self.supervisor.outbox = self.supervisor.outbox, []
         for request in outbox:
             try:
-                if request == "estop":
+                if isinstance(request, EStop):
                     self.hardware.estop()
                 else:
-                    self.hardware.request(*request)
+                    self.hardware.request(request.request, request.mode)
             except BusDown:
                 # Lost with the link (said once by the bus). The controller has stopped
                 # on its watchdog; nothing is sent late, Enable starts again afresh.

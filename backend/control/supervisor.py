@@ -18,7 +18,14 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from protocol.messages import ControllerState, ControlMode, Request
+from protocol.messages import (
+    ControllerState,
+    ControlMode,
+    ControlRequest,
+    EStop,
+    EStopSource,
+    Request,
+)
 
 from ..config import AssistConfig
 from ..errors import NotReady, WrongMode
@@ -76,8 +83,9 @@ class Supervisor:
     last_state: ArmState | None = None
     events: deque[Event] = field(default_factory=lambda: deque(maxlen=EVENTS_KEPT))
     events_logged: int = 0
-    outbox: list[str | tuple[Request, ControlMode]] = field(default_factory=list)
-    """Requests for the controller, sent by the manager: (request, mode) or "estop"."""
+    outbox: list[ControlRequest | EStop] = field(default_factory=list)
+    """What the controller is to be asked (the protocol's own messages), sent by the
+    manager: a request with its mode, or an e-stop."""
     assist_config: AssistConfig = field(default_factory=AssistConfig)
     """Tracking-error abort and goal tolerances of the assisted motion."""
     last_result: AssistResult | None = None
@@ -110,7 +118,7 @@ class Supervisor:
             self._drive_controller_mode(self.last_state, self.now)
 
     def estop(self) -> None:
-        self.outbox.append("estop")
+        self.outbox.append(EStop(EStopSource.BACKEND))
         self._switch("e-stop")
         # Nothing moves until Enable, even before the controller's status says ESTOP.
         self._estopped = True
@@ -224,7 +232,7 @@ class Supervisor:
         if now - self._last_request_at >= ENABLE_RETRY_S:
             request = Request.ENABLE if controller == ControllerState.DISABLED else Request.RESET
             if controller != ControllerState.BOOT:
-                self.outbox.append((request, ControlMode.VELOCITY))
+                self.outbox.append(ControlRequest(request, ControlMode.VELOCITY))
                 self._last_request_at = now
 
     def _drive_controller_mode(self, state: ArmState, now: float) -> None:
@@ -237,7 +245,7 @@ class Supervisor:
         if self.activity == Activity.HOLD and self._holding_goal:
             wanted = ControlMode.VELOCITY  # the P loop keeps the goal precisely
         if status.mode != wanted and now - self._last_mode_request_at >= ENABLE_RETRY_S:
-            self.outbox.append((Request.SET_MODE, wanted))
+            self.outbox.append(ControlRequest(Request.SET_MODE, wanted))
             self._last_mode_request_at = now
 
     # -- helpers -----------------------------------------------------------------------------
