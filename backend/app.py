@@ -22,6 +22,7 @@ from protocol.timing import FixedRateRunner, wait_until
 from .assist import Plan, Target, make_plan, make_target
 from .config import BackendConfig
 from .control.controllers import AssistController, Demand, HoldController, TeleopController
+from .control.faults import Fault
 from .control.hardware import ArmState, CanHardware
 from .control.limits import JointLimits
 from .control.manager import ControlManager
@@ -169,7 +170,7 @@ class Backend:
         return self.manager.state
 
     @property
-    def fault(self) -> str | None:
+    def fault(self) -> Fault | None:
         return self.supervisor.fault
 
     @property

@@ -178,7 +178,8 @@ def assist_once(backend: Backend, taps: Taps, holding_tool: bool, timeout: float
         return {"result": "refused", "reason": "no controller on the bus"}
     try:
         if not backend.enable():
-            return {"result": "refused", "reason": backend.fault or "enable failed"}
+            fault = backend.fault
+            return {"result": "refused", "reason": fault.text if fault else "enable failed"}
         estimate = backend.estimate(taps)
         backend.set_mode(Mode.ASSIST)
         backend.set_tool_possession(holding_tool)
@@ -192,7 +193,7 @@ def assist_once(backend: Backend, taps: Taps, holding_tool: bool, timeout: float
     reached = finished and backend.fault is None and result is not None and result.reached
     report = {
         "result": "goal reached" if reached else "aborted",
-        "fault": backend.fault,
+        "fault": None if backend.fault is None else backend.fault.text,
         "events": [f"{e.kind}: {e.text}" for e in backend.supervisor.events],
         "duration_s": round(plan.duration_s, 3),
         "estimate": {

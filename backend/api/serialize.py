@@ -144,7 +144,7 @@ def link_out(backend: Backend) -> dict:
     return {
         "status": "ok" if state.valid else "stale",
         "feedback_age_ms": finite(max(0.0, state.feedback_age_s) * 1000, 1),
-        "detail": state.fault,
+        "detail": None if state.fault is None else state.fault.text,
     }
 
 

@@ -202,7 +202,8 @@ class Station:
 
     def enable(self) -> None:
         if not self.backend.enable():
-            raise NotReady(self.backend.fault or "the controller did not enable")
+            fault = self.backend.fault
+            raise NotReady(fault.text if fault else "the controller did not enable")
 
     def set_mode(self, mode: Mode) -> None:
         self.backend.set_mode(mode)
@@ -300,7 +301,8 @@ class Station:
             "mode": supervisor.mode.value,
             "activity": supervisor.activity.value,
             "holding_tool": supervisor.holding_tool,
-            "fault": supervisor.fault,
+            "fault": None if supervisor.fault is None else supervisor.fault.text,
+            "fault_code": None if supervisor.fault is None else supervisor.fault.code.value,
             "motion": serialize.motion_out(backend),
             "pending_plan": supervisor.pending_plan is not None,
             "has_target": has_target,

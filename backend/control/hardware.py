@@ -31,6 +31,7 @@ from protocol.messages import (
 )
 
 from ..config import BackendConfig
+from .faults import Fault, FaultCode
 
 FEEDBACK_FRAMES = ("UW3_JointPos_A", "UW3_JointPos_B", "UW3_JointVel_A", "UW3_JointVel_B")
 
@@ -44,7 +45,7 @@ class ArmState:
     status: ControllerStatus | None
     gripper: GripperState | None
     feedback_age_s: float
-    fault: str | None = None
+    fault: Fault | None = None
     """Why the feedback cannot be trusted this cycle, or None."""
 
     @property
@@ -88,9 +89,10 @@ class CanHardware:
             self.feedback_age_max_s = max(self.feedback_age_max_s, age)
         if age > self.stale_after_s and not math.isinf(age):
             # Feedback that was there and stopped; none yet at start-up is not a fault.
-            fault = (
+            fault = Fault(
+                FaultCode.STALE_FEEDBACK,
                 f"no joint feedback from the controller for {age * 1000:.0f} ms "
-                f"(limit {self.stale_after_s * 1000:.0f} ms)"
+                f"(limit {self.stale_after_s * 1000:.0f} ms)",
             )
         q = np.zeros(6) if positions is None else self._unwrapped(positions.positions)
         qdot = np.zeros(6) if velocities is None else np.array(velocities.velocities)

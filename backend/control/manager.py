@@ -15,6 +15,7 @@ from protocol.messages import EStop, MotionCommand
 from protocol.resilient_bus import BusDown
 
 from .controllers import Demand
+from .faults import Fault, FaultCode
 from .hardware import ArmState, CanHardware
 from .limits import JointLimits
 from .supervisor import Supervisor
@@ -45,7 +46,9 @@ class ControlManager:
                 velocities = self.limits.compensate_deadband(demand.velocities)
             except Exception as exc:  # the loop must outlive any defect
                 log.exception("control cycle failed")
-                self.supervisor.latch_fault(f"internal error in the control cycle: {exc}")
+                self.supervisor.latch_fault(
+                    Fault(FaultCode.INTERNAL, f"internal error in the control cycle: {exc}")
+                )
                 demand, velocities = Demand.zero(), np.zeros(6)
             self.command = demand.velocities
             self.cycles += 1

@@ -36,6 +36,7 @@ from .controllers import (
     HoldController,
     TeleopController,
 )
+from .faults import Fault, FaultCode
 from .hardware import ArmState
 
 if TYPE_CHECKING:  # the assist package plans with the kinematics; the loop only keeps it
@@ -77,7 +78,7 @@ class Supervisor:
     mode: Mode = Mode.TELEOP
     holding_tool: bool = False
     activity: Activity = Activity.HOLD
-    fault: str | None = None
+    fault: Fault | None = None
     assist: AssistController | None = None
     pending_plan: Plan | None = None
     last_state: ArmState | None = None
@@ -182,8 +183,11 @@ class Supervisor:
         limit_mm = self.assist_config.max_tracking_error_mm
         if assist.tracking_error_m * 1000 > limit_mm:
             self.latch_fault(
-                f"tracking error {assist.tracking_error_m * 1000:.0f} mm exceeds "
-                f"{limit_mm:.0f} mm during the assisted motion"
+                Fault(
+                    FaultCode.TRACKING_ERROR,
+                    f"tracking error {assist.tracking_error_m * 1000:.0f} mm exceeds "
+                    f"{limit_mm:.0f} mm during the assisted motion",
+                )
             )
             return Demand.zero()
         if assist.done(now):
@@ -214,7 +218,9 @@ class Supervisor:
         if status is not None and status.state in LATCHED and self.fault is None:
             moving = self.activity != Activity.HOLD
             if moving or self._enable_since is None:
-                self.latch_fault(f"the controller is in {status.state.name}")
+                self.latch_fault(
+                    Fault(FaultCode.CONTROLLER_LATCHED, f"the controller is in {status.state.name}")
+                )
 
     def _drive_enable(self, state: ArmState, now: float) -> None:
         if self._enable_since is None or state.status is None:
@@ -227,7 +233,12 @@ class Supervisor:
             return
         if now - self._enable_since > ENABLE_TIMEOUT_S:
             self._enable_since = None
-            self.latch_fault(f"enable failed: the controller stayed in {controller.name}")
+            self.latch_fault(
+                Fault(
+                    FaultCode.ENABLE_FAILED,
+                    f"enable failed: the controller stayed in {controller.name}",
+                )
+            )
             return
         if now - self._last_request_at >= ENABLE_RETRY_S:
             request = Request.ENABLE if controller == ControllerState.DISABLED else Request.RESET
@@ -263,11 +274,11 @@ class Supervisor:
         self._holding_goal = False
         self._last_mode_request_at = -math.inf  # ask for HOLD at once
 
-    def latch_fault(self, reason: str | None) -> None:
+    def latch_fault(self, fault: Fault) -> None:
         """Latch a fault (the first one stays): the arm holds until Enable."""
         if self.fault is None:
-            self.fault = reason or "fault"
-            self._event("fault", self.fault)
+            self.fault = fault
+            self._event("fault", fault.text)
             self._switch("fault")
 
     def _require_mode(self, mode: Mode, what: str) -> None:

@@ -35,6 +35,7 @@ from protocol.timing import wait_until
 from ..app import checked_teleop, make_limits, open_streams, plan_from_state
 from ..assist import Plan, Target, make_target
 from ..config import BackendConfig
+from ..control.faults import Fault
 from ..control.supervisor import Event, Mode
 from ..errors import BusFault, NotReady
 from ..ik import WdlsSolver
@@ -170,7 +171,7 @@ class LoopClient:
         return self.view().runner
 
     @property
-    def fault(self) -> str | None:
+    def fault(self) -> Fault | None:
         return self.view().fault
 
     @property

@@ -40,6 +40,7 @@ from protocol.messages import (
 )
 
 from ..control.controllers import AssistResult
+from ..control.faults import Fault
 from ..control.hardware import ArmState
 from ..control.supervisor import Event
 from ..errors import BackendError, BusFault, NotFound, NotReady, Unreachable, WrongMode
@@ -93,7 +94,7 @@ class Snapshot:
     mode: str
     activity: str
     holding_tool: bool
-    fault: str | None
+    fault: Fault | None
     pending_plan: bool
     enable_pending: bool
     assist: AssistInfo | None

@@ -16,6 +16,7 @@ from protocol.timing import LatenessStats
 
 from ..config import BackendConfig
 from ..control.controllers import AssistResult
+from ..control.faults import Fault, FaultCode
 from ..control.hardware import ArmState
 from ..control.limits import JointLimits
 from ..control.supervisor import Activity, Event, Mode
@@ -51,7 +52,7 @@ class SupervisorView:
     mode: Mode
     activity: Activity
     holding_tool: bool
-    fault: str | None
+    fault: Fault | None
     pending_plan: bool | None
     """True when a plan is pending, None when not (read as ``is not None``)."""
     assist: AssistView | None
@@ -94,7 +95,7 @@ class LoopView:
     clock: Callable[[], float] = field(default=time.monotonic)
 
     @property
-    def fault(self) -> str | None:
+    def fault(self) -> Fault | None:
         return self.supervisor.fault
 
     @property
@@ -147,7 +148,7 @@ def gone_view(
         mode=Mode(last.mode) if last else Mode.TELEOP,
         activity=Activity.HOLD,
         holding_tool=last.holding_tool if last else False,
-        fault=f"the control loop is gone: {why}",
+        fault=Fault(FaultCode.LOOP_GONE, f"the control loop is gone: {why}"),
         pending_plan=None,
         assist=None,
         last_result=last.last_result if last else None,

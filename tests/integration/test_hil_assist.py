@@ -15,6 +15,7 @@ import pytest
 
 from backend.app import Backend
 from backend.config import BackendConfig
+from backend.control.faults import FaultCode
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady
 from backend.kinematics import axis_angle_error
@@ -112,7 +113,8 @@ def test_stop_mid_motion_halts_and_nothing_resumes(backend, cameras):
 def test_killing_the_emulator_faults_the_backend(rig, backend):
     rig.kill_emulator()
     assert backend.wait(lambda b: b.fault is not None, 2.0)
-    assert "no joint feedback" in backend.fault
+    assert backend.fault.code == FaultCode.STALE_FEEDBACK
+    assert "no joint feedback" in backend.fault.text
 
 
 def run_assist_cli(rig, taps: dict, tmp_path) -> tuple[int, dict]:

@@ -4,6 +4,8 @@ is called; every read route needs a token that may read, the health check none."
 
 from __future__ import annotations
 
+import re
+
 from fastapi.routing import APIRoute
 
 from backend.api import routes_command, routes_read, routes_trials
@@ -40,3 +42,14 @@ def test_every_read_route_checks_a_permission_and_the_health_check_none() -> Non
     assert all(checks(r) for r in gets), [r.path for r in gets if not checks(r)]
     (health,) = routes(routes_read.public)
     assert health.path == "/health" and not checks(health)
+
+
+def test_the_fault_codes_the_api_documents_are_the_codes_the_backend_latches() -> None:
+    from pathlib import Path
+
+    from backend.control.faults import FaultCode
+
+    api = (Path(__file__).parents[3] / "docs" / "api.md").read_text(encoding="utf-8")
+    table = api.split("| `fault_code` | latched when |", 1)[1].split("\n\n", 1)[0]
+    documented = set(re.findall(r"^\| `([a-z_]+)` \|", table, re.M))
+    assert documented == {code.value for code in FaultCode}

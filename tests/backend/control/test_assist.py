@@ -12,6 +12,7 @@ import pytest
 
 from backend.assist import check_path
 from backend.config import BackendConfig, PlannerConfig
+from backend.control.faults import FaultCode
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, Unreachable, WrongMode
 from backend.kinematics import axis_angle_error
@@ -168,5 +169,6 @@ def test_a_stuck_joint_aborts_the_motion_on_tracking_error(make_loop):
     _, plan = planned(loop)
     loop.backend.go()
     assert loop.run(plan.duration_s, lambda lp: lp.backend.fault is not None)
-    assert "tracking error" in loop.backend.fault
+    assert loop.backend.fault.code == FaultCode.TRACKING_ERROR
+    assert "tracking error" in loop.backend.fault.text
     assert loop.run(1.0, lambda lp: not lp.node.plant.v.any())

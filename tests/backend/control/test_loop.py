@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from backend.config import BackendConfig
+from backend.control.faults import FaultCode
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, WrongMode
 from emulator.config import EmulatorConfig
@@ -119,7 +120,8 @@ def test_stale_feedback_faults_one_loop_period_after_the_derived_limit(loop):
     silent_for, loop_period_s = loop.clock.now - silent_at, 1 / loop.backend.config.loop_rate_hz
     assert silent_for >= limit_s - cycle_s - loop_period_s  # not before the limit
     assert silent_for <= limit_s + loop_period_s + 1e-6  # and at the first cycle after it
-    assert "no joint feedback" in loop.backend.fault
+    assert loop.backend.fault.code == FaultCode.STALE_FEEDBACK
+    assert "no joint feedback" in loop.backend.fault.text
     with pytest.raises(NotReady, match="faulted"):
         loop.backend.teleop(J1)
 
@@ -130,7 +132,8 @@ def test_a_controller_estop_latches_a_fault_until_enable(loop):
     loop.backend.estop()
     assert loop.run(0.2, lambda lp: lp.controller_state == ControllerState.ESTOP)
     loop.run(0.3)
-    assert loop.backend.fault is not None and "ESTOP" in loop.backend.fault
+    assert loop.backend.fault.code == FaultCode.CONTROLLER_LATCHED
+    assert "ESTOP" in loop.backend.fault.text
     rest = loop.q_true
     loop.run(1.0)
     assert np.allclose(loop.q_true, rest, atol=STILL_RAD)

@@ -23,6 +23,7 @@ from backend.api.security import TokenStore
 from backend.api.station import Station
 from backend.app import Backend
 from backend.config import LoopConfig
+from backend.control.faults import FaultCode
 from backend.control.supervisor import Activity, Mode
 from backend.errors import NotReady, WrongMode
 from backend.loop.client import LoopClient
@@ -185,7 +186,8 @@ def test_a_dead_loop_is_noticed_and_a_stop_becomes_an_estop_on_the_bus(rig: IpcR
     assert wait_for(lambda: not client.alive, 0.5)
     status, why = client.loop_health()
     assert status == "gone" and "closed" in why
-    assert client.view().fault.startswith("the control loop is gone")
+    assert client.view().fault.code == FaultCode.LOOP_GONE
+    assert client.view().fault.text.startswith("the control loop is gone")
     with pytest.raises(LoopGone):
         client.set_mode(Mode.ASSIST)
     assert rig.truth_state() == ControllerState.ENABLED
