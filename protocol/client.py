@@ -31,6 +31,7 @@ from .messages import (
     MotionCommand,
     Request,
     RxErrorCounts,
+    joint_frame_names,
 )
 
 TYPED = {
@@ -40,9 +41,10 @@ TYPED = {
     "UW3_Heartbeat": Heartbeat,
 }
 JOINT_PAIRS = {
-    JointPositions: ("UW3_JointPos_A", "UW3_JointPos_B"),
-    JointVelocities: ("UW3_JointVel_A", "UW3_JointVel_B"),
+    JointPositions: joint_frame_names("UW3_JointPos"),
+    JointVelocities: joint_frame_names("UW3_JointVel"),
 }
+"""The frames a joint-indexed message travels in (a pair for the UW3's six joints)."""
 
 
 class Transmitter:

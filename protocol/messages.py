@@ -2,13 +2,15 @@
 
 Each message knows the DBC frame(s) it travels in: `frames()` gives ``{message name:
 signals}`` for `Codec.encode`, `from_frames()` builds the message back from decoded
-signals. Joint-indexed tuples are ordered joint 1 .. 6.
+signals. Joint-indexed tuples are ordered joint 1 .. `N_JOINTS`; the joint count and
+which frame carries which joint are read from the DBC's J<i>_Pos signals.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -17,13 +19,40 @@ from typing import ClassVar
 from cantools.database.can import Signal
 
 from .codec import load_database
+from .urdf import load_robot
 
-N_JOINTS = 6
 Signals = Mapping[str, float]
 FrameSignals = dict[str, dict[str, float]]
 
-# Joints travel three to a frame: joints 1-3 in the "_A" frame, 4-6 in the "_B" frame.
-_GROUPS = (("A", range(0, 3)), ("B", range(3, 6)))
+_POSITION_FRAME_PREFIX = "UW3_JointPos_"
+_POSITION_SIGNAL = re.compile(r"J(?P<number>[0-9]+)_Pos")
+
+
+def _joint_groups() -> dict[str, tuple[int, ...]]:
+    """The joints (0-based) of each frame group, from the J<i>_Pos signals of the
+    UW3_JointPos_<group> frames; every joint-indexed frame family shares this layout."""
+    groups = {}
+    for message in load_database().messages:
+        if message.name.startswith(_POSITION_FRAME_PREFIX):
+            numbers = (_POSITION_SIGNAL.fullmatch(s.name) for s in message.signals)
+            group = message.name.removeprefix(_POSITION_FRAME_PREFIX)
+            groups[group] = tuple(sorted(int(m["number"]) - 1 for m in numbers if m))
+    joints = sorted(j for js in groups.values() for j in js)
+    if joints != list(range(len(joints))):
+        numbers = [j + 1 for j in joints]
+        raise ValueError(f"the DBC's J<i>_Pos signals must number joints 1 .. n, got {numbers}")
+    return dict(sorted(groups.items()))
+
+
+JOINT_GROUPS = _joint_groups()
+"""Frame group -> the joints (0-based) its frames carry: {"A": (0, 1, 2), "B": (3, 4, 5)}
+for the UW3, whose frames hold three joints each."""
+N_JOINTS = sum(len(joints) for joints in JOINT_GROUPS.values())
+
+
+def joint_frame_names(prefix: str) -> tuple[str, ...]:
+    """The frames of one joint-indexed family, e.g. "UW3_JointPos" -> its _A and _B frames."""
+    return tuple(f"{prefix}_{group}" for group in JOINT_GROUPS)
 
 
 class ControllerState(enum.IntEnum):
@@ -104,18 +133,22 @@ def _capped(message: str, name: str, value: float) -> float:
     return min(value, _signal(message, name).maximum)
 
 
-def _joint_frames(prefix: str, suffix: str, values: tuple[float, ...]) -> FrameSignals:
+def _check_joint_count(values: tuple[float, ...]) -> None:
     if len(values) != N_JOINTS:
         raise ValueError(f"expected {N_JOINTS} joint values, got {len(values)}")
+
+
+def _joint_frames(prefix: str, suffix: str, values: tuple[float, ...]) -> FrameSignals:
+    _check_joint_count(values)
     return {
         f"{prefix}_{group}": {f"J{i + 1}_{suffix}": float(values[i]) for i in joints}
-        for group, joints in _GROUPS
+        for group, joints in JOINT_GROUPS.items()
     }
 
 
 def _joint_values(prefix: str, suffix: str, frames: Mapping[str, Signals]) -> tuple[float, ...]:
     values = [0.0] * N_JOINTS
-    for group, joints in _GROUPS:
+    for group, joints in JOINT_GROUPS.items():
         signals = frames[f"{prefix}_{group}"]
         for i in joints:
             values[i] = signals[f"J{i + 1}_{suffix}"]
@@ -174,6 +207,9 @@ class MotionCommand:
 ROLL_LSB = 2 * math.pi / 65536
 """J6_Pos's scale in the DBC: the continuous roll is a signed 16-bit turn."""
 
+_CONTINUOUS = tuple(joint.continuous for joint in load_robot().arm_joints)
+"""Per joint: continuous in the URDF, so it travels wrapped (the wrist roll)."""
+
 
 def wrap_roll(angle: float) -> float:
     """The roll angle on the wire's grid, wrapped to [-pi, pi) (raw -32768 .. 32767)."""
@@ -183,12 +219,16 @@ def wrap_roll(angle: float) -> float:
 
 @dataclass(frozen=True)
 class JointPositions:
-    """Joint angles, rad; joint 6 (continuous roll) travels wrapped to [-pi, pi)."""
+    """Joint angles, rad; the continuous wrist roll travels wrapped to [-pi, pi)."""
 
     positions: tuple[float, ...]
 
     def frames(self) -> FrameSignals:
-        positions = (*self.positions[:5], wrap_roll(self.positions[5]))
+        _check_joint_count(self.positions)
+        positions = tuple(
+            wrap_roll(q) if continuous else q
+            for q, continuous in zip(self.positions, _CONTINUOUS, strict=True)
+        )
         return _joint_frames("UW3_JointPos", "Pos", positions)
 
     @classmethod

@@ -8,7 +8,7 @@ import pytest
 from protocol import DBC_PATH, URDF_PATH
 from protocol.codec import Codec, load_database
 from protocol.errors import EncodeError
-from protocol.messages import JointPositions
+from protocol.messages import JOINT_GROUPS, N_JOINTS, JointPositions, MotionCommand
 from protocol.urdf import load_robot
 
 from .protocol_oracles import raw_bounds
@@ -82,6 +82,58 @@ def lever_m(joint_name):
 def test_arm_joints_are_the_six_joints_base_to_wrist():
     assert tuple(j.name for j in ROBOT.arm_joints) == ARM_JOINTS
     assert [j.name for j in chain_to_tcp()] == [*ARM_JOINTS, "tcp_fixed"]
+
+
+def test_the_dbcs_joint_count_is_the_urdfs_actuated_arm_joints():
+    actuated_arm = [
+        j
+        for j in URDF_ROOT.findall("joint")
+        if j.get("type") in ("revolute", "continuous") and j.find("mimic") is None
+    ]
+    assert N_JOINTS == len(actuated_arm) == len(ARM_JOINTS)
+
+
+@pytest.mark.parametrize(
+    ("prefix", "suffix"),
+    [("UW3_JointVelCmd", "VelCmd"), ("UW3_JointPos", "Pos"), ("UW3_JointVel", "Vel")],
+)
+def test_every_joint_frame_family_carries_the_joint_groups(prefix, suffix):
+    """Each family's frames, as cantools reads them, hold exactly the joints of their
+    group, so the groups read from the position frames hold for the others too."""
+    carried = {
+        m.name: sorted(s.name for s in m.signals if s.name.endswith(f"_{suffix}"))
+        for m in DB.messages
+        if m.name.startswith(f"{prefix}_")
+    }
+    expected = {
+        f"{prefix}_{group}": sorted(f"J{i + 1}_{suffix}" for i in joints)
+        for group, joints in JOINT_GROUPS.items()
+    }
+    assert carried == expected
+    assert sorted(i for joints in JOINT_GROUPS.values() for i in joints) == list(range(N_JOINTS))
+
+
+def test_each_joint_travels_in_its_own_signal():
+    """Distinct values through the typed messages and the codec come back joint by joint."""
+    codec = Codec()
+    values = tuple(-0.01 * (i + 1) for i in range(N_JOINTS))  # inside every range
+    for message, prefix, suffix in (
+        (JointPositions(values), "UW3_JointPos", "Pos"),
+        (MotionCommand(values), "UW3_JointVelCmd", "VelCmd"),
+    ):
+        decoded = {}
+        for name, signals in message.frames().items():
+            decoded |= codec.decode(codec.encode(name, signals, 0)).signals
+        for joint in range(1, N_JOINTS + 1):
+            scale = joint_signal(prefix, suffix, joint).scale
+            assert decoded[f"J{joint}_{suffix}"] == pytest.approx(-0.01 * joint, abs=scale)
+
+
+def test_the_status_frame_flags_every_joint():
+    names = {s.name for s in MESSAGES["UW3_Status"].signals}
+    for flag in ("Fault", "AtMin", "AtMax"):
+        joints = {n for n in names if n[0] == "J" and n[1].isdigit() and n.endswith(f"_{flag}")}
+        assert joints == {f"J{i}_{flag}" for i in range(1, N_JOINTS + 1)}
 
 
 @pytest.mark.parametrize("joint", range(1, 6))
