@@ -53,10 +53,10 @@ def open_streams(config: BackendConfig) -> dict[str, CameraStream]:
 
 
 def checked_teleop(velocities: tuple[float, ...], kinematics: ArmKinematics) -> np.ndarray:
-    """Six finite joint velocities within the URDF's limits (rad/s), else ValueError."""
+    """One finite velocity per joint within the URDF's limits (rad/s), else ValueError."""
     v = np.asarray(velocities, dtype=float)
-    if v.shape != (6,) or not np.all(np.isfinite(v)):
-        raise ValueError("tele-operation needs 6 finite joint velocities in rad/s")
+    if v.shape != (kinematics.n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"tele-operation needs {kinematics.n} finite joint velocities in rad/s")
     over = np.abs(v) > kinematics.velocity_limits
     if over.any():
         i = int(np.flatnonzero(over)[0])

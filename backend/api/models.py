@@ -10,6 +10,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from protocol.messages import N_JOINTS
+
 from ..control.supervisor import Mode
 
 # Strict scalars: pydantic's lax mode would take "0.1" or true for a velocity and 1 or
@@ -17,6 +19,7 @@ from ..control.supervisor import Mode
 Number = Annotated[float, Field(strict=True)]
 Flag = Annotated[bool, Field(strict=True)]
 Pixel = tuple[Number, Number]
+PerJoint = tuple[(Number,) * N_JOINTS]  # one item per joint, joint 1 first
 # Answers give pixels as two-item lists: a valid JSON schema everywhere (a tuple's
 # "prefixItems" inside "items" is not valid OpenAPI 3.0 for every tool that reads it).
 PixelOut = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -72,8 +75,8 @@ class ToolPossessionIn(Request):
 
 
 class TeleopIn(Request):
-    velocities_rad_s: tuple[Number, Number, Number, Number, Number, Number] = Field(
-        description="joint 1..6 velocities, rad/s, each within its limit; valid for the "
+    velocities_rad_s: PerJoint = Field(
+        description=f"joint 1..{N_JOINTS} velocities, rad/s, each within its limit; valid for the "
         "deadman time (0.3 s): repeat at >= 5 Hz to keep moving"
     )
     jaw: Valve = Field("stop", description="jaw valve: open or close while commanded")

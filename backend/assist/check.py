@@ -52,7 +52,7 @@ def check_path(
     dt = config.check_step_s
     steps = max(2, math.ceil(path.duration / dt) + 1)
     q = np.array(q_start, dtype=float)
-    qdot = np.zeros(6)
+    qdot = np.zeros(kinematics.n)
     rows, times = [q.copy()], [0.0]
     min_sigma, max_error = math.inf, 0.0
 

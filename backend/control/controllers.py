@@ -17,7 +17,7 @@ import numpy as np
 from backend.ik import WdlsSolver
 from backend.kinematics import ArmKinematics, axis_angle_error
 from backend.planning import CartesianQuintic
-from protocol.messages import ValveCommand
+from protocol.messages import N_JOINTS, ValveCommand
 
 from .hardware import ArmState
 
@@ -32,7 +32,7 @@ class Demand:
 
     @classmethod
     def zero(cls) -> Demand:
-        return cls(np.zeros(6))
+        return cls(np.zeros(N_JOINTS))
 
 
 @dataclass
@@ -100,7 +100,7 @@ class AssistController:
     q_ref: np.ndarray
     settle_s: float
     started: float
-    qdot_ref: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    qdot_ref: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     max_tracking_error_m: float = 0.0
     tracking_error_m: float = 0.0
 

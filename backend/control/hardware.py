@@ -17,9 +17,10 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from protocol.client import UW3Client
+from protocol.client import JOINT_PAIRS, UW3Client
 from protocol.codec import feedback_period_s
 from protocol.messages import (
+    N_JOINTS,
     ControllerStatus,
     ControlMode,
     EStopSource,
@@ -31,14 +32,15 @@ from protocol.messages import (
 )
 
 from ..config import BackendConfig
+from ..kinematics import ArmKinematics
 from .faults import Fault, FaultCode
 
-FEEDBACK_FRAMES = ("UW3_JointPos_A", "UW3_JointPos_B", "UW3_JointVel_A", "UW3_JointVel_B")
+FEEDBACK_FRAMES = (*JOINT_PAIRS[JointPositions], *JOINT_PAIRS[JointVelocities])
 
 
 @dataclass(frozen=True)
 class ArmState:
-    """What the backend knows about the arm at one cycle (SI units, joint 1 .. 6)."""
+    """What the backend knows about the arm at one cycle (SI units, joint 1 .. N_JOINTS)."""
 
     q: np.ndarray
     qdot: np.ndarray
@@ -68,8 +70,11 @@ class CanHardware:
         self.feedback_age_max_s = 0.0
         """The oldest the joint feedback has been at a read since it first came, s: the
         longest gap the loop saw (the soak benchmark reports it)."""
-        self._roll_turns = 0
-        self._last_roll: float | None = None
+        self._continuous = ArmKinematics.from_urdf().continuous
+        """The joints that travel wrapped to [-pi, pi) and are unwrapped here: the roll."""
+        self._turns = np.zeros(np.count_nonzero(self._continuous))
+        """Whole turns counted so far on each continuous joint."""
+        self._last_wrapped: np.ndarray | None = None
         self.started = clock()
         self.last_command: MotionCommand | None = None
 
@@ -94,21 +99,20 @@ class CanHardware:
                 f"no joint feedback from the controller for {age * 1000:.0f} ms "
                 f"(limit {self.stale_after_s * 1000:.0f} ms)",
             )
-        q = np.zeros(6) if positions is None else self._unwrapped(positions.positions)
-        qdot = np.zeros(6) if velocities is None else np.array(velocities.velocities)
+        q = np.zeros(N_JOINTS) if positions is None else self._unwrapped(positions.positions)
+        qdot = np.zeros(N_JOINTS) if velocities is None else np.array(velocities.velocities)
         return ArmState(q, qdot, self.client.status, self.client.get(GripperState), age, fault)
 
     def _unwrapped(self, positions: tuple[float, ...]) -> np.ndarray:
-        roll = positions[5]
-        if self._last_roll is not None:
-            jump = roll - self._last_roll
-            if jump > math.pi:
-                self._roll_turns -= 1
-            elif jump < -math.pi:
-                self._roll_turns += 1
-        self._last_roll = roll
         q = np.array(positions)
-        q[5] = roll + 2 * math.pi * self._roll_turns
+        wrapped = q[self._continuous]
+        if self._last_wrapped is not None:
+            # A jump of more than half a turn between two readings is the wrap, not motion.
+            jump = wrapped - self._last_wrapped
+            self._turns -= jump > math.pi
+            self._turns += jump < -math.pi
+        self._last_wrapped = wrapped
+        q[self._continuous] = wrapped + 2 * math.pi * self._turns
         return q
 
     def write(self, command: MotionCommand) -> None:

@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 
-from protocol.messages import EStop, MotionCommand
+from protocol.messages import N_JOINTS, EStop, MotionCommand
 from protocol.resilient_bus import BusDown
 
 from .controllers import Demand
@@ -31,7 +31,7 @@ class ControlManager:
         self.lock = threading.RLock()
         """Held by every cycle and by every command from another thread."""
         self.state: ArmState | None = None
-        self.command = np.zeros(6)
+        self.command = np.zeros(N_JOINTS)
         self.cycles = 0
 
     def cycle(self, now: float, period: float) -> None:
@@ -49,7 +49,7 @@ class ControlManager:
                 self.supervisor.latch_fault(
                     Fault(FaultCode.INTERNAL, f"internal error in the control cycle: {exc}")
                 )
-                demand, velocities = Demand.zero(), np.zeros(6)
+                demand, velocities = Demand.zero(), np.zeros(N_JOINTS)
             self.command = demand.velocities
             self.cycles += 1
             try:
