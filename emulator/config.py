@@ -17,7 +17,7 @@ Six = list[float]
 
 
 class Hydraulics(Section):
-    """Per-joint hydraulic velocity loop (joint 1 .. 6)."""
+    """Per-joint hydraulic velocity loop (joint 1 .. N_JOINTS)."""
 
     tau_s: Six = Field(
         default=[0.25, 0.25, 0.2, 0.15, 0.15, 0.1],

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol.messages import (
+    JOINT_GROUPS,
+    N_JOINTS,
     ControllerState,
     ControlMode,
     FaultCode,
@@ -27,7 +29,6 @@ from .gripper import Actuator
 from .plant import Plant
 
 LATCHED = (ControllerState.WATCHDOG, ControllerState.ESTOP, ControllerState.FAULT)
-JOINT_GROUPS = {"A": slice(0, 3), "B": slice(3, 6)}
 
 
 @dataclass
@@ -41,9 +42,9 @@ class Controller:
     fault_code: FaultCode = FaultCode.NONE
     last_request: Request = Request.NONE
     request_result: RequestResult = RequestResult.NONE
-    encoder_failed: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=bool))
+    encoder_failed: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS, dtype=bool))
     boot_until: float = 0.0
-    _demand: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    _demand: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
     _last_command: dict[str, float] = field(
         default_factory=lambda: dict.fromkeys(JOINT_GROUPS, -math.inf)
     )
@@ -74,7 +75,7 @@ class Controller:
         self._last_command[group] = now
         if not self.moving_allowed:
             return
-        self._demand[JOINT_GROUPS[group]] = velocities
+        self._demand[list(JOINT_GROUPS[group])] = velocities
         self.plant.command(self._demand)
         if jaw is not None:
             self.jaw.command = jaw
@@ -137,7 +138,7 @@ class Controller:
     def _enter(self, state: ControllerState, now: float, ramp_s: float) -> None:
         """Every transition stops the valves and forgets the demands it had."""
         self.state = state
-        self._demand = np.zeros(6)
+        self._demand = np.zeros(N_JOINTS)
         self.plant.stop(now, ramp_s)
         self.jaw.command = ValveCommand.STOP
         self.tool.command = ValveCommand.STOP

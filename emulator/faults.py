@@ -7,7 +7,7 @@ start; no START = at once, no DURATION = for good):
   delay=S       deliver every outgoing frame S seconds late
   corrupt=P     flip one random bit of an outgoing frame with probability P
   silence       transmit nothing (the controller keeps running)
-  stuck=J       joint J (1..6) no longer moves, whatever it is commanded
+  stuck=J       joint J (1 .. N_JOINTS) no longer moves, whatever it is commanded
   encoder=J     joint J's resolver fails: its position freezes, the controller faults
   boot-delay=S  stay in BOOT, silent, for S seconds after start (start-up only)
 
@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
+
+from protocol.messages import N_JOINTS
 
 KINDS = {
     "drop": "probability",
@@ -71,8 +73,8 @@ class FaultSpec:
         unit = KINDS[self.kind]
         if unit == "probability" and not 0.0 <= self.value <= 1.0:
             raise ValueError(f"bad fault spec {text!r}: probability must be in [0, 1]")
-        if unit == "joint" and self.value not in (1, 2, 3, 4, 5, 6):
-            raise ValueError(f"bad fault spec {text!r}: joint must be 1..6")
+        if unit == "joint" and self.value not in range(1, N_JOINTS + 1):
+            raise ValueError(f"bad fault spec {text!r}: joint must be 1..{N_JOINTS}")
         if unit == "seconds" and not 0.0 <= self.value <= 3600:
             raise ValueError(f"bad fault spec {text!r}: seconds must be in [0, 3600]")
         if not (self.start_s >= 0 and self.duration_s > 0):  # also refuses NaN
@@ -131,7 +133,7 @@ class Faults:
         return [s for s in self.specs if s.kind == kind and s.active(elapsed)]
 
     def joints(self, kind: str, elapsed: float) -> np.ndarray:
-        mask = np.zeros(6, dtype=bool)
+        mask = np.zeros(N_JOINTS, dtype=bool)
         for spec in self.active(kind, elapsed):
             mask[spec.joint_index] = True
         return mask

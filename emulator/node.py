@@ -31,6 +31,8 @@ import numpy as np
 from protocol.codec import Codec, Frame
 from protocol.e2e import E2EReceiver, Verdict, is_classic_data
 from protocol.messages import (
+    JOINT_GROUPS,
+    N_JOINTS,
     ControllerState,
     ControllerStatus,
     ControlMode,
@@ -59,6 +61,7 @@ log = logging.getLogger(__name__)
 
 WORLD_PERIOD_S = 0.01  # grasps are judged at 100 Hz: the jaw moves 0.5 mm per step
 WAKE_FRAMES = ("UW3_EStop", "UW3_ControlRequest")  # event frames: answered at once
+COMMAND_FRAME_PREFIX = "UW3_JointVelCmd_"  # then the frame group: the joints it carries
 SAME_INSTANT_S = 1e-9  # event times this close to a physics tick are that tick
 FAULT_MASKS = ("stuck", "encoder")
 FEEDBACK_FRAMES = (JointPositions, JointVelocities, GripperState, ControllerStatus)
@@ -105,9 +108,9 @@ class EmulatorNode(Reports):
         self.inbox: deque[tuple[can.Message, float]] = deque()
         self.lock = threading.Lock()
         """Held by every cycle, and by the harness while it reads or changes the world."""
-        self.echo = {"A": 0, "B": 0, "request": 0}
+        self.echo = {**dict.fromkeys(JOINT_GROUPS, 0), "request": 0}
         self._tx_counters: dict[str, int] = {}
-        self._frozen = np.zeros(6)
+        self._frozen = np.zeros(N_JOINTS)
         self._masked = False  # a fault mask (stuck, encoder) is set
         self._restart_clock(clock())
         self._last_status: ControllerStatus | None = None
@@ -316,17 +319,17 @@ class EmulatorNode(Reports):
             result = self.controller.request(request, ControlMode(int(s["Mode"])), now)
             if request == Request.ENABLE and result == RequestResult.ACCEPTED:
                 self.receiver.restart_streams()  # the new session's streams start afresh
-        elif frame.name == "UW3_JointVelCmd_A":
-            self.echo["A"] = frame.counter
-            self.controller.command("A", (s["J1_VelCmd"], s["J2_VelCmd"], s["J3_VelCmd"]), now)
-        elif frame.name == "UW3_JointVelCmd_B":
-            self.echo["B"] = frame.counter
+        elif frame.name.startswith(COMMAND_FRAME_PREFIX):
+            group = frame.name.removeprefix(COMMAND_FRAME_PREFIX)
+            self.echo[group] = frame.counter
+            # The valve commands ride in one of the group frames (the DBC says which).
+            valves = "JawCmd" in s
             self.controller.command(
-                "B",
-                (s["J4_VelCmd"], s["J5_VelCmd"], s["J6_VelCmd"]),
+                group,
+                tuple(s[f"J{i + 1}_VelCmd"] for i in JOINT_GROUPS[group]),
                 now,
-                jaw=ValveCommand(int(s["JawCmd"])),
-                tool=ValveCommand(int(s["ToolCmd"])),
+                jaw=ValveCommand(int(s["JawCmd"])) if valves else None,
+                tool=ValveCommand(int(s["ToolCmd"])) if valves else None,
             )
 
     # -- the physics ------------------------------------------------------------------------

@@ -6,7 +6,7 @@ integrates against hard stops at the URDF limits. A stop (watchdog, disable, hol
 e-stop) overrides the lag with a monitored deceleration ramp, as a controller's safe
 stop does: each joint's speed may only fall, at its max speed / ramp time, so every
 joint is at exactly zero within the ramp time (sooner when it was slower). Arrays are
-joint 1 .. 6, SI units.
+joint 1 .. N_JOINTS, SI units.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from protocol.messages import N_JOINTS
 from protocol.urdf import Robot
 
 from .config import EmulatorConfig
@@ -61,8 +62,8 @@ class Plant:
                 f"[{math.degrees(self.lower[i]):.1f}, {math.degrees(self.upper[i]):.1f}] deg"
             )
         self.q = q0.astype(float)
-        self.v = np.zeros(6)
-        self.stuck = np.zeros(6, dtype=bool)
+        self.v = np.zeros(N_JOINTS)
+        self.stuck = np.zeros(N_JOINTS, dtype=bool)
         self._ramp: tuple[float, list[float], list[float]] | None = None  # start, |v0|, decel
         # Per joint, as Python floats: six joints are too few for NumPy's per-call cost
         # to pay off, and `step` runs a few hundred times a second.
@@ -79,7 +80,7 @@ class Plant:
                 strict=True,
             )
         ]
-        self._target = [0.0] * 6
+        self._target = [0.0] * N_JOINTS
         """The lag's target speed per joint: the demand through the deadband."""
 
     # -- commands -------------------------------------------------------------------
@@ -96,7 +97,7 @@ class Plant:
     def stop(self, now: float, ramp_s: float) -> None:
         """Ramp every joint to zero, from full speed within ``ramp_s``; a steeper ramp
         overrides a gentler one, never the other way round."""
-        self._target = [0.0] * 6
+        self._target = [0.0] * N_JOINTS
         decel = (self.v_max / max(ramp_s, 1e-9)).tolist()
         if self._ramp is not None and all(
             d <= r for d, r in zip(decel, self._ramp[2], strict=True)
@@ -172,7 +173,7 @@ class Plant:
 
     def measured_positions(self) -> np.ndarray:
         """Resolver readings: noisy, quantised, clipped to the stops, roll wrapped to [-pi, pi)."""
-        q = self.q + self.rng.normal(0.0, self.noise, 6) if self.noise else self.q
+        q = self.q + self.rng.normal(0.0, self.noise, N_JOINTS) if self.noise else self.q
         readings = []
         for value, joint in zip(
             (np.round(q / self.lsb) * self.lsb).tolist(), self._joints, strict=True

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.urdf import Robot, origin_matrix
+from protocol.urdf import Robot, load_robot, origin_matrix
 
 from . import geometry as geo
 from .config import SceneConfig
@@ -31,7 +31,7 @@ __all__ = [
     "scene_primitives",
 ]
 
-N_ARM_JOINTS = 6
+N_ARM_JOINTS = len(load_robot().arm_joints)  # from the URDF: the renderer loads no DBC
 
 
 @dataclass(frozen=True)
