@@ -24,9 +24,10 @@ import can
 import numpy as np
 
 from emulator.config import EmulatorConfig
-from protocol.client import UW3Client
+from protocol.client import JOINT_PAIRS, UW3Client
 from protocol.e2e import COUNTER_MODULO, counter_of
 from protocol.messages import (
+    N_JOINTS,
     ControllerState,
     Heartbeat,
     JointVelocities,
@@ -38,7 +39,7 @@ from ..processes import remote_rig
 
 log = logging.getLogger("uw3hil.bench")
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
-ZERO = MotionCommand((0.0,) * 6)
+ZERO = MotionCommand((0.0,) * N_JOINTS)
 WATCHDOG_TEST_SPEED = 0.2  # rad/s on joint 1 (76 % of its limit), a brisk gross motion
 
 
@@ -93,7 +94,7 @@ def _at_rest_since(client: UW3Client, since: float) -> bool:
     return (
         v is not None
         and not any(v.velocities)
-        and min(client.received_at["UW3_JointVel_A"], client.received_at["UW3_JointVel_B"]) > since
+        and min(client.received_at[name] for name in JOINT_PAIRS[JointVelocities]) > since
     )
 
 

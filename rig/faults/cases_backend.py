@@ -16,6 +16,7 @@ import time
 from protocol.cameras import Cameras
 from protocol.codec import Codec, feedback_period_s
 from protocol.config import load_section
+from protocol.messages import N_JOINTS, joint_frame_names
 
 from .cases import (
     BACKEND,
@@ -36,7 +37,7 @@ from .ws_flood import ws_flood
 
 STALE_BUDGET_MS = (feedback_period_s() + BACKEND.feedback_jitter_budget_s) * 1000
 LOOP_MS = 1000 / BACKEND.loop_rate_hz
-COMMAND_IDS = ("UW3_JointVelCmd_A", "UW3_JointVelCmd_B")
+COMMAND_IDS = joint_frame_names("UW3_JointVelCmd")
 
 
 def fault_events(rig: FaultRig, api: Api) -> list[tuple[float, str]]:
@@ -177,7 +178,7 @@ def stuck_joint(rig: FaultRig) -> Result:
         moving = truth.wait(lambda s: max(map(abs, s.v)) > 0.02, 10.0)
         if moving is None:
             raise RuntimeError("the assisted motion did not start")
-        joint = max(range(6), key=lambda j: abs(moving.v[j])) + 1
+        joint = max(range(N_JOINTS), key=lambda j: abs(moving.v[j])) + 1
         t0 = rig.harness.inject(f"stuck={joint}")
         deadline = time.monotonic() + plan["duration_s"] + 5.0
         while time.monotonic() < deadline and api.state()["fault"] is None:

@@ -21,12 +21,19 @@ from dataclasses import dataclass, field
 import can
 
 from protocol.client import UW3Client
-from protocol.messages import ControllerStatus, ControlMode, MotionCommand, Request, RxErrorCounts
+from protocol.messages import (
+    N_JOINTS,
+    ControllerStatus,
+    ControlMode,
+    MotionCommand,
+    Request,
+    RxErrorCounts,
+)
 
 from .rig import Api, FaultRig, Inconclusive, Sample, TruthRecorder, go_realtime
 
 PERIOD_S = 0.01  # the backend's default 100 Hz command rate
-ZERO = MotionCommand((0.0,) * 6)
+ZERO = MotionCommand((0.0,) * N_JOINTS)
 SPEED_RAD_S = 0.15  # joint 1 (57 % of its limit): a brisk gross motion
 STEADY_TIMEOUT_S = 10.0
 LATCHED = ("WATCHDOG", "ESTOP", "FAULT")

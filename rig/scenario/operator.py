@@ -23,6 +23,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from backend.config import BackendConfig
 from backend.kinematics import ArmKinematics, axis_angle_error
 from protocol.timing import wait_until
 
@@ -30,7 +31,7 @@ TELEOP_HZ = 20.0
 JOG_GAIN = 1.5  # 1/s near the target: ~35 deg phase margin with 0.25 s lag + 0.4 s latency
 # Braking before the target as a person does (speed ~ sqrt(2 a e)): 60 % of the backend's
 # default acceleration limits, so the operator stops the joint, not the limiter.
-JOG_DECEL_RAD_S2 = np.array([0.3, 0.3, 0.3, 0.6, 0.6, 1.5])
+JOG_DECEL_RAD_S2 = 0.6 * np.array(BackendConfig.model_fields["accel_limit_rad_s2"].default)
 JOG_TOLERANCE_RAD = 0.003  # 6 mm at the 2 m reach: far inside the grasp tolerances
 JOG_MIN_RAD_S = 0.006  # a floor so a jog ends in finite time; overshoot ~ floor x latency
 CART_GAIN = 1.5  # 1/s, on the position and the rotation error
@@ -93,6 +94,10 @@ class Operator:
 
     def at_rest(self, state: dict) -> bool:
         return all(abs(j["velocity_rad_s"] or 0.0) < REST_RAD_S for j in state["joints"])
+
+    def zero_velocities(self) -> dict:
+        """A tele-operation body that commands every joint to stand still."""
+        return {"velocities_rad_s": [0.0] * self.kinematics.n}
 
     def wait_for(self, predicate: Callable[[dict], bool], timeout: float, what: str) -> dict:
         """Poll the state until ``predicate`` holds; OperatorError after ``timeout`` s."""
@@ -184,7 +189,7 @@ class Operator:
             present[0] = None
             stop.set()
             master.join(timeout=5.0)
-        self._teleop(self.http, {"velocities_rad_s": [0.0] * 6})  # let go: zero, not the last
+        self._teleop(self.http, self.zero_velocities())  # let go: zero, not the last
         return self.wait_for(
             lambda s: s["activity"] == "hold" and self.at_rest(s), 30.0, f"rest after {what}"
         )
@@ -206,13 +211,20 @@ class Operator:
                 self.progress(f"tele-operation refused: {exc}")
 
     def jog_joints_to(
-        self, target: np.ndarray, one_at_a_time: bool, what: str, order: tuple = tuple(range(6))
+        self,
+        target: np.ndarray,
+        one_at_a_time: bool,
+        what: str,
+        order: tuple[int, ...] | None = None,
     ) -> dict:
         """Joint-space jogs to ``target`` (rad): one joint after the other in ``order``
-        (0-based), as the paper's operators do with the master, or all together (a posture
-        the assisted operator knows); each a braking P loop on the measured angle."""
+        (0-based; default base to wrist), as the paper's operators do with the master, or
+        all together (a posture the assisted operator knows); each a braking P loop on the
+        measured angle."""
         target = np.asarray(target, dtype=float)
-        groups = [[i] for i in order] if one_at_a_time else [list(range(6))]
+        every_joint = list(range(self.kinematics.n))
+        order = every_joint if order is None else order
+        groups = [[i] for i in order] if one_at_a_time else [every_joint]
         state = self.state()
         for joints in groups:
             error = self._joint_error(target, self.joints(state))[joints]
@@ -236,7 +248,7 @@ class Operator:
         error = self._joint_error(target, self.joints(state))
         if np.all(np.abs(error[joints]) < JOG_TOLERANCE_RAD) and self.at_rest(state):
             return None  # at rest inside: passing through the window at speed is no arrival
-        v = np.zeros(6)
+        v = np.zeros(self.kinematics.n)
         for i in joints:
             if abs(error[i]) >= JOG_TOLERANCE_RAD:
                 braking = math.sqrt(2 * JOG_DECEL_RAD_S2[i] * abs(error[i]))
@@ -284,7 +296,7 @@ class Operator:
                 return None
             if not first:
                 first.append(time.monotonic())
-            return {"velocities_rad_s": [0.0] * 6, which: command}
+            return self.zero_velocities() | {which: command}
 
         self.set_mode("teleop")
         state = self.teleop_loop(hold, timeout, f"{which} {command}")
