@@ -13,17 +13,22 @@ import { jogReason } from "./reasons.js";
 
 const PERIOD_MS = 100;
 const DEADZONE = 0.15;
+// The [+, −] keys of joints 1, 2, …: a layout for the left hand (one column per joint,
+// + above −), written out as a design choice; a joint beyond it has its buttons only.
+export const JOINT_KEYS = [["Q", "A"], ["W", "S"], ["E", "D"], ["R", "F"], ["T", "G"], ["Y", "H"]];
 const KEYS = {
-  KeyQ: [1, 1], KeyA: [1, -1], KeyW: [2, 1], KeyS: [2, -1], KeyE: [3, 1], KeyD: [3, -1],
-  KeyR: [4, 1], KeyF: [4, -1], KeyT: [5, 1], KeyG: [5, -1], KeyY: [6, 1], KeyH: [6, -1],
+  ...Object.fromEntries(JOINT_KEYS.flatMap(([plus, minus], i) => [[`Key${plus}`, [i + 1, 1]], [`Key${minus}`, [i + 1, -1]]])),
   KeyO: ["jaw", "open"], KeyL: ["jaw", "close"], KeyI: ["tool", "open"], KeyK: ["tool", "close"],
 };
+// The gamepad's sticks and shoulder buttons are a mapping for the hands too, not one per joint.
 const PAD_AXES = [[0, 1, 1], [1, 2, -1], [2, 3, 1], [3, 4, -1]]; // [axis, joint, sign]: stick up = +
 const PAD_JOINT_BUTTONS = [[7, 5, 1], [6, 5, -1], [5, 6, 1], [4, 6, -1]]; // triggers, bumpers
 const PAD_VALVE_BUTTONS = [[3, "jaw", "open"], [0, "jaw", "close"], [2, "tool", "open"], [1, "tool", "close"]];
 const PAD_START = 9;
 
-const zeroCommand = () => ({ type: "teleop", velocities_rad_s: [0, 0, 0, 0, 0, 0], jaw: "stop", tool: "stop" });
+// One velocity per joint the state document lists (a hold needs a state, so it is there).
+const jointZeros = () => (app.state?.joints ?? []).map(() => 0);
+const zeroCommand = () => ({ type: "teleop", velocities_rad_s: jointZeros(), jaw: "stop", tool: "stop" });
 const holdFrom = (a, b) => (typeof a === "number" ? { joint: a, amount: b } : { valve: a, action: b });
 const deadzone = (v) => (Math.abs(v) < DEADZONE ? 0 : (Math.sign(v) * (Math.abs(v) - DEADZONE)) / (1 - DEADZONE));
 
@@ -120,7 +125,7 @@ export class Jog {
   command() {
     const joints = app.state?.joints ?? [];
     const fraction = Number(this.speed.value) / 100;
-    const sum = [0, 0, 0, 0, 0, 0];
+    const sum = joints.map(() => 0);
     const valves = { jaw: new Set(), tool: new Set() };
     for (const hold of this.holds.values()) {
       if (hold.valve) valves[hold.valve].add(hold.action);

@@ -4,9 +4,8 @@
 
 import { app, CAMERAS, holder, myName } from "./store.js";
 import { capitalize, deg, describe, finite, h, num, RAD_TO_DEG, setHidden, setLine, setText } from "./format.js";
+import { JOINT_KEYS } from "./jog.js";
 
-const JOINTS = 6;
-const KEYS = [["Q", "A"], ["W", "S"], ["E", "D"], ["R", "F"], ["T", "G"], ["Y", "H"]];
 const $ = (id) => document.getElementById(id);
 const rows = [];
 
@@ -16,34 +15,37 @@ function stat(id, text, level = "") {
   if ((el.dataset.level ?? "") !== level) el.dataset.level = level;
 }
 
-// Six rows exist from the start, so the jog buttons are there before the first state.
+// A row for every joint with jog keys exists from the start, so the jog buttons are there
+// before the first state; a joint the state lists beyond those gets its row then.
 export function buildJointRows() {
+  for (let i = 0; i < JOINT_KEYS.length; i += 1) addJointRow(i);
+}
+
+function addJointRow(i) {
   const container = $("joint-bars");
-  for (let i = 0; i < JOINTS; i += 1) {
-    const n = i + 1;
-    const [plusKey, minusKey] = KEYS[i];
-    const jog = (dir, sign, key) => h("button", {
-      class: "jog", type: "button", "data-joint": String(n), "data-dir": dir,
-      title: `Joint ${n} ${sign} while held (${key})`, "aria-label": `Joint ${n} ${sign}`,
-    }, sign);
-    const row = {
-      el: h("div", { class: "joint-row", "data-joint": String(n) }),
-      name: h("span", { class: "jname" }, ""),
-      value: h("span", { class: "jval" }, "–"),
-      speed: h("span", { class: "jvel" }, ""),
-      badge: h("span", { class: "jbadge" }, "AT LIMIT"),
-      soft: h("div", { class: "soft", style: "left: 0; width: 100%" }),
-      marker: h("div", { class: "pos", hidden: "" }),
-      lo: h("span", { class: "lim lo" }, ""),
-      hi: h("span", { class: "lim hi" }, ""),
-    };
-    const head = h("div", { class: "joint-head" }, h("span", { class: "jn" }, `J${n}`), row.name,
-      row.badge, row.value, row.speed);
-    const track = h("div", { class: "track" }, row.soft, row.lo, row.hi, row.marker);
-    row.el.append(jog("-1", "−", minusKey), h("div", { class: "joint-bar" }, head, track), jog("+1", "+", plusKey));
-    container.append(row.el);
-    rows.push(row);
-  }
+  const n = i + 1;
+  const [plusKey, minusKey] = JOINT_KEYS[i] ?? [];
+  const jog = (dir, sign, key) => h("button", {
+    class: "jog", type: "button", "data-joint": String(n), "data-dir": dir,
+    title: `Joint ${n} ${sign} while held${key ? ` (${key})` : ""}`, "aria-label": `Joint ${n} ${sign}`,
+  }, sign);
+  const row = {
+    el: h("div", { class: "joint-row", "data-joint": String(n) }),
+    name: h("span", { class: "jname" }, ""),
+    value: h("span", { class: "jval" }, "–"),
+    speed: h("span", { class: "jvel" }, ""),
+    badge: h("span", { class: "jbadge" }, "AT LIMIT"),
+    soft: h("div", { class: "soft", style: "left: 0; width: 100%" }),
+    marker: h("div", { class: "pos", hidden: "" }),
+    lo: h("span", { class: "lim lo" }, ""),
+    hi: h("span", { class: "lim hi" }, ""),
+  };
+  const head = h("div", { class: "joint-head" }, h("span", { class: "jn" }, `J${n}`), row.name,
+    row.badge, row.value, row.speed);
+  const track = h("div", { class: "track" }, row.soft, row.lo, row.hi, row.marker);
+  row.el.append(jog("-1", "−", minusKey), h("div", { class: "joint-bar" }, head, track), jog("+1", "+", plusKey));
+  container.append(row.el);
+  rows.push(row);
 }
 
 function wrapAngle(rad) {
@@ -97,7 +99,9 @@ export function renderState(state) {
   const who = holder();
   stat("status-control", who ? (who === myName() ? `${who} (me)` : who) : "free", who === myName() ? "ok" : "");
 
-  (state.joints ?? []).slice(0, JOINTS).forEach((joint, i) => renderJoint(rows[i], joint));
+  const joints = state.joints ?? [];
+  while (rows.length < joints.length) addJointRow(rows.length);
+  joints.forEach((joint, i) => renderJoint(rows[i], joint));
   const g = state.gripper ?? {};
   setText($("jaw-state"), `${(g.jaw_state ?? "–").toLowerCase()} · ${num((g.jaw_opening_m ?? NaN) * 1000)} mm`);
   setText($("tool-state"), `${(g.tool_state ?? "–").toLowerCase()}${finite(g.tool_opening) ? ` · ${num(g.tool_opening * 100)} % open` : ""}`);
