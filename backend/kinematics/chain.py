@@ -158,7 +158,9 @@ class ArmKinematics:
         """Joint 1's origin in the base frame, m: the centre of the reach sphere."""
         return self._shoulder.copy()
 
-    def _walk(self, q: Sequence[float], jacobian: bool, frames: list | None) -> tuple:
+    # One unrolled loop on purpose: the IK calls it every cycle, and helper calls per
+    # joint cost more than the arithmetic (see the module docstring).
+    def _walk(self, q: Sequence[float], jacobian: bool, frames: list | None) -> tuple:  # noqa: C901
         """Walk the chain once: (R row-major 9-tuple, p 3-tuple, J or None).
 
         J comes column after column (column-major, 6 floats [v; omega] per joint, TCP,

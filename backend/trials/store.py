@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import sqlite3
 import threading
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -113,36 +113,56 @@ def validate_trial(record: Mapping[str, Any], where: str = "trial") -> Trial:
 
 
 def _check(name: str, value: Any, where: str) -> Any:
+    """``value`` as field ``name`` keeps it, or TrialError saying what the field takes."""
+
     def wrong(why: str) -> TrialError:
         return TrialError(f"{where}: field {name!r} {why}, got {value!r}", name)
 
     if name == "operator":
-        if not isinstance(value, str) or not value.strip():
-            raise wrong("must be a non-empty name")
-        if len(value) > MAX_OPERATOR_CHARS or not value.isprintable():
-            raise wrong(f"must be printable, at most {MAX_OPERATOR_CHARS} characters")
-        return value.strip()
+        return _operator(value, wrong)
     if name in ("set_index", "id"):
-        if value is None and name == "id":
-            return None
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise wrong("must be an integer")
-        low, high = (1, MAX_SET_INDEX) if name == "set_index" else (1, 2**63 - 1)
-        if not low <= value <= high:
-            raise wrong(f"must lie in {low}..{high}")
-        return value
+        return _index(name, value, wrong)
     choices = {"mode": MODES, "source": SOURCES, "status": STATUSES}.get(name)
     if choices is not None:
         if value not in choices:
             raise wrong("must be one of " + ", ".join(repr(c) for c in choices))
         return value
     if name == "notes":
-        if value is None:
-            return ""
-        if not isinstance(value, str) or len(value) > MAX_NOTES_CHARS:
-            raise wrong(f"must be text of at most {MAX_NOTES_CHARS} characters")
-        return value
-    # the times: started_at and ended_at (epoch s), the step durations (s)
+        return _notes(value, wrong)
+    return _seconds(name, value, wrong)  # started_at, ended_at (epoch s), the steps (s)
+
+
+Wrong = Callable[[str], TrialError]
+
+
+def _operator(value: Any, wrong: Wrong) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise wrong("must be a non-empty name")
+    if len(value) > MAX_OPERATOR_CHARS or not value.isprintable():
+        raise wrong(f"must be printable, at most {MAX_OPERATOR_CHARS} characters")
+    return value.strip()
+
+
+def _index(name: str, value: Any, wrong: Wrong) -> int | None:
+    if value is None and name == "id":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise wrong("must be an integer")
+    low, high = (1, MAX_SET_INDEX) if name == "set_index" else (1, 2**63 - 1)
+    if not low <= value <= high:
+        raise wrong(f"must lie in {low}..{high}")
+    return value
+
+
+def _notes(value: Any, wrong: Wrong) -> str:
+    if value is None:
+        return ""
+    if not isinstance(value, str) or len(value) > MAX_NOTES_CHARS:
+        raise wrong(f"must be text of at most {MAX_NOTES_CHARS} characters")
+    return value
+
+
+def _seconds(name: str, value: Any, wrong: Wrong) -> float | None:
     if value is None and name != "started_at":
         return None
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
