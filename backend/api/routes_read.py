@@ -15,6 +15,7 @@ from .deps import StationDep, permission
 from .models import PROBLEMS, ControlOut, EpipolarIn, EpipolarOut, TargetOut, problem_response
 from .security import Permission
 from .serialize import events_out
+from .state_models import AuditEntryOut, EventOut, StateOut
 
 public = APIRouter(responses=PROBLEMS)
 router = APIRouter(responses=PROBLEMS, dependencies=[permission(Permission.READ)])
@@ -35,12 +36,20 @@ def health(station: StationDep, response: Response) -> dict:
     return {"status": "ok" if up else "down", "link": link, "loop": loop}
 
 
-@router.get("/state", summary="Joints, TCP pose, mode, faults, link health, loop timing")
+@router.get(
+    "/state",
+    summary="Joints, TCP pose, mode, faults, link health, loop timing",
+    responses={200: {"model": StateOut}},
+)
 def state(station: StationDep) -> dict:
     return station.state()
 
 
-@router.get("/events", summary="The backend's recent events (up to 200), oldest first")
+@router.get(
+    "/events",
+    summary="The backend's recent events (up to 200), oldest first",
+    responses={200: {"model": list[EventOut]}},
+)
 def events(station: StationDep) -> list[dict]:
     return events_out(station.backend)
 
@@ -87,6 +96,7 @@ def control(station: StationDep) -> ControlOut:
 @router.get(
     "/audit",
     summary="The newest audit entries (role system)",
+    responses={200: {"model": list[AuditEntryOut]}},
     dependencies=[permission(Permission.AUDIT)],
 )
 def audit(station: StationDep, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict]:

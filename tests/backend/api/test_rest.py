@@ -17,8 +17,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pydantic import TypeAdapter
 from scipy.spatial.transform import Rotation
 
+from backend.api.state_models import AuditEntryOut, EventOut, StateOut
 from backend.control.supervisor import Activity
 from protocol.messages import ControllerState
 from rig.scenes import DEFAULT_OBJECT, object_pose, project
@@ -156,6 +158,20 @@ def test_state_has_its_time_the_rejected_frames_and_the_last_events(api: Api) ->
     rejected = state["controller"]["rejected_frames"]
     assert rejected and all(isinstance(n, int) and n >= 0 for n in rejected.values())
     assert isinstance(state["events"], list) and len(state["events"]) <= 8
+
+
+def test_state_events_and_audit_are_the_documents_the_openapi_describes(api: Api) -> None:
+    """Validated against the models the OpenAPI document gives (extra fields refused): a
+    fresh station, then in control and enabled, and with a latched fault."""
+    StateOut.model_validate(api.state())
+    api.ready("op", "teleop")
+    StateOut.model_validate(api.state())
+    api.ok("POST", "/estop", "op")
+    faulted = api.wait_state(lambda s: s["fault"] is not None, 5.0)
+    assert StateOut.model_validate(faulted).fault_code == "controller_latched"
+    TypeAdapter(list[EventOut]).validate_python(api.ok("GET", "/events", "viewer"))
+    entries = TypeAdapter(list[AuditEntryOut]).validate_python(api.audit())
+    assert entries and {e.command for e in entries} >= {"enable", "estop"}
 
 
 def test_events_are_the_supervisors(api: Api) -> None:

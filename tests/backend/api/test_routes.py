@@ -53,3 +53,14 @@ def test_the_fault_codes_the_api_documents_are_the_codes_the_backend_latches() -
     table = api.split("| `fault_code` | latched when |", 1)[1].split("\n\n", 1)[0]
     documented = set(re.findall(r"^\| `([a-z_]+)` \|", table, re.M))
     assert documented == {code.value for code in FaultCode}
+
+
+def test_the_openapi_document_describes_state_events_and_audit() -> None:
+    from fastapi import FastAPI
+
+    app = FastAPI()
+    app.include_router(routes_read.router)
+    schema = app.openapi()
+    assert {"StateOut", "EventOut", "AuditEntryOut"} <= set(schema["components"]["schemas"])
+    ok = schema["paths"]["/state"]["get"]["responses"]["200"]["content"]["application/json"]
+    assert ok["schema"]["$ref"].endswith("/StateOut")
