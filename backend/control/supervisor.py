@@ -58,10 +58,24 @@ class Activity(enum.Enum):
     ASSIST = "assist"
 
 
+class EventKind(enum.StrEnum):
+    """What an event says happened; the value is what the API and the page show."""
+
+    ENABLE = "enable"  # Enable asked
+    ENABLED = "enabled"  # the controller reached ENABLED
+    PLAN = "plan"  # a plan is ready (the pending plan)
+    GO = "go"  # an assisted motion started
+    DONE = "done"  # an assisted motion ended within the goal tolerances
+    MISSED = "missed"  # an assisted motion ended outside them
+    SWITCH = "switch"  # a motion ended: stop, mode change, release, deadman
+    FAULT = "fault"  # a fault latched (`Fault`)
+    LOOP = "loop"  # the control loop process went or came back (seen by the station)
+
+
 @dataclass(frozen=True)
 class Event:
     time: float
-    kind: str
+    kind: EventKind
     text: str
     seq: int = 0
     """The supervisor's running number of the event (from 1): a reader follows the log by
@@ -130,7 +144,7 @@ class Supervisor:
         self._estopped = False
         self._enable_since = self.now
         self._last_request_at = -math.inf
-        self._event("enable", "enable requested")
+        self._event(EventKind.ENABLE, "enable requested")
 
     def command_teleop(self, demand: Demand) -> None:
         self._require_mode(Mode.TELEOP, "tele-operation")
@@ -145,7 +159,7 @@ class Supervisor:
     def store_plan(self, plan: object) -> None:
         self._require_mode(Mode.ASSIST, "planning")
         self.pending_plan = plan
-        self._event("plan", "plan ready")
+        self._event(EventKind.PLAN, "plan ready")
 
     def start_assist(self, controller: AssistController) -> None:
         self._require_mode(Mode.ASSIST, "an assisted motion")
@@ -157,7 +171,7 @@ class Supervisor:
         self.activity = Activity.ASSIST
         self._holding_goal = False
         self._last_mode_request_at = -math.inf
-        self._event("go", "assisted motion started")
+        self._event(EventKind.GO, "assisted motion started")
 
     # -- the cycle ----------------------------------------------------------------------------
     def update(self, state: ArmState, now: float, period: float) -> Demand:
@@ -201,7 +215,7 @@ class Supervisor:
             )
             self.last_result = result = dataclasses.replace(result, reached=within)
             self._event(
-                "done" if within else "missed",
+                EventKind.DONE if within else EventKind.MISSED,
                 f"assisted motion finished {result.position_error_m * 1000:.1f} mm and "
                 f"{math.degrees(result.rotation_error_rad):.2f} deg from the goal"
                 + ("" if within else " (outside the goal tolerance)")
@@ -229,7 +243,7 @@ class Supervisor:
         if controller == ControllerState.ENABLED:
             self._enable_since = None
             self.hold.reset()
-            self._event("enabled", "controller enabled")
+            self._event(EventKind.ENABLED, "controller enabled")
             return
         if now - self._enable_since > ENABLE_TIMEOUT_S:
             self._enable_since = None
@@ -263,9 +277,9 @@ class Supervisor:
     def _switch(self, reason: str) -> None:
         """End the running motion and forget every pending command and plan."""
         if self.activity != Activity.HOLD or self.pending_plan is not None:
-            self._event("switch", f"{reason}: motion ended, pending commands cleared")
+            self._event(EventKind.SWITCH, f"{reason}: motion ended, pending commands cleared")
         else:
-            self._event("switch", reason)
+            self._event(EventKind.SWITCH, reason)
         self.activity = Activity.HOLD
         self.assist = None
         self.pending_plan = None
@@ -278,7 +292,7 @@ class Supervisor:
         """Latch a fault (the first one stays): the arm holds until Enable."""
         if self.fault is None:
             self.fault = fault
-            self._event("fault", fault.text)
+            self._event(EventKind.FAULT, fault.text)
             self._switch("fault")
 
     def _require_mode(self, mode: Mode, what: str) -> None:
@@ -297,7 +311,7 @@ class Supervisor:
         if status.state != ControllerState.ENABLED:
             raise NotReady(f"the controller is {status.state.name}: enable it first")
 
-    def _event(self, kind: str, text: str) -> None:
+    def _event(self, kind: EventKind, text: str) -> None:
         self.events_logged += 1
         self.events.append(Event(self.now, kind, text, self.events_logged))
 

@@ -9,6 +9,7 @@ A failed attempt is retried from deterministic alternative seeds (`_starts`).
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -33,6 +34,17 @@ _STALL_ITERATIONS = 12
 _TABLE_SEEDS = 3
 
 
+class IkOutcome(enum.Enum):
+    """How a solve ended, for programs; `IkResult.reason` says it for people."""
+
+    CONVERGED = "converged"
+    BAD_INPUT = "bad_input"  # a goal, seed, tolerance or margin that is not allowed
+    NO_RANGE = "no_range"  # the limit margin leaves a joint no range
+    OUT_OF_REACH = "out_of_reach"  # the goal is farther from the shoulder than the arm reaches
+    AT_LIMIT = "at_limit"  # the best attempt ended held at a joint limit
+    NOT_CONVERGED = "not_converged"  # the iterations ran out
+
+
 @dataclass(frozen=True)
 class IkResult:
     """Outcome of a position-level solve; returned, never raised.
@@ -40,7 +52,7 @@ class IkResult:
     `q` (rad) is the solution, or the best attempt on failure; `iterations` counts Newton
     iterations over all attempts; residuals are |position error| (m) and |rotation
     vector| (rad) at `q` (NaN when the input was refused before any attempt); `reason`
-    is "converged" or says what went wrong.
+    is "converged" or says what went wrong, `outcome` the same as a code.
     """
 
     success: bool
@@ -49,6 +61,7 @@ class IkResult:
     position_residual_m: float
     rotation_residual_rad: float
     reason: str
+    outcome: IkOutcome = IkOutcome.CONVERGED
 
 
 @dataclass
@@ -77,20 +90,21 @@ def solve_position(
         kin.n, T_goal, q_seed, position_tolerance_m, rotation_tolerance_rad, max_iterations
     )
     if isinstance(checked, str):
-        return _failure(kin.n, q_seed, checked)
+        return _failure(kin.n, q_seed, checked, IkOutcome.BAD_INPUT)
     goal, seed = checked
     if not (math.isfinite(limit_margin_rad) and limit_margin_rad >= 0.0):
-        return _failure(kin.n, seed, f"limit_margin_rad must be >= 0, got {limit_margin_rad}")
+        why = f"limit_margin_rad must be >= 0, got {limit_margin_rad}"
+        return _failure(kin.n, seed, why, IkOutcome.BAD_INPUT)
     lo = [v + limit_margin_rad for v in kin.lower.tolist()]
     hi = [v - limit_margin_rad for v in kin.upper.tolist()]
     for k, (a, b) in enumerate(zip(lo, hi, strict=True)):
         if a > b:
             reason = f"limit_margin_rad {limit_margin_rad} leaves no range for {_name(kin, k)}"
-            return _failure(kin.n, seed, reason)
+            return _failure(kin.n, seed, reason, IkOutcome.NO_RANGE)
     distance = math.dist([row[3] for row in goal[:3]], kin.shoulder_m.tolist())
     if distance > kin.reach_m + position_tolerance_m:
         reason = f"goal out of reach: {distance:.2f} m from the shoulder, reach {kin.reach_m:.2f} m"
-        return _failure(kin.n, seed, reason)
+        return _failure(kin.n, seed, reason, IkOutcome.OUT_OF_REACH)
     tolerances = (position_tolerance_m, rotation_tolerance_rad)
     continuous = kin.continuous.tolist()
     total = 0
@@ -108,10 +122,12 @@ def solve_position(
     if best.held:
         k, side = best.held[0]
         reason = f"{_name(kin, k)} held at its {side} limit (residual {residual})"
+        outcome = IkOutcome.AT_LIMIT
     else:
         reason = f"did not converge in {max_iterations} iterations (best residual {residual})"
+        outcome = IkOutcome.NOT_CONVERGED
     q = _near(best.q, seed, continuous)
-    return IkResult(False, q, total, best.position_m, best.rotation_rad, reason)
+    return IkResult(False, q, total, best.position_m, best.rotation_rad, reason, outcome)
 
 
 def _newton(
@@ -234,7 +250,7 @@ def _name(kin: ArmKinematics, k: int) -> str:
     return f"joint {k + 1} ({kin.names[k]})"
 
 
-def _failure(n: int, q_seed: object, reason: str) -> IkResult:
+def _failure(n: int, q_seed: object, reason: str, outcome: IkOutcome) -> IkResult:
     """A failed result that echoes the seed when it is usable, else zeros."""
     try:
         q = np.array(q_seed, dtype=float).reshape(n)
@@ -242,4 +258,4 @@ def _failure(n: int, q_seed: object, reason: str) -> IkResult:
         q = np.zeros(n)
     if not np.isfinite(q).all():
         q = np.zeros(n)
-    return IkResult(False, q, 0, math.nan, math.nan, reason)
+    return IkResult(False, q, 0, math.nan, math.nan, reason, outcome)

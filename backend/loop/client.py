@@ -36,7 +36,7 @@ from ..app import checked_teleop, make_limits, open_streams, plan_from_state
 from ..assist import Plan, Target, make_target
 from ..config import BackendConfig
 from ..control.faults import Fault
-from ..control.supervisor import Event, Mode
+from ..control.supervisor import Event, EventKind, Mode
 from ..errors import BusFault, NotReady
 from ..ik import WdlsSolver
 from ..kinematics import ArmKinematics
@@ -222,7 +222,7 @@ class LoopClient:
             ) from None
         self._send_nowait("estop")  # the loop latches it too, if it ever reads it
         text = f"{reason}: e-stop sent on the bus by the station ({why})"
-        self._own_event("switch", text)
+        self._own_event(EventKind.SWITCH, text)
         log.warning("%s", text)
         return f"e-stop sent: {why}"
 
@@ -402,11 +402,11 @@ class LoopClient:
             was, self._was_alive = self._was_alive, why is None
             pid = self._snapshot.pid if self._snapshot is not None else None
         if was and why is not None:
-            self._own_event("loop", f"the control loop is gone: {why}")
+            self._own_event(EventKind.LOOP, f"the control loop is gone: {why}")
             log.error("the control loop is gone: %s", why)
         elif not was and why is None:
             text = f"the control loop (pid {pid}) is connected: nothing moves until Enable"
-            self._own_event("loop", text)
+            self._own_event(EventKind.LOOP, text)
             log.info("%s", text)
 
     def _note_gone(self, why: str, conn: Connection | None) -> None:
@@ -422,7 +422,7 @@ class LoopClient:
             call.done.set()
         self._watch_health()
 
-    def _own_event(self, kind: str, text: str) -> None:
+    def _own_event(self, kind: EventKind, text: str) -> None:
         with self._lock:
             self._own_events.append(Event(time.monotonic(), kind, text))
             self._merged = None

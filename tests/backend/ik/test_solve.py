@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from backend.ik import IkResult
+from backend.ik import IkOutcome, IkResult
 from backend.ik.sampling import random_configuration, random_reachable_pose
 
 from .conftest import Q_HOME
@@ -50,7 +50,7 @@ def test_fk_of_ik_is_the_goal_for_random_postures(kin, solver):
         T_goal = kin.fk(q_true)
         result = solver.solve(T_goal, Q_HOME)
         assert result.success, result.reason
-        assert result.reason == "converged"
+        assert result.reason == "converged" and result.outcome == IkOutcome.CONVERGED
         position, rotation = residuals(kin, result.q, T_goal)
         assert position <= POSITION_TOL_M and rotation <= ROTATION_TOL_RAD
         assert result.position_residual_m == pytest.approx(position, abs=1e-12)
@@ -116,6 +116,7 @@ def test_a_goal_needing_a_joint_past_its_limit_fails_naming_the_joint(kin, solve
     result = solver.solve(T_goal, Q_HOME)
     assert not result.success
     assert result.reason.startswith("joint 1 (shoulder_azimuth) held at its upper limit")
+    assert result.outcome == IkOutcome.AT_LIMIT
     assert result.q[0] == pytest.approx(kin.upper[0], abs=LIMIT_TOL_RAD)
     assert_within_limits(kin, result.q)
     assert result.position_residual_m > 0.75 - 0.30
@@ -139,6 +140,7 @@ def test_unreachable_goals_fail_naming_the_reach(kin, solver, distance_m):
     assert isinstance(result, IkResult)
     assert not result.success
     assert "out of reach" in result.reason and "reach 2.05 m" in result.reason
+    assert result.outcome == IkOutcome.OUT_OF_REACH
     assert f"{distance_m:.2f} m from the shoulder" in result.reason
     assert np.array_equal(result.q, Q_HOME)
 
