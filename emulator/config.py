@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from protocol.codec import feedback_period_s, slow_period_s
 from protocol.config import Section
 from protocol.messages import N_JOINTS
 
@@ -91,11 +92,19 @@ class EmulatorConfig(Section):
         description="a wake-up later than its deadline by more than this counts in"
         " UW3_Heartbeat.LoopOverruns (scheduled loop), s",
     )
+    # The DBC states the frames' cycle times (GenMsgCycleTime); these default to them, and
+    # are settings only to run the controller faster or slower than its contract on purpose.
     feedback_rate_hz: float = Field(
-        100.0, ge=10.0, le=200.0, description="rate of the feedback and status frames, Hz"
+        default_factory=lambda: 1.0 / feedback_period_s(),
+        ge=10.0,
+        le=200.0,
+        description="rate of the feedback and status frames, Hz (default: the DBC's)",
     )
     slow_rate_hz: float = Field(
-        10.0, ge=1.0, le=50.0, description="rate of the heartbeat and rx-error frames, Hz"
+        default_factory=lambda: 1.0 / slow_period_s(),
+        ge=1.0,
+        le=50.0,
+        description="rate of the heartbeat and rx-error frames, Hz (default: the DBC's)",
     )
     watchdog_timeout_s: float = Field(
         0.1, ge=0.02, le=1.0, description="longest gap between valid velocity commands, s"

@@ -76,7 +76,7 @@ class Codec:
         message = self.message(name)
         values = {s.name: 0 for s in message.signals if s.name in E2E_SIGNALS}
         values.update(_checked(message, signals))
-        data = message.encode(values, strict=True)
+        data = message.encode(values, strict=False)  # checked once, by `_checked`
         return can.Message(
             arbitration_id=message.frame_id,
             is_extended_id=False,
@@ -116,9 +116,18 @@ def cycle_time_of(message: Message) -> int | None:
 def feedback_period_s(database: Database | None = None) -> float:
     """The controller's joint feedback period, s: the DBC's cycle time of UW3_JointPos_A,
     the frame every joint-state reader waits for."""
-    cycle = cycle_time_of((database or load_database()).get_message_by_name("UW3_JointPos_A"))
+    return _period_s("UW3_JointPos_A", database)
+
+
+def slow_period_s(database: Database | None = None) -> float:
+    """The controller's slow frames' period (heartbeat, rx errors), s, from the DBC."""
+    return _period_s("UW3_Heartbeat", database)
+
+
+def _period_s(name: str, database: Database | None) -> float:
+    cycle = cycle_time_of((database or load_database()).get_message_by_name(name))
     if cycle is None:
-        raise ValueError("the DBC gives UW3_JointPos_A no cycle time (GenMsgCycleTime)")
+        raise ValueError(f"the DBC gives {name} no cycle time (GenMsgCycleTime)")
     return cycle / 1000.0
 
 
@@ -154,6 +163,6 @@ def _checked(message: Message, signals: Mapping[str, float]) -> dict[str, float]
                 f"{message.name}.{name} = {value}{unit} is outside the allowed range "
                 f"[{signal.minimum}, {signal.maximum}]{unit}"
             )
-        # Clamp the slack away so cantools' own strict check agrees with ours.
+        # Within the slack, the value is the limit: rounded, it cannot pass the signal's width.
         checked[name] = min(max(value, signal.minimum), signal.maximum)
     return checked

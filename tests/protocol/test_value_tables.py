@@ -1,6 +1,6 @@
-"""The DBC's value tables and the IntEnums of protocol/messages.py say the same thing:
-every signal with a value table has its enum, with the same names for the same values.
-A table changed in the DBC alone (or an enum in the code alone) fails here."""
+"""The DBC and the code say the same thing: every value table has its IntEnum with the
+same names for the same values, and the emulator's frame rates are the DBC's cycle times
+unless set. A table changed in the DBC alone (or an enum in the code alone) fails here."""
 
 from __future__ import annotations
 
@@ -55,3 +55,14 @@ def test_every_value_table_enum_of_the_module_is_checked() -> None:
         and value.__module__ == messages.__name__
     }
     assert declared == set(ENUM_OF_SIGNAL.values())
+
+
+def test_the_emulators_frame_rates_default_to_the_dbcs_cycle_times() -> None:
+    from emulator.config import EmulatorConfig
+
+    db = load_database()
+    config = EmulatorConfig()
+    feedback_ms = db.get_message_by_name("UW3_JointPos_A").cycle_time
+    slow_ms = db.get_message_by_name("UW3_Heartbeat").cycle_time
+    assert config.feedback_rate_hz == 1000.0 / feedback_ms
+    assert config.slow_rate_hz == 1000.0 / slow_ms
