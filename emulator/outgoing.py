@@ -215,7 +215,7 @@ class Reports:
     def _send(self, message, now: float, elapsed: float) -> None:
         for name, signals in message.frames().items():
             counter = self._tx_counters.get(name, -1) + 1
-            self._tx_counters[name] = counter % 16
+            self._tx_counters[name] = counter % COUNTER_MODULO
             msg = self.encoder.encode(name, signals, counter)
             for out in self.faults.outgoing(msg, now, elapsed):
                 self._transmit(out)
