@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ..scenario import load_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 MODES = ("assisted", "conventional")
 
 

@@ -99,3 +99,9 @@ def test_a_scene_the_cameras_cannot_see_is_refused_at_start_up(tmp_path):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "cable" in lines[0] and "camera" in lines[0], result.stderr
+
+
+def test_the_task_bench_finds_the_shipped_scenarios() -> None:
+    from rig.bench import task
+
+    assert (task.SCENARIOS / "default-assisted.toml").is_file(), task.SCENARIOS
