@@ -290,8 +290,7 @@ class BusRelay:
         except (BlockingIOError, InterruptedError):
             return
         except OSError as exc:
-            log.info("client %s:%d went away (%s)", *client.address[:2], exc)
-            self._drop(client)
+            self._gone(client, exc)
             return
         if not data:
             self._drop(client)
@@ -318,10 +317,15 @@ class BusRelay:
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError as exc:
-                log.info("client %s:%d went away (%s)", *client.address[:2], exc)
-                self._drop(client)
+                self._gone(client, exc)
                 continue
             del client.outbox[:sent]
+
+    def _gone(self, client: Client, exc: OSError) -> None:
+        """A client whose connection broke (a node stopped, or killed by a fault test):
+        a line in the log, not a traceback."""
+        log.info("client %s:%d went away (%s)", *client.address[:2], exc)
+        self._drop(client)
 
     def _drop(self, client: Client) -> None:
         client.closed = True

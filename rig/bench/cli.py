@@ -14,14 +14,25 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 
 from .wire import run_bench
 
-SECTIONS = (
-    "emulator", "cost", "render", "replay", "backend", "video", "operator", "task", "security",
-    "soak",
-)  # fmt: skip
+# Section -> (its module in this package, its figures function). Imported only when the
+# section runs: the backend's pulls in OpenCV and SciPy, the operator's Playwright.
+MEASURED_BY = {
+    "cost": ("emulator", "emulator_figures"),
+    "render": ("render", "render_figures"),
+    "replay": ("replay", "replay_figures"),
+    "backend": ("backend", "backend_figures"),
+    "video": ("video", "video_figures"),
+    "operator": ("operator", "operator_figures"),
+    "task": ("task", "task_figures"),
+    "security": ("security", "security_figures"),
+    "soak": ("soak", "soak_figures"),
+}
+SECTIONS = ("emulator", *MEASURED_BY)  # "emulator": the controller over the wire
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "soak")  # the soak takes 10 minutes
 
 
@@ -47,42 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     sections = args.only or (["emulator"] if args.emulator_only else DEFAULT_SECTIONS)
     figures = run_bench(args.duration, args.corrupt) if "emulator" in sections else {}
-    if "cost" in sections:
-        from .emulator import emulator_figures
-
-        figures |= emulator_figures()
-    if "render" in sections:
-        from .render import render_figures
-
-        figures |= render_figures()
-    if "replay" in sections:
-        from .replay import replay_figures
-
-        figures |= replay_figures()
-    if "backend" in sections:
-        from .backend import backend_figures  # the backend pulls in OpenCV
-
-        figures |= backend_figures()
-    if "video" in sections:
-        from .video import video_figures
-
-        figures |= video_figures()
-    if "operator" in sections:
-        from .operator import operator_figures
-
-        figures |= operator_figures()
-    if "task" in sections:
-        from .task import task_figures
-
-        figures |= task_figures()
-    if "security" in sections:
-        from .security import security_figures
-
-        figures |= security_figures()
-    if "soak" in sections:
-        from .soak import soak_figures
-
-        figures |= soak_figures(args.soak_minutes)
+    for section, (module, function) in MEASURED_BY.items():
+        if section in sections:
+            measure = getattr(importlib.import_module(f".{module}", __package__), function)
+            figures |= measure(args.soak_minutes) if section == "soak" else measure()
     if args.json:
         print(json.dumps(figures))
     else:
