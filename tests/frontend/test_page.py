@@ -484,6 +484,9 @@ def test_stop_and_estop_from_other_stations(operator_page, second_station, sim, 
     wait_until(
         lambda: truth_still(sim), UI_TIMEOUT_S, "the arm to stop after the e-stop", page=page
     )
+    # The page learns of the e-stop a moment after the emulator: until it shows it, an
+    # Enable / reset would look needless (the page would still say enabled).
+    wait_until(lambda: not enabled(page), UI_TIMEOUT_S, "the page to show the e-stop", page=page)
 
     enable(page)
     wait_until(
