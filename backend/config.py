@@ -9,10 +9,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from protocol.cameras import Cameras
-from protocol.config import Section
-from protocol.messages import N_JOINTS
-
-Six = list[float]
+from protocol.config import PerJoint, Section, per_joint
 
 
 class PlannerConfig(Section):
@@ -237,11 +234,9 @@ class BackendConfig(Section):
     deadman_s: float = Field(
         0.3, ge=0.05, le=2.0, description="a tele-operation command is valid this long, s"
     )
-    position_gain: Six = Field(
-        default=[2.0, 2.0, 2.0, 3.0, 3.0, 3.0],
-        min_length=N_JOINTS,
-        max_length=N_JOINTS,
-        description="Kp of the external position loop v = qdot_ref + Kp (q_ref - q), 1/s",
+    position_gain: PerJoint = per_joint(
+        "backend.position_gain",
+        "Kp of the external position loop v = qdot_ref + Kp (q_ref - q), 1/s",
     )
     deadband_compensation: float = Field(
         0.02, ge=0.0, le=0.2, description="valve deadband to compensate, fraction of max speed"
@@ -252,11 +247,8 @@ class BackendConfig(Section):
     soft_limit_gain: float = Field(
         1.0, gt=0.0, le=20.0, description="speed toward a soft limit <= gain x distance, 1/s"
     )
-    accel_limit_rad_s2: Six = Field(
-        default=[0.5, 0.5, 0.5, 1.0, 1.0, 2.5],
-        min_length=N_JOINTS,
-        max_length=N_JOINTS,
-        description="largest change of the commanded joint velocity, rad/s^2",
+    accel_limit_rad_s2: PerJoint = per_joint(
+        "backend.accel_limit_rad_s2", "largest change of the commanded joint velocity, rad/s^2"
     )
     realtime_priority: int = Field(
         10, ge=0, le=99, description="SCHED_FIFO priority of the loop where allowed; 0 = normal"

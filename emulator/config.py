@@ -7,30 +7,22 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from protocol.codec import feedback_period_s, slow_period_s
-from protocol.config import Section
-from protocol.messages import N_JOINTS
+from protocol.config import PerJoint, Section, per_joint
 
 from .render.underwater import UnderwaterLook
 from .video.config import VideoConfig
 from .world.config import SceneConfig
 
-Six = list[float]
-
 
 class Hydraulics(Section):
     """Per-joint hydraulic velocity loop (joint 1 .. N_JOINTS)."""
 
-    tau_s: Six = Field(
-        default=[0.25, 0.25, 0.2, 0.15, 0.15, 0.1],
-        min_length=N_JOINTS,
-        max_length=N_JOINTS,
-        description="first-order lag time constant of each joint's velocity loop, s",
+    tau_s: PerJoint = per_joint(
+        "emulator.hydraulics.tau_s",
+        "first-order lag time constant of each joint's velocity loop, s",
     )
-    accel_limit_rad_s2: Six = Field(
-        default=[0.6, 0.6, 0.6, 1.2, 1.2, 3.0],
-        min_length=N_JOINTS,
-        max_length=N_JOINTS,
-        description="acceleration saturation of each joint, rad/s^2",
+    accel_limit_rad_s2: PerJoint = per_joint(
+        "emulator.hydraulics.accel_limit_rad_s2", "acceleration saturation of each joint, rad/s^2"
     )
     deadband: float = Field(
         0.02, ge=0.0, le=0.2, description="valve deadband as a fraction of the joint's max speed"
@@ -139,11 +131,8 @@ class EmulatorConfig(Section):
     limit_flag_margin_rad: float = Field(
         1e-3, ge=0.0, le=0.05, description="a joint this close to a hard stop is flagged, rad"
     )
-    initial_positions_deg: Six = Field(
-        default=[0.0, 20.0, -60.0, 40.0, 0.0, 0.0],
-        min_length=N_JOINTS,
-        max_length=N_JOINTS,
-        description="joint angles at boot, deg",
+    initial_positions_deg: PerJoint = per_joint(
+        "emulator.initial_positions_deg", "joint angles at boot, deg"
     )
     faults: list[str] = Field(
         default_factory=list, description="faults to inject, as `uw3hil emulator --fault` specs"

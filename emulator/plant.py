@@ -1,4 +1,4 @@
-"""The arm's hydraulics: six joint velocity loops with hard stops, and the resolvers.
+"""The arm's hydraulics: one velocity loop per joint with hard stops, and the resolvers.
 
 Per joint: the valve command passes a deadband, a first-order lag (the spool and flow
 dynamics) follows it under velocity and acceleration saturation, and the position

@@ -9,27 +9,60 @@ e.g. ``UW3HIL_EMULATOR__WATCHDOG_TIMEOUT_S=0.2``.
 
 from __future__ import annotations
 
+import copy
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import DEFAULT_CONFIG_PATH
 from .errors import ConfigError
+from .messages import N_JOINTS
 
 ENV_PREFIX = "UW3HIL_"
 ENV_CONFIG_PATH = "UW3HIL_CONFIG"
 
 Model = TypeVar("Model", bound=BaseModel)
+PerJoint = list[float]
 
 
 class Section(BaseModel):
     """Base of every section model: unknown keys are errors, not silently ignored."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def per_joint(key: str, description: str) -> Any:
+    """A field of one float per joint (joint 1 .. N_JOINTS) whose default is the shipped
+    rig.toml's value at the dotted ``key``: per-joint values are written once, there, so
+    that a joint added to the URDF, the DBC and rig.toml needs no change in code."""
+    return Field(
+        default_factory=shipped(key),
+        min_length=N_JOINTS,
+        max_length=N_JOINTS,
+        description=description,
+    )
+
+
+def shipped(key: str) -> Callable[[], Any]:
+    """A default factory: the value at the dotted ``key`` of the shipped rig.toml."""
+
+    def value() -> Any:
+        node: Any = _shipped_config()
+        for part in key.split("."):
+            node = node[part]
+        return copy.deepcopy(node)
+
+    return value
+
+
+@cache
+def _shipped_config() -> dict:
+    return tomllib.loads(DEFAULT_CONFIG_PATH.read_text(encoding="utf-8"))
 
 
 def config_path(path: str | Path | None = None, environ: Mapping[str, str] | None = None) -> Path:

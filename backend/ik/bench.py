@@ -13,12 +13,13 @@ import time
 import numpy as np
 
 from backend.kinematics import ArmKinematics
+from protocol.config import shipped
 
 from .sampling import random_configuration
 from .wdls import WdlsSolver
 
-Q_HOME_RAD = np.radians([0.0, 20.0, -60.0, 40.0, 0.0, 0.0])
-"""The one seed of bench_solve: a relaxed posture in front of the ROV."""
+Q_HOME_RAD = np.radians(shipped("emulator.initial_positions_deg")())
+"""The one seed of bench_solve: the rig's boot posture, relaxed in front of the ROV."""
 SAMPLE_MARGIN_RAD = 0.05
 """Random postures keep this far from the joint limits (and the stretched elbow at 0)."""
 STEP_TARGET_OFFSET_M = 0.01

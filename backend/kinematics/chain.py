@@ -1,6 +1,6 @@
 """Forward kinematics and the geometric Jacobian of the UW3 arm, read from `uw3.urdf`.
 
-The chain runs from `base_link` through the six revolute/continuous arm joints to the TCP
+The chain runs from `base_link` through the revolute/continuous arm joints to the TCP
 (the fixed joint `tcp_fixed`; the default arm: docs/emulator.md). Lengths in metres,
 angles in radians, poses as 4x4 homogeneous transforms of the child frame in the base frame.
 
@@ -93,7 +93,7 @@ def _frame(r: Sequence[float], p: Sequence[float]) -> np.ndarray:
 
 
 class ArmKinematics:
-    """Serial-chain kinematics of the six arm joints, base frame = `base_link`.
+    """Serial-chain kinematics of the arm joints, base frame = `base_link`.
 
     Attributes: `n` joints named `names` (base to wrist); `lower`, `upper` position limits
     (rad, -inf/+inf for a continuous joint), `velocity_limits` (rad/s), `continuous`.

@@ -29,13 +29,15 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from protocol.messages import N_JOINTS
+
 from .frames import LatestFrame
 from .process import CameraProcess, Render
 from .server import MjpegServer
 
 TYPICAL_STATE = {
     "t": 12.345,
-    "q": [0.1, 0.35, -1.05, 0.7, 0.0, 0.2],
+    "q": [0.3] * N_JOINTS,  # its size is what counts here
     "jaw_m": 0.04,
     "tool_opening": 1.0,
     "objects": {"cable": [1.3, 0.05, -0.6, 0.0, 0.0, 0.0, 1.0]},

@@ -118,7 +118,7 @@ def aabb(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def arm_link_frames(
     robot: Robot, joint_positions: Sequence[float], jaw_m: float
 ) -> dict[str, np.ndarray]:
-    """Every link's 4x4 pose for the six arm joint angles (rad, base to wrist) and each
+    """Every link's 4x4 pose for the arm joint angles (rad, base to wrist) and each
     finger's travel ``jaw_m`` (m; the jaw opening is twice it)."""
     names = [j.name for j in robot.arm_joints]
     positions = dict(zip(names, (float(q) for q in joint_positions), strict=True))
@@ -164,7 +164,7 @@ class LinkPose:
         )
 
     def shift_bound_m(self, before: Sequence[float], after: Sequence[float]) -> float:
-        """At most how far (m) the link's origin is from where it was when the six arm
+        """At most how far (m) the link's origin is from where it was when the arm
         joint angles (rad) go from ``before`` to ``after``, whatever the finger travel.
         Turned one joint at a time, a turn by ``a`` moves the origin along an arc of at
         most ``a`` times its distance from that joint, and no distance along the chain
@@ -174,7 +174,7 @@ class LinkPose:
         return self._length_m * sum(abs(f * (after[i] - before[i])) for i, f in self._turns)
 
     def __call__(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
-        """The pose for the six arm joint angles (rad) and the finger travel (m)."""
+        """The pose for the arm joint angles (rad) and the finger travel (m)."""
         inputs = np.asarray(joint_positions, dtype=float).tolist()
         if len(inputs) != len(self._names):
             raise ValueError(f"{len(self._names)} joint positions expected, got {len(inputs)}")

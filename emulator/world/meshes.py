@@ -80,7 +80,7 @@ def arm_primitives(robot: Robot, link_frames: Mapping[str, np.ndarray]) -> list[
 
 @dataclass(frozen=True)
 class SceneState:
-    """One moment of the moving parts: elapsed time (s), the six arm joint angles (rad),
+    """One moment of the moving parts: elapsed time (s), the arm's joint angles (rad),
     each finger's travel ``jaw_m`` (m; the jaw opening is twice it), the tool's opening
     (0 closed .. 1 open) and the tool's pose (4x4, base frame, nested tuples)."""
 

@@ -146,7 +146,7 @@ class World:
         return self._tool.block_at
 
     def link_frames(self, joint_positions: Sequence[float], jaw_m: float) -> dict[str, np.ndarray]:
-        """Every link's 4x4 pose for six arm joint angles (rad) and finger travel (m)."""
+        """Every link's 4x4 pose for the arm joint angles (rad) and finger travel (m)."""
         return geo.arm_link_frames(self.robot, joint_positions, jaw_m)
 
     def tcp_frame(self, joint_positions: Sequence[float], jaw_m: float) -> np.ndarray:
@@ -180,7 +180,7 @@ class World:
         tool_opening: float,
         tool_closing: bool,
     ) -> None:
-        """`step` with the arm's six joint angles (rad) for its link frames. The TCP pose
+        """`step` with the arm's joint angles (rad) for its link frames. The TCP pose
         and the handle's fit, most of a step's cost, are left out while the jaw provably
         cannot reach the handle: nothing is seized or between the fingers, the tool has
         not moved, and the TCP has moved less since its last pose computed here than it

@@ -46,21 +46,25 @@ def _measure_all(frames: int) -> dict:
 
 
 def _states(frames: int, still: bool = False) -> list[dict]:
-    """The arm sweeping its shoulder and elbow, at the video rate (``still``: at rest, as
-    while an operator looks at the screen: only the snow and the noise change)."""
+    """The arm slewing and pitching its shoulder about the boot posture, at the video rate
+    (``still``: at rest, as while an operator looks at the screen: only the snow and the
+    noise change)."""
     from emulator.config import EmulatorConfig
     from emulator.world import geometry as geo
     from emulator.world.meshes import SceneState
     from protocol.config import load_section
 
-    scene = load_section("emulator", EmulatorConfig).scene
-    tool = geo.initial_tool_pose(scene)
+    config = load_section("emulator", EmulatorConfig)
+    tool = geo.initial_tool_pose(config.scene)
+    boot = np.radians(config.initial_positions_deg)
     states = []
     for i in range(frames):
         t = i / FPS
         t_arm = 0.0 if still else t
-        q = (0.3 * math.sin(0.4 * t_arm), 0.35 + 0.1 * math.sin(0.3 * t_arm), -1.0, 0.6, 0.0, 0.2)
-        states.append(SceneState(t, q, 0.03, 1.0, tool).to_dict())
+        q = boot.copy()
+        q[0] += 0.3 * math.sin(0.4 * t_arm)
+        q[1] += 0.1 * math.sin(0.3 * t_arm)
+        states.append(SceneState(t, q.tolist(), 0.03, 1.0, tool).to_dict())
     return states
 
 

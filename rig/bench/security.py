@@ -32,6 +32,8 @@ import httpx
 import numpy as np
 from websockets.sync.client import connect
 
+from protocol.messages import N_JOINTS
+
 from ..processes import TOLERANT_SETTINGS, Rig, RigError, RigOptions, make_tokens, running_rig
 from .cpu import process_tree
 
@@ -40,7 +42,7 @@ PING_PERIOD_S = 0.05
 PING_SECONDS = 10.0
 KILL_RUNS = 20
 ACKED_COMMANDS = 20
-JOG = {"velocities_rad_s": [0.02, 0, 0, 0, 0, 0]}
+JOG = {"velocities_rad_s": [0.02] + [0.0] * (N_JOINTS - 1)}  # joint 1, slowly
 REFUSED = (401, 403)
 
 

@@ -21,8 +21,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from emulator.config import EmulatorConfig
 from emulator.faults import FaultSpec
-from protocol.config import ENV_PREFIX, describe_errors, load_section
+from protocol.config import (
+    ENV_PREFIX,
+    PerJoint,
+    Section,
+    describe_errors,
+    load_section,
+    per_joint,
+    shipped,
+)
 from protocol.errors import ConfigError
+from protocol.messages import N_JOINTS
 
 KEY = re.compile(r"^[a-z][a-z0-9_]*(\.[a-z][a-z0-9_]*)*$")
 TomlValue = str | bool | int | float | list | dict
@@ -30,6 +39,29 @@ TomlValue = str | bool | int | float | list | dict
 
 class ScenarioError(ValueError):
     """A scenario file that cannot be run; the message names the file and the field."""
+
+
+class OperatorPostures(Section):
+    """Where the scripted operator parks the arm on the default scene (``[scripted_operator]``
+    in rig.toml): these are the site's, like the scene's, not a scenario's."""
+
+    ready_posture_deg: PerJoint = per_joint(
+        "scripted_operator.ready_posture_deg", "before the approach to the handle, deg"
+    )
+    carry_posture_deg: PerJoint = per_joint(
+        "scripted_operator.carry_posture_deg", "after the seize, before the approach to the cable"
+    )
+    lift_order: list[int] = Field(
+        default_factory=shipped("scripted_operator.lift_order"),
+        description="joints (1-based), one by one, from the seize to the carry posture",
+    )
+
+    @field_validator("lift_order")
+    @classmethod
+    def _every_joint_once(cls, order: list[int]) -> list[int]:
+        if sorted(order) != list(range(1, N_JOINTS + 1)):
+            raise ValueError(f"must name each joint 1..{N_JOINTS} once, got {order}")
+        return order
 
 
 class Scenario(BaseModel):

@@ -31,7 +31,7 @@ from protocol.config import load_section
 
 from ..processes import TOLERANT_SETTINGS, ApiToken, RigOptions, start_rig, stop_rig
 from ..processes import RigError as LaunchError
-from .model import Scenario, ScenarioError, emulator_config
+from .model import OperatorPostures, Scenario, ScenarioError, emulator_config
 from .operator import Operator, OperatorError
 from .task import Harness, Task
 
@@ -141,7 +141,8 @@ def _run_on(scenario: Scenario, rig: Rig, progress: Progress, config: str | None
     backend = load_section("backend", BackendConfig, config)
     cameras = load_section("cameras", Cameras, config)  # the images come from the true ones
     scene = emulator_config(scenario, config).scene
-    task = Task(operator, harness, scenario, scene, backend, cameras)
+    postures = load_section("scripted_operator", OperatorPostures, config)
+    task = Task(operator, harness, scenario, scene, backend, cameras, postures)
     harness.call("DELETE", "/faults")
     harness.call("POST", "/reset")  # the tool back in its bucket: every run starts the same
     events_from = len(harness.truth()["world"]["events"])

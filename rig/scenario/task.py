@@ -37,16 +37,9 @@ from protocol.bearer import bus_authorization
 from protocol.cameras import Cameras
 
 from ..scenes import ideal_taps
-from .model import Scenario
+from .model import OperatorPostures, Scenario
 from .operator import MAX_RECOVERIES, ApiError, Operator, OperatorError
 
-# Where the operator parks the arm before the approach and after the seize; the same
-# postures as tests/backend/control/test_cable_task.py: above the bucket with the wrist
-# rolled for the handle (a straight line from the boot posture would take the wrist pitch
-# past its soft limit), and between the bucket and the cable, clear of the shoulder's.
-READY_DEG = (-25.0, 70.0, -80.0, 40.0, 0.0, -90.0)
-CARRY_DEG = (-5.0, 72.0, -70.0, 32.0, -6.0, -84.0)
-LIFT_ORDER = (1, 2, 3, 0, 4, 5)  # joint by joint out of the bucket: pitch up before swinging
 TAP_ATTEMPTS = 3  # a refused estimate or plan is tapped again, as an operator would
 IK_MARGIN_RAD = math.radians(1.0)  # jog targets stay this far inside the soft limits
 
@@ -79,6 +72,7 @@ class Task:
     backend: BackendConfig
     cameras: Cameras
     """The cameras as they are (the rig's), which the images come from."""
+    postures: OperatorPostures
     switches: dict[str, float] = field(default_factory=dict)
     """Step name -> the monotonic time of the switch that ended it."""
     gross_motions: list[dict] = field(default_factory=list)
@@ -103,7 +97,8 @@ class Task:
         tool_pose = np.array(self.harness.truth()["world"]["tool"]["pose"])
         grasp = handle_grasp_pose(self.scene, tool_pose)
         self._step("approaching: to the ready posture")
-        op.jog_joints_to(np.radians(READY_DEG), not self.assisted, "jogging to the ready posture")
+        ready = np.radians(self.postures.ready_posture_deg)
+        op.jog_joints_to(ready, not self.assisted, "jogging to the ready posture")
         self._gross_motion(grasp, grasp, "to the handle")
         self.switches["approaching"], _ = op.valve("jaw", "open", ("OPEN",))
         self._step("seizing: fine positioning on the handle")
@@ -117,9 +112,9 @@ class Task:
         cable = cable_grip_tcp_pose(
             self.scene, self.scenario.cable_point, tool_in_tcp=np.array(world["tool_in_tcp"])
         )
-        op.jog_joints_to(
-            np.radians(CARRY_DEG), not self.assisted, "lifting to the carry posture", LIFT_ORDER
-        )
+        carry = np.radians(self.postures.carry_posture_deg)
+        lift = tuple(joint - 1 for joint in self.postures.lift_order)
+        op.jog_joints_to(carry, not self.assisted, "lifting to the carry posture", lift)
         self._gross_motion(cable, self.cable_object_frame(cable), "to the cable")
         self._fine(cable, "onto the cable")
         self.switches["displacing"], tool = op.valve("tool", "close", ("BLOCKED", "CLOSED"))

@@ -1,11 +1,16 @@
 """The rig configuration loader, on the emulator's section (TOML files in tmp_path only)."""
 
+import tomllib
+
 import pytest
 
+from backend.config import BackendConfig
 from emulator.config import EmulatorConfig
 from protocol import DEFAULT_CONFIG_PATH
 from protocol.config import load_section, read_config
 from protocol.errors import ConfigError
+from protocol.messages import N_JOINTS
+from rig.scenario.model import OperatorPostures
 
 SECTION = "emulator"
 WATCHDOG_KEY = "emulator.watchdog_timeout_s"
@@ -35,7 +40,25 @@ def test_empty_section_gives_the_model_defaults(write):
     config = load(write("[emulator]\n"))
     assert config == EmulatorConfig()
     assert config.watchdog_timeout_s == WATCHDOG_DEFAULT_S
-    assert config.hydraulics.tau_s == [0.25, 0.25, 0.2, 0.15, 0.15, 0.1]
+    # Per-joint values are the shipped file's, read here with tomllib as the oracle.
+    shipped = tomllib.loads(DEFAULT_CONFIG_PATH.read_text(encoding="utf-8"))["emulator"]
+    assert config.hydraulics.tau_s == shipped["hydraulics"]["tau_s"]
+    assert config.initial_positions_deg == shipped["initial_positions_deg"]
+    assert len(config.initial_positions_deg) == N_JOINTS
+
+
+def test_per_joint_values_are_written_only_in_the_shipped_file():
+    """No model restates a per-joint list: each default is the shipped rig.toml's."""
+    shipped = tomllib.loads(DEFAULT_CONFIG_PATH.read_text(encoding="utf-8"))
+    backend = BackendConfig()
+    assert backend.position_gain == shipped["backend"]["position_gain"]
+    assert backend.accel_limit_rad_s2 == shipped["backend"]["accel_limit_rad_s2"]
+    postures = OperatorPostures()
+    assert postures.ready_posture_deg == shipped["scripted_operator"]["ready_posture_deg"]
+    assert postures.lift_order == shipped["scripted_operator"]["lift_order"]
+    # A default is a copy: changing one model's list leaves the next model's alone.
+    backend.position_gain[0] = -1.0
+    assert BackendConfig().position_gain == shipped["backend"]["position_gain"]
 
 
 def test_missing_section_gives_the_model_defaults(write):

@@ -10,14 +10,13 @@ from backend.assist import Target
 from backend.control.supervisor import Activity, Mode
 from emulator.world.tasks import cable_grip_tcp_pose, handle_grasp_pose
 from protocol.messages import ValveCommand
+from rig.scenario.model import OperatorPostures
 
 STAND_OFF_M = 0.15
-# Where an operator parks the arm before the assisted approach: above the bucket with the
-# wrist rolled for the handle (a straight line from the boot posture would take the
-# wrist pitch past its soft limit, and the check refuses it).
-READY_DEG = (-25.0, 70.0, -80.0, 40.0, 0.0, -90.0)
-# Between the bucket and the cable, clear of the shoulder's soft limit.
-CARRY_DEG = (-5.0, 72.0, -70.0, 32.0, -6.0, -84.0)
+# Where an operator parks the arm: the scripted operator's postures of the default scene.
+POSTURES = OperatorPostures()
+READY_DEG = POSTURES.ready_posture_deg
+CARRY_DEG = POSTURES.carry_posture_deg
 
 
 def backed_off(pose: np.ndarray, distance: float) -> np.ndarray:

@@ -5,8 +5,9 @@ import pytest
 
 from backend.ik import WdlsSolver
 from backend.kinematics import ArmKinematics
+from emulator.config import EmulatorConfig
 
-Q_HOME = np.radians([0.0, 20.0, -60.0, 40.0, 0.0, 0.0])
+Q_HOME = np.radians(EmulatorConfig().initial_positions_deg)  # the emulator's boot posture
 
 
 @pytest.fixture(scope="session")

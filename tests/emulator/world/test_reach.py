@@ -10,6 +10,7 @@ import pytest
 
 from backend.ik import WdlsSolver
 from backend.kinematics import ArmKinematics
+from emulator.config import EmulatorConfig
 from emulator.gripper import Actuator
 from emulator.world import geometry as geo
 from emulator.world import tasks
@@ -25,7 +26,7 @@ from .conftest import (
     moved,
 )
 
-Q_SEED = np.radians([0.0, 20.0, -60.0, 40.0, 0.0, 0.0])  # the emulator's boot posture
+Q_SEED = np.radians(EmulatorConfig().initial_positions_deg)  # the emulator's boot posture
 OPEN, CLOSE, STOP = ValveCommand.OPEN, ValveCommand.CLOSE, ValveCommand.STOP
 
 

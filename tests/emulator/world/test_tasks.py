@@ -10,6 +10,7 @@ import pytest
 
 from backend.ik import WdlsSolver
 from backend.kinematics import ArmKinematics
+from emulator.config import EmulatorConfig
 from emulator.world import geometry as geo
 from emulator.world import tasks
 from emulator.world.world import World
@@ -18,7 +19,7 @@ from protocol.urdf import link_poses
 
 from .conftest import Driver, scene_with
 
-Q_SEED = np.radians([0.0, 20.0, -60.0, 40.0, 0.0, 0.0])  # the emulator's boot posture
+Q_SEED = np.radians(EmulatorConfig().initial_positions_deg)  # the emulator's boot posture
 FK_TOL_M = 2e-3  # the solver's position tolerance (1 mm) plus margin
 FK_TOL_RAD = math.radians(0.3)
 GEOMETRY_TOL = 1e-9
