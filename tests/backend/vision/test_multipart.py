@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from backend.vision.stream import MultipartParser, StreamError, boundary_of
+from backend.vision.multipart import MultipartParser, StreamError, boundary_of
 
 BOUNDARY = "uw3frame"
 # Bodies may contain anything, even a delimiter, when the part states its length.
