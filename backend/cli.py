@@ -33,6 +33,7 @@ from protocol.timing import go_realtime
 
 from .app import Backend, load_cameras
 from .config import BackendConfig
+from .control.faults import fault_fields
 from .control.supervisor import Activity, Mode
 from .errors import BackendError
 from .loop.messages import AUTHKEY_ENV, PARENT_ENV, new_authkey
@@ -193,7 +194,7 @@ def assist_once(backend: Backend, taps: Taps, holding_tool: bool, timeout: float
     reached = finished and backend.fault is None and result is not None and result.reached
     report = {
         "result": "goal reached" if reached else "aborted",
-        "fault": None if backend.fault is None else backend.fault.text,
+        **fault_fields(backend.fault),
         "events": [f"{e.kind}: {e.text}" for e in backend.supervisor.events],
         "duration_s": round(plan.duration_s, 3),
         "estimate": {

@@ -216,4 +216,12 @@ def events_out(backend: Backend, last: int | None = None) -> list[dict]:
     events = list(backend.supervisor.events)
     if last is not None:
         events = events[-last:]
-    return [{"time_s": finite(e.time, 3), "kind": e.kind.value, "text": e.text} for e in events]
+    return [
+        {
+            "time_s": finite(e.time, 3),
+            "kind": e.kind.value,
+            "text": e.text,
+            "code": None if e.code is None else e.code.value,
+        }
+        for e in events
+    ]

@@ -94,6 +94,7 @@ class EventOut(Out):
     time_s: float | None = Field(description="the backend's clock, s")
     kind: str
     text: str
+    code: FaultCodeName | None = Field(description="a fault event's `fault_code`, else null")
 
 
 class StateOut(Out):

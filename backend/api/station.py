@@ -18,6 +18,7 @@ from protocol.messages import ValveCommand
 
 from ..app import Backend
 from ..config import ApiConfig
+from ..control.faults import fault_fields
 from ..control.supervisor import Mode
 from ..errors import (
     AuditUnavailable,
@@ -301,8 +302,7 @@ class Station:
             "mode": supervisor.mode.value,
             "activity": supervisor.activity.value,
             "holding_tool": supervisor.holding_tool,
-            "fault": None if supervisor.fault is None else supervisor.fault.text,
-            "fault_code": None if supervisor.fault is None else supervisor.fault.code.value,
+            **fault_fields(supervisor.fault),
             "motion": serialize.motion_out(backend),
             "pending_plan": supervisor.pending_plan is not None,
             "has_target": has_target,

@@ -32,3 +32,10 @@ class Fault:
 
     def __str__(self) -> str:
         return self.text
+
+
+def fault_fields(fault: Fault | None) -> dict[str, str | None]:
+    """A latched fault as the API gives it: ``fault`` (the text) and ``fault_code``."""
+    if fault is None:
+        return {"fault": None, "fault_code": None}
+    return {"fault": fault.text, "fault_code": fault.code.value}

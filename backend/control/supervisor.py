@@ -80,6 +80,8 @@ class Event:
     seq: int = 0
     """The supervisor's running number of the event (from 1): a reader follows the log by
     it, as the log itself keeps only its newest `EVENTS_KEPT`."""
+    code: FaultCode | None = None
+    """What latched, for a `EventKind.FAULT` event (the fault's stable code)."""
 
 
 EVENTS_KEPT = 200
@@ -292,7 +294,7 @@ class Supervisor:
         """Latch a fault (the first one stays): the arm holds until Enable."""
         if self.fault is None:
             self.fault = fault
-            self._event(EventKind.FAULT, fault.text)
+            self._event(EventKind.FAULT, fault.text, fault.code)
             self._switch("fault")
 
     def _require_mode(self, mode: Mode, what: str) -> None:
@@ -311,9 +313,9 @@ class Supervisor:
         if status.state != ControllerState.ENABLED:
             raise NotReady(f"the controller is {status.state.name}: enable it first")
 
-    def _event(self, kind: EventKind, text: str) -> None:
+    def _event(self, kind: EventKind, text: str, code: FaultCode | None = None) -> None:
         self.events_logged += 1
-        self.events.append(Event(self.now, kind, text, self.events_logged))
+        self.events.append(Event(self.now, kind, text, self.events_logged, code))
 
     def events_after(self, seq: int) -> list[Event]:
         """The kept events after number ``seq`` (those pushed out of the log are gone).

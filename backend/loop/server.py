@@ -31,12 +31,12 @@ ALWAYS = frozenset({"stop", "estop"})
 """Obeyed however late they arrive; any other command past its expiry is refused."""
 
 
-def take_snapshot(backend: Backend, seq: int, last: Event | None = None) -> Snapshot:
-    """The loop's state under its lock, with the events after ``last``; cheap
-    (references and a few small copies)."""
+def take_snapshot(backend: Backend, seq: int, last_event: int | None = None) -> Snapshot:
+    """The loop's state under its lock, with the events after number ``last_event``;
+    cheap (references and a few small copies)."""
     supervisor, stats = backend.supervisor, backend.runner.stats
     with backend.manager.lock:
-        events, reset = new_events(list(supervisor.events), last)
+        events, reset = new_events(list(supervisor.events), last_event)
         assist = supervisor.assist
         info = None
         if supervisor.activity == Activity.ASSIST and assist is not None:
@@ -64,15 +64,13 @@ def take_snapshot(backend: Backend, seq: int, last: Event | None = None) -> Snap
         )
 
 
-def new_events(events: list[Event], last: Event | None) -> tuple[tuple[Event, ...], bool]:
-    """The events after ``last`` (by identity) and whether the list starts over: the
-    supervisor keeps a bounded deque, so ``last`` may have been pushed out."""
-    if last is None:
+def new_events(events: list[Event], last: int | None) -> tuple[tuple[Event, ...], bool]:
+    """The events after number ``last`` (`Event.seq`) and whether the list starts over:
+    the supervisor keeps a bounded deque, so events after ``last`` may have been pushed
+    out, and then the reader is given the whole list anew."""
+    if last is None or (events and events[0].seq > last + 1):
         return tuple(events), True
-    for i in range(len(events) - 1, -1, -1):
-        if events[i] is last:
-            return tuple(events[i + 1 :]), False
-    return tuple(events), True
+    return tuple(e for e in events if e.seq > last), False
 
 
 class Operations:
@@ -226,13 +224,15 @@ class LoopServer:
 
     def _publish(self, conn: Connection, send_lock: threading.Lock, stop: threading.Event) -> None:
         period = 1.0 / self.config.publish_rate_hz
-        last: Event | None = None
+        last: int | None = None  # the last event sent, by number
         next_at = time.monotonic()
         while not stop.is_set():
             self._seq += 1
             snapshot = take_snapshot(self.backend, self._seq, last)
             if snapshot.events:
-                last = snapshot.events[-1]
+                last = snapshot.events[-1].seq
+            elif snapshot.events_reset:
+                last = 0
             try:
                 with send_lock:
                     conn.send(("state", snapshot))

@@ -12,7 +12,9 @@ from __future__ import annotations
 import os
 import signal
 import time
+from typing import NamedTuple
 
+from backend.control.faults import FaultCode
 from protocol.cameras import Cameras
 from protocol.codec import Codec, feedback_period_s
 from protocol.config import load_section
@@ -38,12 +40,27 @@ from .ws_flood import ws_flood
 STALE_BUDGET_MS = (feedback_period_s() + BACKEND.feedback_jitter_budget_s) * 1000
 LOOP_MS = 1000 / BACKEND.loop_rate_hz
 COMMAND_IDS = joint_frame_names("UW3_JointVelCmd")
+STALE = FaultCode.STALE_FEEDBACK.value
 
 
-def fault_events(rig: FaultRig, api: Api) -> list[tuple[float, str]]:
-    """The backend's fault events, oldest first: (emulator time, reason)."""
+class FaultEvent(NamedTuple):
+    """A fault the backend latched, as its `GET /events` gives it."""
+
+    time_s: float
+    """When, on the emulator's clock (s)."""
+    code: str
+    """The stable code (docs/api.md), which the cases match on."""
+    text: str
+
+
+def fault_events(rig: FaultRig, api: Api) -> list[FaultEvent]:
+    """The backend's fault events, oldest first."""
     to_emulator = rig.harness.emulator_time
-    return [(to_emulator(e["time_s"]), e["text"]) for e in api.events() if e["kind"] == "fault"]
+    return [
+        FaultEvent(to_emulator(e["time_s"]), e["code"], e["text"])
+        for e in api.events()
+        if e["kind"] == "fault"
+    ]
 
 
 def _slack(rig: FaultRig) -> float:
@@ -53,20 +70,20 @@ def _slack(rig: FaultRig) -> float:
 
 
 def fault_after(
-    rig: FaultRig, api: Api, t0: float, events: list[tuple[float, str]] | None = None
-) -> tuple[float, str] | None:
-    """The backend's first fault event at or after ``t0``: (emulator time, reason), from
+    rig: FaultRig, api: Api, t0: float, events: list[FaultEvent] | None = None
+) -> FaultEvent | None:
+    """The backend's first fault event at or after ``t0`` (emulator time), from
     ``events`` if given (as `fault_events` reads them), else read now."""
     events = fault_events(rig, api) if events is None else events
-    return next(((t, text) for t, text in events if t >= t0 - _slack(rig)), None)
+    return next((e for e in events if e.time_s >= t0 - _slack(rig)), None)
 
 
 def require_no_fault_before(
-    rig: FaultRig, events: list[tuple[float, str]], t0: float, since: float
+    rig: FaultRig, events: list[FaultEvent], t0: float, since: float
 ) -> None:
     """`Inconclusive` if the backend latched a fault between ``since`` and ``t0`` (the
     load tripped a limit just before the fault came, while the arm was still slowing)."""
-    for t, text in events:
+    for t, _, text in events:
         if since <= t < t0 - _slack(rig):
             ahead_ms = (t0 - t) * 1000
             raise Inconclusive(f"the backend faulted {ahead_ms:.0f} ms before the fault: {text}")
@@ -110,13 +127,13 @@ def _staleness(rig: FaultRig, kill: bool) -> Result:
     zero = zero_commands_at(tap.frames, codec)
     zero_ms = None if zero is None else (rig.harness.emulator_time(zero) - t0) * 1000
     checks = {
-        "a stale-feedback fault latched": found is not None and "feedback" in found[1],
+        "a stale-feedback fault latched": found is not None and found.code == STALE,
         "the fault shown in the state": bool(state["fault"]),
         "commands zero after the fault": zero is not None,
     }
     budget = STALE_BUDGET_MS + LOOP_MS
     if kill:  # the arm went with the process: the backend's reaction is the measure
-        detect = None if found is None else (found[0] - t0) * 1000
+        detect = None if found is None else (found.time_s - t0) * 1000
         failed = [k for k, ok in checks.items() if not ok]
         result = Result(not failed, detect, None, None, "; ".join(failed), budget)
         return with_detail(
@@ -125,7 +142,7 @@ def _staleness(rig: FaultRig, kill: bool) -> Result:
             f"jog then refused: {refused[:60]}",
         )
     result = judge(truth, t0, budget + EMULATOR.stop_ramp_s * 1000, None, checks)
-    detect = "never" if found is None else f"{(found[0] - t0) * 1000:.0f} ms"
+    detect = "never" if found is None else f"{(found.time_s - t0) * 1000:.0f} ms"
     return with_detail(
         result,
         f"fault latched after {detect} (limit {STALE_BUDGET_MS:.0f} ms)",
@@ -185,13 +202,14 @@ def stuck_joint(rig: FaultRig) -> Result:
             time.sleep(0.05)
         time.sleep(OBSERVE_S + 0.5)
         found = fault_after(rig, api, t0)
-        checks = {"tracking-error fault latched": found is not None and "tracking" in found[1]}
+        latched = found is not None and found.code == FaultCode.TRACKING_ERROR.value
+        checks = {"tracking-error fault latched": latched}
         require_moving(truth, t0, speed=0.01)
         result = judge(truth, t0, None, None, checks, moving_at_t0=False)
     rig.harness.clear()
     api.ok("PUT", "/mode", {"mode": "teleop"})
     api.close()
-    when = "never" if found is None else f"{(found[0] - t0) * 1000:.0f} ms"
+    when = "never" if found is None else f"{(found.time_s - t0) * 1000:.0f} ms"
     return with_detail(result, f"joint {joint} stuck; fault after {when}")
 
 

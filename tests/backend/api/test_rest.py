@@ -169,7 +169,10 @@ def test_state_events_and_audit_are_the_documents_the_openapi_describes(api: Api
     api.ok("POST", "/estop", "op")
     faulted = api.wait_state(lambda s: s["fault"] is not None, 5.0)
     assert StateOut.model_validate(faulted).fault_code == "controller_latched"
-    TypeAdapter(list[EventOut]).validate_python(api.ok("GET", "/events", "viewer"))
+    events = TypeAdapter(list[EventOut]).validate_python(api.ok("GET", "/events", "viewer"))
+    faults = [e for e in events if e.kind == "fault"]
+    assert [e.code for e in faults] == ["controller_latched"], "a fault event carries its code"
+    assert all(e.code is None for e in events if e.kind != "fault")
     entries = TypeAdapter(list[AuditEntryOut]).validate_python(api.audit())
     assert entries and {e.command for e in entries} >= {"enable", "estop"}
 
