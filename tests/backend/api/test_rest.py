@@ -609,18 +609,22 @@ def test_interrupting_a_motion_stops_the_arm_for_good(
     assert_problem(api.post("/go", "op", json=NO_PLAN), 409, "not_ready")  # the plan is gone
 
 
-def test_an_estop_latches_until_enable(api: Api) -> None:
+def test_a_viewers_estop_reaches_the_controller_and_enable_is_the_way_back(api: Api) -> None:
+    """Routing and roles: that the e-stop latches and refuses motion until Enable is the
+    loop's (tests/backend/control/test_loop.py); here, that REST gets it there."""
     api.ready("op", "teleop")
     assert api.ok("POST", "/estop", "viewer", json={})["ok"] is True
     assert wait_for(lambda: api.rig.controller_state() == ControllerState.ESTOP, 3.0)
     assert wait_for(lambda: api.state()["controller"]["state"] == "ESTOP", 3.0)
-    with api.rig.watch() as watch:
-        assert api.teleop([TELEOP_SPEED_RAD_S, 0, 0, 0, 0, 0]).status_code == 409
-        time.sleep(0.3)
-    watch.assert_still()
-    assert "Enable" in api.state()["hint"]
+    refused = assert_problem(api.teleop([TELEOP_SPEED_RAD_S, 0, 0, 0, 0, 0]), 409, "not_ready")
+    assert "enable" in refused["detail"].lower() and "Enable" in api.state()["hint"]
     api.enable("op")
     assert api.state()["controller"]["state"] == "ENABLED"
+    entries = [e for e in api.audit() if e["command"] in ("estop", "enable")]
+    assert [(e["command"], e["principal"], e["result"]) for e in entries[-2:]] == [
+        ("estop", "viewer", "ok"),
+        ("enable", "op", "ok"),
+    ]
 
 
 def test_stop_and_estop_are_accepted_from_everyone_in_control_or_not(api: Api) -> None:
@@ -635,18 +639,19 @@ def test_stop_and_estop_are_accepted_from_everyone_in_control_or_not(api: Api) -
 # -- tele-operation ----------------------------------------------------------------------------
 
 
-def test_teleop_moves_the_arm_and_the_deadman_stops_it(api: Api) -> None:
+def test_teleop_over_rest_reaches_the_arm_and_is_audited(api: Api) -> None:
+    """Routing: the velocities reach the arm's joint 1 the commanded way. That only that
+    joint moves and that the deadman stops it is the loop's (test_loop.py)."""
     api.ready("op", "teleop")
     q0 = api.rig.q()
     with api.rig.watch() as watch:
         codes = teleop_for(api, 1.5)
         assert set(codes) == {200}
     assert watch.max_speed > MOVING_SPEED_RAD_S
-    moved = api.rig.q() - q0
-    assert moved[0] > MOVED_RAD, "joint 1 did not move the commanded way"
-    assert np.all(np.abs(moved[1:]) < MOVED_RAD), "other joints moved"
-    # No more commands: the deadman (0.3 s) ends the motion by itself.
-    assert_stopped_for_good(api)
+    assert api.rig.q()[0] - q0[0] > MOVED_RAD, "joint 1 did not move the commanded way"
+    teleops = [e for e in api.audit() if e["command"] == "teleop"][-len(codes) :]
+    assert len(teleops) == len(codes)
+    assert {(e["principal"], e["role"], e["result"]) for e in teleops} == {("op", "operator", "ok")}
 
 
 def test_teleop_in_assist_mode_is_the_wrong_mode(api: Api) -> None:

@@ -435,7 +435,10 @@ def test_the_own_and_configured_origins_are_accepted(
 # -- commands ------------------------------------------------------------------------------------
 
 
-def test_teleop_over_ws_moves_the_arm_and_the_deadman_stops_it(api: Api) -> None:
+def test_teleop_over_ws_reaches_the_arm_and_the_connection_outlives_the_deadman(
+    api: Api,
+) -> None:
+    """Routing, acks and audit; the deadman itself is the loop's (test_loop.py)."""
     api.ready("op", "teleop")
     q0 = api.rig.q()
     with open_ws(api, "op") as (client, _), api.rig.watch() as watch:
@@ -449,8 +452,8 @@ def test_teleop_over_ws_moves_the_arm_and_the_deadman_stops_it(api: Api) -> None
             )
             time.sleep(TELEOP_PERIOD_S)
         acks = [client.reply(ident) for ident in range(15)]
-        # No more messages: the deadman ends the motion, the connection still open.
-        assert_stopped_for_good(api)
+        # No more messages: the deadman ends the motion, and the connection stays open.
+        assert wait_for(lambda: api.state()["activity"] == "hold", 5.0)
         assert client.ping("after")["t"] == "after"
     assert all(a["type"] == "ack" and a["command"] == "teleop" for a in acks)
     assert watch.max_speed > MOVING_SPEED_RAD_S
