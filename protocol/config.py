@@ -85,7 +85,31 @@ def read_config(path: str | Path | None = None, environ: Mapping[str, str] | Non
     for key, text in environ.items():
         if key.startswith(ENV_PREFIX) and "__" in key:
             _override(data, key[len(ENV_PREFIX) :].lower().split("__"), _parse_value(text))
+    _world_from_site(data)
     return data
+
+
+def _world_from_site(data: dict) -> None:
+    """The emulated world is built as ``[site]`` describes the site (`protocol.site`):
+    every key ``[emulator.scene]`` leaves out is taken from there, table by table, so that
+    one description serves the backend and the emulator, and a scene key given anyway
+    models the site not being where the backend believes."""
+    site = data.get("site")
+    if not isinstance(site, dict) or not site:
+        return
+    emulator = data.setdefault("emulator", {})
+    if isinstance(emulator, dict):
+        scene = emulator.setdefault("scene", {})
+        if isinstance(scene, dict):
+            _fill(scene, site)
+
+
+def _fill(into: dict, defaults: dict) -> None:
+    for key, value in defaults.items():
+        if key not in into:
+            into[key] = copy.deepcopy(value)
+        elif isinstance(into[key], dict) and isinstance(value, dict):
+            _fill(into[key], value)
 
 
 def load_section(

@@ -24,7 +24,14 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from protocol.urdf import Joint, Origin, Robot, link_poses, origin_matrix
+from protocol.site import (
+    Solid,
+    bucket_solids,
+    rov_solids,
+    seabed_solid,
+    tool_rest_pose,
+)
+from protocol.urdf import Joint, Robot, link_poses, origin_matrix
 
 if TYPE_CHECKING:
     from .config import BucketConfig, CableConfig, SceneConfig, ToolConfig
@@ -33,8 +40,6 @@ Shape = Literal["box", "cylinder", "plane"]
 
 YOKE_THICKNESS_M = 0.02  # the cross piece the tool's fingers slide on
 VERTEX_EPS_M = 1e-6  # a cable point this close to a polyline vertex is on it
-SEABED_SIZE_M = 16.0
-SEABED_CENTRE_X_M = 4.0
 
 TOOL_BODY_RGB = (0.28, 0.29, 0.31)
 TOOL_HANDLE_RGB = (1.0, 0.5, 0.05)
@@ -75,12 +80,6 @@ class Primitive:
             half = np.array([self.size[0] / 2, self.size[1] / 2, 0.0])
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
         return transform_points(self.pose, signs * half)
-
-
-def pose_matrix(position_m: list[float], rpy_deg: list[float]) -> np.ndarray:
-    """4x4 pose from a position (m) and fixed-axis roll, pitch, yaw (deg), URDF order."""
-    rpy = tuple(math.radians(a) for a in rpy_deg)
-    return origin_matrix(Origin(tuple(float(v) for v in position_m), rpy))
 
 
 def translation(xyz: np.ndarray | list[float]) -> np.ndarray:
@@ -253,13 +252,8 @@ def tool_jaw_axes(tool: ToolConfig) -> np.ndarray:
 
 
 def initial_tool_pose(scene: SceneConfig) -> np.ndarray:
-    """The tool's initial pose: ``tool.initial_pose``, or standing on the bucket's floor
-    centre along the bucket's axis (fingertips on the floor), its axes the bucket's."""
-    tool = scene.tool
-    if tool.initial_pose is not None:
-        return pose_matrix(tool.initial_pose.position_m, tool.initial_pose.rpy_deg)
-    height = tool_length_m(tool) + tool.jaws.tip_beyond_m
-    return bucket_pose(scene.bucket) @ translation([0.0, 0.0, height])
+    """The tool's initial pose: where the site has it rest (`protocol.site.tool_rest_pose`)."""
+    return tool_rest_pose(scene)
 
 
 def handle_axis(tool: ToolConfig, tool_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -308,38 +302,21 @@ def tool_parts(tool: ToolConfig, tool_pose: np.ndarray, opening: float) -> list[
 
 
 # -- the bucket, the ROV, the seabed --------------------------------------------------------
-def bucket_pose(bucket: BucketConfig) -> np.ndarray:
-    return pose_matrix(bucket.position_m, bucket.rpy_deg)
+def _drawn(solid: Solid, rgb: Sequence[float]) -> Primitive:
+    return Primitive(solid.shape, solid.size, solid.pose, tuple(rgb), solid.name)
 
 
 def bucket_parts(bucket: BucketConfig) -> list[Primitive]:
     """The floor and four walls (open at the top), base frame."""
-    ix, iy, depth = bucket.inner_size_m
-    wall = bucket.wall_thickness_m
-    local = [
-        ("bucket_floor", (ix + 2 * wall, iy + 2 * wall, wall), (0.0, 0.0, -wall / 2)),
-        ("bucket_wall_+x", (wall, iy + 2 * wall, depth), ((ix + wall) / 2, 0.0, depth / 2)),
-        ("bucket_wall_-x", (wall, iy + 2 * wall, depth), (-(ix + wall) / 2, 0.0, depth / 2)),
-        ("bucket_wall_+y", (ix, wall, depth), (0.0, (iy + wall) / 2, depth / 2)),
-        ("bucket_wall_-y", (ix, wall, depth), (0.0, -(iy + wall) / 2, depth / 2)),
-    ]
-    pose = bucket_pose(bucket)
-    rgb = tuple(bucket.rgb)
-    return [Primitive("box", size, pose @ translation(c), rgb, n) for n, size, c in local]
+    return [_drawn(solid, bucket.rgb) for solid in bucket_solids(bucket)]
 
 
 def rov_parts(scene: SceneConfig) -> list[Primitive]:
-    return [
-        Primitive(
-            "box", tuple(b.size_m), pose_matrix(b.pose.position_m, b.pose.rpy_deg), b.rgb, b.name
-        )
-        for b in scene.rov
-    ]
+    return [_drawn(solid, box.rgb) for solid, box in zip(rov_solids(scene), scene.rov, strict=True)]
 
 
 def seabed_part(scene: SceneConfig) -> Primitive:
-    pose = translation([SEABED_CENTRE_X_M, 0.0, scene.seabed_z_m])
-    return Primitive("plane", (SEABED_SIZE_M, SEABED_SIZE_M), pose, SEABED_RGB, "seabed")
+    return _drawn(seabed_solid(scene), SEABED_RGB)
 
 
 # -- the cable ------------------------------------------------------------------------------

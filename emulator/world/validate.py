@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from protocol.cameras import CameraCalibration, Cameras
+from protocol.site import bucket_pose
 from protocol.urdf import load_robot
 
 from . import geometry as geo
@@ -66,7 +67,7 @@ def key_points(scene: SceneConfig) -> list[tuple[str, np.ndarray]]:
         for sy in (-1, 1)
         for z in (-bucket.wall_thickness_m, bucket.inner_size_m[2])
     ]
-    corners = geo.transform_points(geo.bucket_pose(bucket), local)
+    corners = geo.transform_points(bucket_pose(bucket), local)
     points = [(f"bucket corner {k}", p) for k, p in enumerate(corners)]
     centre, axis = geo.handle_axis(scene.tool, geo.initial_tool_pose(scene))
     half = scene.tool.handle.length_m / 2
@@ -126,7 +127,7 @@ def _check_seabed(scene: SceneConfig, solids: dict[str, np.ndarray]) -> None:
 def _tool_in_bucket(scene: SceneConfig, tool_corners: np.ndarray) -> bool:
     """Whether the tool stands in the bucket; raises if it is partly through its walls."""
     bucket = scene.bucket
-    local = geo.transform_points(np.linalg.inv(geo.bucket_pose(bucket)), tool_corners)
+    local = geo.transform_points(np.linalg.inv(bucket_pose(bucket)), tool_corners)
     hx, hy, depth = bucket.inner_size_m[0] / 2, bucket.inner_size_m[1] / 2, bucket.inner_size_m[2]
     tol = OVERLAP_TOLERANCE_M
     across = (np.abs(local[:, 0]) <= hx + tol) & (np.abs(local[:, 1]) <= hy + tol)

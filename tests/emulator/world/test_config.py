@@ -14,6 +14,7 @@ from emulator.world.config import validate_scene
 from emulator.world.validate import key_points
 from protocol.cameras import DEFAULT_CAMERAS, Cameras
 from protocol.config import load_section
+from protocol.site import bucket_pose
 
 from .conftest import scene_with
 
@@ -58,7 +59,7 @@ def test_tool_length_is_the_backend_t_tool(scene):
 
 
 def test_default_tool_stands_in_the_bucket_on_its_fingertips(scene):
-    local = np.linalg.inv(geo.bucket_pose(scene.bucket)) @ geo.initial_tool_pose(scene)
+    local = np.linalg.inv(bucket_pose(scene.bucket)) @ geo.initial_tool_pose(scene)
     height = scene.tool.length_mm / 1000 + scene.tool.jaws.tip_beyond_m
     np.testing.assert_allclose(local, geo.translation([0.0, 0.0, height]), atol=1e-12)
     rim_m = scene.bucket.inner_size_m[2]
