@@ -5,11 +5,12 @@ from __future__ import annotations
 import itertools
 import os
 import threading
-import time
 from pathlib import Path
 
 import can
 import pytest
+
+from protocol.timing import wait_until
 
 _channels = itertools.count()
 
@@ -38,13 +39,13 @@ def nothing_left_running():
     threads_before = set(threading.enumerate())
     children_before = _children()
     yield
-    deadline = time.monotonic() + LEFTOVER_GRACE_S
-    while True:
+
+    def left_running() -> tuple[list[threading.Thread], set[int]]:
         threads = [t for t in threading.enumerate() if t not in threads_before and _busy(t)]
-        children = _children() - children_before
-        if not (threads or children) or time.monotonic() > deadline:
-            break
-        time.sleep(0.1)
+        return threads, _children() - children_before
+
+    wait_until(lambda: not any(left_running()), LEFTOVER_GRACE_S, 0.1)
+    threads, children = left_running()
     names = sorted(t.name for t in threads)
     assert not threads and not children, f"left running: threads {names}, processes {children}"
 

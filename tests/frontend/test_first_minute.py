@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from protocol.timing import wait_until
 from rig.browser import chromium_executable, open_page
 from rig.processes import make_tokens, running_sim
 
@@ -25,6 +26,7 @@ pytestmark = [
 WATCH_S = 30.0
 FIRST_FRAME_S = 20.0  # both views show a frame this soon after the page is ready
 FRESH_MS = 1000.0  # the page itself marks an older frame "bad"
+LOOK_EVERY_S = 0.25  # how often the watch reads the page
 CAMERAS = ("left", "right")
 
 
@@ -42,10 +44,8 @@ def test_a_fresh_rig_shows_no_fault_and_live_video(browser: Any, tmp_path: Path)
     with running_sim(tmp_path, tokens) as rig:
         page = open_page(browser, rig.page_url("op"))
         try:
-            deadline = time.monotonic() + FIRST_FRAME_S
-            while None in frame_ages_ms(page).values():
-                assert time.monotonic() < deadline, f"no video on the page: {frame_ages_ms(page)}"
-                time.sleep(0.2)
+            both = wait_until(lambda: None not in frame_ages_ms(page).values(), FIRST_FRAME_S, 0.2)
+            assert both, f"no video on the page after {FIRST_FRAME_S:.0f} s: {frame_ages_ms(page)}"
             end, worst = time.monotonic() + WATCH_S, dict.fromkeys(CAMERAS, 0.0)
             while time.monotonic() < end:
                 banner = page.locator("#fault-banner")
@@ -53,7 +53,7 @@ def test_a_fresh_rig_shows_no_fault_and_live_video(browser: Any, tmp_path: Path)
                 for name, age in frame_ages_ms(page).items():
                     assert age is not None, f"the {name} view lost its video"
                     worst[name] = max(worst[name], age)
-                time.sleep(0.25)
+                time.sleep(LOOK_EVERY_S)
             assert all(age < FRESH_MS for age in worst.values()), f"stale frames: {worst}"
             assert not rig.dead(), f"a program of the rig exited: {rig.dead()}"
         finally:

@@ -156,14 +156,11 @@ def frame_error(position_m: Any, rotation: np.ndarray, pose: np.ndarray) -> tupl
 # -- the station's controls --------------------------------------------------------------------
 def click(page: Any, selector: str) -> None:
     button = page.locator(selector)
-    deadline = time.monotonic() + UI_TIMEOUT_S
-    while not button.is_enabled():
-        if time.monotonic() > deadline:
-            pytest.fail(
-                f"{selector} stayed disabled for {UI_TIMEOUT_S:.0f} s: "
-                f"{button.get_attribute('title')!r}; fault {state(page)['fault']!r}"
-            )
-        time.sleep(0.05)
+    if not timing.wait_until(button.is_enabled, UI_TIMEOUT_S, poll_s=0.05):
+        pytest.fail(
+            f"{selector} stayed disabled for {UI_TIMEOUT_S:.0f} s: "
+            f"{button.get_attribute('title')!r}; fault {state(page)['fault']!r}"
+        )
     button.click()
 
 

@@ -20,6 +20,7 @@ from protocol.messages import (
     MotionCommand,
     RxErrorCounts,
 )
+from protocol.timing import wait_until
 from rig.processes import remote_rig
 
 pytestmark = pytest.mark.processes
@@ -28,6 +29,7 @@ MOVE = MotionCommand((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
 PERIOD = 0.01
 MOVED_RAD = 0.02  # 1 s at 0.1 rad/s moves far more than this
 STILL_RAD = 2e-4  # resolver noise and quantisation stay well inside this
+SILENCE_AT_S = 1.5  # emulator time at which the injected silence starts
 
 
 def stream(client: UW3Client, command: MotionCommand, seconds: float) -> None:
@@ -102,11 +104,12 @@ def test_malformed_frames_are_counted_and_never_applied(rig, client):
 
 
 def test_silence_fault_stops_all_frames():
-    with remote_rig(emulator_args=("--fault", "silence@1.5")) as rig:
+    with remote_rig(emulator_args=("--fault", f"silence@{SILENCE_AT_S}")) as rig:
         client = rig.open_client()
         try:
-            time.sleep(1.6)
-            client.poll(0.2)
+            silenced = wait_until(lambda: rig.truth()["time_s"] > SILENCE_AT_S, 20.0, 0.05)
+            assert silenced, f"the emulator's clock never passed {SILENCE_AT_S} s"
+            client.poll(0.2)  # frames sent before the silence, still on their way
             assert client.poll(0.5) == 0, "the emulator kept transmitting while silenced"
         finally:
             client.close()

@@ -22,6 +22,7 @@ import pytest
 from protocol import PACKAGE_DIR
 from protocol.bus import open_bus
 from protocol.messages import MotionCommand
+from protocol.timing import wait_until
 from rig.processes import free_port, remote_rig
 from rig.recording import EventLog, Recorder, read_events
 from rig.replay import Schedule, read_log, schedule
@@ -148,7 +149,8 @@ def test_sim_record_keeps_the_traffic_and_its_events(tmp_path):
                 break
         else:
             raise AssertionError(f"sim exited with {sim.wait()} before the rig came up")
-        time.sleep(1.0)
+        recorded = wait_until(lambda: (out / "can.log").stat().st_size > 0, 30.0, 0.05)
+        assert recorded, "no frame reached the recording's can.log"
         sim.send_signal(signal.SIGINT)
         assert sim.wait(timeout=30) == 0
     finally:
@@ -194,9 +196,9 @@ def test_a_recorder_writes_one_bus_to_several_files(tmp_path, virtual_pair):
     with Recorder(rx, paths) as recorder:
         for k in range(20):
             tx.send(can.Message(arbitration_id=0x180, is_extended_id=False, data=bytes([k] * 8)))
-        deadline = time.monotonic() + 10
-        while recorder.frames < 20 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert wait_until(lambda: recorder.frames >= 20, 10.0, 0.01), (
+            f"the recorder took in {recorder.frames} of 20 frames"
+        )
     for path in paths:
         with can.LogReader(path) as reader:
             assert [m.data[0] for m in reader] == list(range(20)), path.name

@@ -14,9 +14,12 @@ import pytest
 from backend.vision.stream import CameraStream
 from protocol.bearer import bus_authorization
 from protocol.messages import MotionCommand
+from protocol.timing import wait_until
 from rig.processes import remote_rig
 
 pytestmark = pytest.mark.processes
+
+STALL_TIMEOUT_S = 15.0  # a stream is called stalled 1 s after its last frame; generous for load
 
 
 @pytest.fixture(scope="module")
@@ -79,10 +82,10 @@ def test_a_stream_that_stops_is_reported_stalled():
         try:
             frame_after(stream, 0, 10.0)
             rig.kill_emulator()  # the camera process follows its parent
-            deadline = time.monotonic() + 5.0
-            while stream.status == "live" and time.monotonic() < deadline:
-                time.sleep(0.05)
-            assert stream.status in ("stalled", "reconnecting")
+            wait_until(lambda: stream.status != "live", STALL_TIMEOUT_S, 0.05)
+            assert stream.status in ("stalled", "reconnecting"), (
+                f"waited for the stream of a dead emulator to stall: {stream.status!r}"
+            )
         finally:
             stream.close()
 

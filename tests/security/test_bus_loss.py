@@ -18,12 +18,15 @@ from protocol.client import Transmitter
 from protocol.e2e import counter_of
 from protocol.messages import ControlMode, ControlRequest, Request
 from protocol.resilient_bus import BusDown, ResilientBus
+from protocol.timing import wait_until
 from rig.processes import TOLERANT_SETTINGS, Rig, RigOptions, make_tokens, running_rig
 
 NOTICED_WITHIN_S = 1.0
 RECOVERY_TIMEOUT_S = 20.0
 LOG_BYTES_PER_S = 2000  # a few lines a second at most, while the link is down
-DOWN_FOR_S = 3.0
+DOWN_FOR_S = 3.0  # the link stays down this long while the logs are watched
+NOTHING_MOVES_S = 0.3  # the arm is watched this long after a refused jog
+JOG_PERIOD_S = 0.1  # 10 Hz, as the page sends while a key is held
 STILL_SPEED_RAD_S = 1e-3
 
 
@@ -44,10 +47,8 @@ def client(rig: Rig) -> httpx.Client:
 def wait(predicate, timeout: float, period: float = 0.05) -> float | None:
     """Seconds until ``predicate`` held, or None if it never did within ``timeout``."""
     start = time.monotonic()
-    while time.monotonic() - start < timeout:
-        if predicate():
-            return time.monotonic() - start
-        time.sleep(period)
+    if wait_until(predicate, timeout, period):
+        return time.monotonic() - start
     return None
 
 
@@ -67,7 +68,7 @@ def test_the_rig_reports_a_lost_bus_recovers_and_waits_for_enable(rig: Rig, lost
         jog = {"velocities_rad_s": [0.05, 0, 0, 0, 0, 0]}
         for _ in range(5):
             assert api.post("/teleop", json=jog).status_code == 200
-            time.sleep(0.1)
+            time.sleep(JOG_PERIOD_S)
         before = log_bytes(rig)
         rig.processes[lost].kill()
         rig.processes[lost].wait()
@@ -89,7 +90,7 @@ def test_the_rig_reports_a_lost_bus_recovers_and_waits_for_enable(rig: Rig, lost
         assert max(map(abs, truth["joint_speeds_rad_s"])) <= STILL_SPEED_RAD_S
         refused = api.post("/teleop", json={"velocities_rad_s": [0.1, 0, 0, 0, 0, 0]})
         assert refused.status_code == 409, refused.text
-        time.sleep(0.3)
+        time.sleep(NOTHING_MOVES_S)
         assert max(map(abs, rig.truth()["joint_speeds_rad_s"])) <= STILL_SPEED_RAD_S
         enabled = api.post("/enable", json={})  # and Enable recovers it
         assert enabled.status_code == 200, enabled.text

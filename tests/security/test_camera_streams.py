@@ -4,14 +4,13 @@ stranger watches them or takes the slots the backend needs when it reconnects.""
 from __future__ import annotations
 
 import http.client
-import time
 
 import pytest
 
 from backend.vision.stream import CameraStream
 from emulator.video import LatestFrame, MjpegServer
 from protocol import bus_token
-from tests.emulator.video.helpers import Producer, make_jpegs
+from tests.emulator.video.helpers import Producer, make_jpegs, wait_until
 
 TOKEN = "camera-token-0123456789abcd"
 SLOTS = 2
@@ -58,9 +57,7 @@ def test_strangers_cannot_take_the_backends_slots(served: MjpegServer) -> None:
         strangers.append(connection)
     stream = CameraStream(served.url("left"), "left")  # the backend's client, with the token
     try:
-        deadline = time.monotonic() + 10.0
-        while stream.latest() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_until(lambda: stream.latest() is not None, timeout=10.0, step=0.05)
         assert stream.latest() is not None, "the backend's stream got no frame"
     finally:
         stream.close()

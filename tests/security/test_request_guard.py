@@ -18,6 +18,8 @@ from backend.api.app import create_app
 from tests.backend.api.conftest import TOKENS, Api, wait_for
 
 ANSWER_TIMEOUT_S = 5.0  # an answer comes at once; without the guard it never comes
+NOTHING_MOVES_S = 0.3  # the arm is watched this long after a refused request
+ROOM_AGAIN_S = 1.0  # the unauthenticated rows are bounded per second: room for one again
 
 
 @pytest.fixture
@@ -117,7 +119,7 @@ def test_a_body_that_is_not_json_is_refused_and_nothing_moves(api: Api, media: s
     body = json.dumps({"velocities_rad_s": [0.1, 0, 0, 0, 0, 0]})
     with api.rig.watch() as watch:
         response = api.post("/teleop", "op", content=body, headers={"Content-Type": media})
-        time.sleep(0.3)
+        time.sleep(NOTHING_MOVES_S)
     assert response.status_code == 415, response.text
     assert "application/json" in response.json()["detail"]
     watch.assert_still()
@@ -131,7 +133,7 @@ def test_unauthenticated_attempts_are_audited_at_a_bounded_rate(api: Api) -> Non
     # A burst's worth is written one by one; the rest is summed up, not lost.
     assert 1 <= written <= 20, written
     api.post("/teleop", None, json={})  # sums up what was not written (once there is room)
-    time.sleep(1.0)
+    time.sleep(ROOM_AGAIN_S)
     api.post("/teleop", None, json={})
     newest = api.station.audit.recent(1)[0]
     assert "more unauthenticated attempts" in newest["detail"], newest

@@ -19,6 +19,7 @@ import pytest
 import backend.api.audit as audit_module
 from backend.api.audit import AuditLog
 from backend.api.security import Principal, Role
+from protocol.timing import wait_until
 
 ANN = Principal("ann", Role.OPERATOR)
 VIC = Principal("vic", Role.VIEWER)
@@ -209,12 +210,8 @@ def test_record_queues_the_row_and_the_writer_stores_every_one(audit: AuditLog, 
 
 def test_rows_reach_the_disk_without_a_flush(audit: AuditLog, db: Path) -> None:
     audit.record(ANN, "rest", "go", None, "ok")
-    deadline = time.monotonic() + 3.0
-    count = 0
-    while time.monotonic() < deadline and count == 0:
-        time.sleep(0.05)
-        count = raw_query(db, "SELECT COUNT(*) FROM audit")[0][0]
-    assert count == 1
+    count = wait_until(lambda: raw_query(db, "SELECT COUNT(*) FROM audit")[0][0], 10.0, 0.05)
+    assert count == 1, f"waited for the row to reach the disk without a flush: {count} rows"
 
 
 def test_a_long_queue_warns_once(

@@ -37,6 +37,7 @@ from tests.backend.api.conftest import TOLERANT_EMULATOR, api_config, backend_co
 
 _channels = itertools.count()
 LOOP = LoopConfig(loop_timeout_s=0.5, station_timeout_s=0.5, stop_confirm_timeout_s=0.1)
+HUNG_S = 0.5  # a patched loop operation takes this long: past stop_confirm_timeout_s
 
 
 @dataclass
@@ -196,7 +197,8 @@ def test_a_dead_loop_is_noticed_and_a_stop_becomes_an_estop_on_the_bus(rig: IpcR
     assert rig.truth_state() == ControllerState.ENABLED
     # The loop in this process still runs; only the station's own e-stop can latch this.
     rig.backend.runner.stop()
-    time.sleep(0.05)
+    loop_thread = rig.backend._thread
+    assert wait_for(lambda: not loop_thread.is_alive(), 10.0), "the loop thread did not end"
     assert client.stop("test") is not None
     assert wait_for(lambda: rig.truth_state() == ControllerState.ESTOP, 1.0)
 
@@ -204,7 +206,7 @@ def test_a_dead_loop_is_noticed_and_a_stop_becomes_an_estop_on_the_bus(rig: IpcR
 def test_a_stop_the_loop_does_not_confirm_in_time_escalates(rig: IpcRig, monkeypatch) -> None:
     client = rig.client
     assert client.enable()
-    monkeypatch.setattr(rig.server.operations, "op_stop", lambda reason: time.sleep(0.5))
+    monkeypatch.setattr(rig.server.operations, "op_stop", lambda reason: time.sleep(HUNG_S))
     detail = client.stop("stop by test")
     assert detail is not None and "did not answer stop" in detail
     assert wait_for(lambda: rig.truth_state() == ControllerState.ESTOP, 1.0)
@@ -214,7 +216,7 @@ def test_a_stop_the_loop_does_not_confirm_in_time_escalates(rig: IpcRig, monkeyp
 def test_an_estop_goes_on_the_bus_from_the_station(rig: IpcRig, monkeypatch) -> None:
     client = rig.client
     assert client.enable()
-    monkeypatch.setattr(rig.server.operations, "op_estop", lambda: time.sleep(0.5))
+    monkeypatch.setattr(rig.server.operations, "op_estop", lambda: time.sleep(HUNG_S))
     client.estop()  # the loop never acts on it here: the station's frame does it
     assert wait_for(lambda: rig.truth_state() == ControllerState.ESTOP, 1.0)
 

@@ -14,6 +14,7 @@ import uvicorn
 
 from backend.api.app import create_app
 from backend.api.models import TeleopIn
+from protocol.timing import wait_until
 from rig.processes import free_port
 
 from .conftest import TOKENS, paper_like_trials
@@ -29,10 +30,8 @@ def served(api) -> Iterator[tuple[str, Any]]:
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "uvicorn did not start"
-        time.sleep(0.05)
+    wait_until(lambda: server.started or not thread.is_alive(), 30.0, 0.05)
+    assert server.started, "uvicorn did not start (within 30 s, or its thread ended)"
     try:
         yield f"http://127.0.0.1:{port}", api
     finally:

@@ -120,7 +120,7 @@ def test_the_child_exits_when_its_parent_dies() -> None:
         if __name__ == "__main__":
             cameras = CameraProcess().start({FACTORY!r}, {{}}, fps=20, jpeg_quality=80)
             print(cameras.pid, flush=True)
-            time.sleep(60)
+            time.sleep(60)  # alive until the test kills it
         """
     )
     parent = subprocess.Popen(
