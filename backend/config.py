@@ -176,6 +176,39 @@ class TrialsConfig(Section):
     )
 
 
+class CollisionConfig(Section):
+    """How far the arm keeps from the site and from itself (docs/collision.md)."""
+
+    min_clearance_mm: float = Field(
+        30.0, ge=0.0, le=500.0, description="a planned path closer than this to anything is refused"
+    )
+    slowdown_clearance_mm: float = Field(
+        150.0, gt=0.0, le=2000.0, description="tele-operation toward an obstacle slows from here"
+    )
+    stop_clearance_mm: float = Field(
+        20.0, ge=0.0, le=500.0, description="... and is stopped here (backing out stays allowed)"
+    )
+    lookahead_s: float = Field(
+        0.1, gt=0.0, le=1.0, description="the clearance is judged where the motion will be then"
+    )
+    exempt_radius_mm: float = Field(
+        80.0,
+        ge=0.0,
+        le=1000.0,
+        description="around the planned grasp, the object approached "
+        "may come closer than the margins",
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> CollisionConfig:
+        if self.stop_clearance_mm >= self.slowdown_clearance_mm:
+            raise ValueError(
+                f"stop_clearance_mm ({self.stop_clearance_mm}) must be below "
+                f"slowdown_clearance_mm ({self.slowdown_clearance_mm})"
+            )
+        return self
+
+
 class LoopConfig(Section):
     """The control loop as a process of its own and the station's link to it
     (docs/control-loop.md)."""
@@ -257,6 +290,7 @@ class BackendConfig(Section):
     api: ApiConfig = ApiConfig()
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()
+    collision: CollisionConfig = CollisionConfig()
     trials: TrialsConfig = TrialsConfig()
     loop: LoopConfig = LoopConfig()
     cameras: Cameras | None = Field(
