@@ -1,7 +1,8 @@
-"""A small reader for `uw3.urdf`: joints with limits, and links with visual geometry.
+"""A small reader for `uw3.urdf`: joints with limits, and links with visual and collision
+geometry.
 
 Only what the rig uses is read (joint origins, axes, limits, mimics; box and cylinder
-visuals). Angles in radians, lengths in metres.
+visuals; box, cylinder and sphere collisions). Angles in radians, lengths in metres.
 """
 
 from __future__ import annotations
@@ -67,10 +68,23 @@ class Visual:
 
 
 @dataclass(frozen=True)
+class Collision:
+    """A link's collision solid: what must stay clear, slightly larger than its visual."""
+
+    link: str
+    origin: Origin
+    shape: str
+    """"box" (size = x, y, z), "cylinder" (size = radius, length along local z) or
+    "sphere" (size = (radius,))."""
+    size: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class Robot:
     name: str
     joints: tuple[Joint, ...]
     visuals: tuple[Visual, ...]
+    collisions: tuple[Collision, ...] = ()
 
     def joint(self, name: str) -> Joint:
         for joint in self.joints:
@@ -111,6 +125,19 @@ def _joint(element: ET.Element) -> Joint:
     )
 
 
+def _shape(geometry: ET.Element | None, kinds: tuple[str, ...]) -> tuple[str, tuple] | None:
+    """(shape, size) of the first solid of these kinds in a <geometry>; None if none."""
+    for shape in geometry if geometry is not None else ():
+        if shape.tag not in kinds:
+            continue
+        if shape.tag == "box":
+            return "box", _floats(shape.get("size"), "0 0 0")
+        if shape.tag == "cylinder":
+            return "cylinder", (float(shape.get("radius")), float(shape.get("length")))
+        return "sphere", (float(shape.get("radius")),)
+    return None
+
+
 def _visuals(root: ET.Element) -> list[Visual]:
     colours = {
         m.get("name"): _floats(m.find("color").get("rgba"), "0.5 0.5 0.5 1")
@@ -120,33 +147,38 @@ def _visuals(root: ET.Element) -> list[Visual]:
     visuals = []
     for link in root.findall("link"):
         for visual in link.findall("visual"):
-            geometry = visual.find("geometry")
+            solid = _shape(visual.find("geometry"), ("box", "cylinder"))
+            if solid is None:
+                continue
             material = visual.find("material")
             rgba = colours.get(material.get("name") if material is not None else None)
-            for shape in geometry:
-                if shape.tag == "box":
-                    size = _floats(shape.get("size"), "0 0 0")
-                elif shape.tag == "cylinder":
-                    size = (float(shape.get("radius")), float(shape.get("length")))
-                else:
-                    continue
-                visuals.append(
-                    Visual(
-                        link.get("name"),
-                        Origin.parse(visual.find("origin")),
-                        shape.tag,
-                        size,
-                        rgba or (0.5, 0.5, 0.5, 1.0),
-                    )
+            visuals.append(
+                Visual(
+                    link.get("name"),
+                    Origin.parse(visual.find("origin")),
+                    *solid,
+                    rgba or (0.5, 0.5, 0.5, 1.0),
                 )
+            )
     return visuals
+
+
+def _collisions(root: ET.Element) -> list[Collision]:
+    collisions = []
+    for link in root.findall("link"):
+        for collision in link.findall("collision"):
+            solid = _shape(collision.find("geometry"), ("box", "cylinder", "sphere"))
+            if solid is not None:
+                origin = Origin.parse(collision.find("origin"))
+                collisions.append(Collision(link.get("name"), origin, *solid))
+    return collisions
 
 
 @cache
 def load_robot(path: Path = URDF_PATH) -> Robot:
     root = ET.parse(path).getroot()
     joints = tuple(_joint(j) for j in root.findall("joint"))
-    return Robot(root.get("name", ""), joints, tuple(_visuals(root)))
+    return Robot(root.get("name", ""), joints, tuple(_visuals(root)), tuple(_collisions(root)))
 
 
 def origin_matrix(origin: Origin) -> np.ndarray:

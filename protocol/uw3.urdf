@@ -6,7 +6,10 @@
      TCP frame ("tcp"): x = approach (out of the jaw), y = normal (the finger travel axis),
      z = x cross y, the convention of the touched object frame (paper eqs. 4-6).
      Jaw: each finger travels "jaw" metres from the centre line, so the opening is 2 x jaw
-     (0 .. 100 mm). -->
+     (0 .. 100 mm).
+     Collisions: each link's <collision> is its visual grown by 3 mm on every face (box
+     edges + 6 mm, cylinder radius + 3 mm and length + 6 mm), the solids backend/collision
+     keeps clear of each other and of the scene (docs/collision.md). -->
 <robot name="uw3">
   <material name="arm_yellow"><color rgba="0.93 0.72 0.12 1"/></material>
   <material name="steel"><color rgba="0.55 0.57 0.60 1"/></material>
@@ -18,6 +21,10 @@
       <geometry><box size="0.20 0.24 0.24"/></geometry>
       <material name="base_grey"/>
     </visual>
+    <collision>
+      <origin xyz="-0.05 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.206 0.246 0.246"/></geometry>
+    </collision>
   </link>
 
   <link name="shoulder_link">
@@ -26,6 +33,10 @@
       <geometry><cylinder radius="0.09" length="0.150"/></geometry>
       <material name="arm_yellow"/>
     </visual>
+    <collision>
+      <origin xyz="0.075 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.093" length="0.156"/></geometry>
+    </collision>
   </link>
   <joint name="shoulder_azimuth" type="revolute">
     <parent link="base_link"/>
@@ -41,6 +52,10 @@
       <geometry><cylinder radius="0.075" length="0.800"/></geometry>
       <material name="arm_yellow"/>
     </visual>
+    <collision>
+      <origin xyz="0.400 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.078" length="0.806"/></geometry>
+    </collision>
   </link>
   <joint name="shoulder_pitch" type="revolute">
     <parent link="shoulder_link"/>
@@ -56,6 +71,10 @@
       <geometry><cylinder radius="0.065" length="0.700"/></geometry>
       <material name="arm_yellow"/>
     </visual>
+    <collision>
+      <origin xyz="0.350 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.068" length="0.706"/></geometry>
+    </collision>
   </link>
   <joint name="elbow_pitch" type="revolute">
     <parent link="upper_arm_link"/>
@@ -71,6 +90,10 @@
       <geometry><cylinder radius="0.06" length="0.100"/></geometry>
       <material name="arm_yellow"/>
     </visual>
+    <collision>
+      <origin xyz="0.050 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.063" length="0.106"/></geometry>
+    </collision>
   </link>
   <joint name="wrist_pitch" type="revolute">
     <parent link="forearm_link"/>
@@ -86,6 +109,10 @@
       <geometry><cylinder radius="0.055" length="0.150"/></geometry>
       <material name="arm_yellow"/>
     </visual>
+    <collision>
+      <origin xyz="0.075 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.058" length="0.156"/></geometry>
+    </collision>
   </link>
   <joint name="wrist_yaw" type="revolute">
     <parent link="wrist_pitch_link"/>
@@ -101,6 +128,10 @@
       <geometry><cylinder radius="0.05" length="0.060"/></geometry>
       <material name="arm_yellow"/>
     </visual>
+    <collision>
+      <origin xyz="0.030 0 0" rpy="0 1.5707963 0"/>
+      <geometry><cylinder radius="0.053" length="0.066"/></geometry>
+    </collision>
   </link>
   <joint name="wrist_roll" type="continuous">
     <parent link="wrist_yaw_link"/>
@@ -117,6 +148,10 @@
       <geometry><box size="0.11 0.02 0.05"/></geometry>
       <material name="steel"/>
     </visual>
+    <collision>
+      <origin xyz="0.10 0.01 0" rpy="0 0 0"/>
+      <geometry><box size="0.116 0.026 0.056"/></geometry>
+    </collision>
   </link>
   <joint name="jaw" type="prismatic">
     <parent link="wrist_roll_link"/>
@@ -131,6 +166,10 @@
       <geometry><box size="0.11 0.02 0.05"/></geometry>
       <material name="steel"/>
     </visual>
+    <collision>
+      <origin xyz="0.10 -0.01 0" rpy="0 0 0"/>
+      <geometry><box size="0.116 0.026 0.056"/></geometry>
+    </collision>
   </link>
   <joint name="jaw_mirror" type="prismatic">
     <parent link="wrist_roll_link"/>
