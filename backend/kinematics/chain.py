@@ -249,6 +249,19 @@ class ArmKinematics:
         R, p, _ = self._walk(_floats(q), False, frames)
         return [_frame(r, o) for r, o in frames] + [_frame(R, p)]
 
+    def frames_3x4(self, q: Sequence[float]) -> np.ndarray:
+        """Every frame of the chain as one (n + 2, 3, 4) array of [R | p] rows (base frame,
+        m): the base itself, each joint's child link (as `link_frames`), then the TCP. One
+        allocation instead of n + 1 matrices, for callers that place many solids on the
+        chain per query (the collision model)."""
+        frames: list = []
+        R, p, _ = self._walk(_floats(q), False, frames)
+        frames.append((R, p))
+        flat = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        for r, o in frames:
+            flat += (r[0], r[1], r[2], o[0], r[3], r[4], r[5], o[1], r[6], r[7], r[8], o[2])
+        return np.array(flat).reshape(len(frames) + 1, 3, 4)
+
     def jacobian(self, q: Sequence[float]) -> np.ndarray:
         """6 x n geometric Jacobian of the TCP, base frame, rows [v (m/s); omega (rad/s)]."""
         return self.fk_and_jacobian(q)[1]

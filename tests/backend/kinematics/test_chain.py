@@ -69,6 +69,15 @@ def test_link_frames_match_the_reference_and_end_at_the_tcp(robot, kin, q):
 
 
 @given(configurations)
+def test_frames_3x4_are_the_base_then_the_link_frames(kin, q):
+    frames = kin.frames_3x4(q)
+    assert frames.shape == (kin.n + 2, 3, 4)
+    assert np.array_equal(frames[0], np.eye(4)[:3])
+    for got, want in zip(frames[1:], kin.link_frames(q), strict=True):
+        assert np.array_equal(got, want[:3])
+
+
+@given(configurations)
 def test_fk_and_jacobian_agree_with_fk_and_jacobian(kin, q):
     T, J = kin.fk_and_jacobian(np.array(q))
     assert np.array_equal(T, kin.fk(q))
