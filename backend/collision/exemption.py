@@ -1,0 +1,47 @@
+"""Letting the arm near the object it is going for.
+
+The jaw must reach the handle it will seize, so the handle cannot count against the
+clearance there; it must still count everywhere else (the jaw's back against the
+handle's far end, the forearm against the tool's body). The rule is deliberately plain:
+a pair with an exempt obstacle is ignored while its nearest point on the obstacle lies
+within `radius_m` of `point` (the planned grasp), and counts like any other when it does
+not. Only that nearest point is looked at: a solid near the grasp and, at the same time,
+almost as near to another part of the obstacle outside the ball is not seen there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Exemption:
+    """Obstacles (by name) exempt from the clearance near one point (base frame, m)."""
+
+    obstacles: frozenset[str]
+    point: tuple[float, float, float]
+    radius_m: float
+
+    @classmethod
+    def near(cls, obstacles: Iterable[str] | str, point, radius_m: float) -> Exemption:
+        names = frozenset([obstacles] if isinstance(obstacles, str) else obstacles)
+        centre = tuple(float(v) for v in np.asarray(point, dtype=float).reshape(3))
+        if not (math.isfinite(radius_m) and radius_m >= 0.0) or not all(
+            math.isfinite(v) for v in centre
+        ):
+            raise ValueError(
+                f"an exemption needs a finite point and radius >= 0 m, got {radius_m!r}"
+            )
+        return cls(names, centre, float(radius_m))
+
+    def ignores(self, obstacle: str, obstacle_point: np.ndarray) -> bool:
+        """Whether a pair whose nearest point on `obstacle` is `obstacle_point` is ignored."""
+        if obstacle not in self.obstacles:
+            return False
+        p = obstacle_point
+        dx, dy, dz = p[0] - self.point[0], p[1] - self.point[1], p[2] - self.point[2]
+        return dx * dx + dy * dy + dz * dz <= self.radius_m * self.radius_m
