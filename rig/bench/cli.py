@@ -3,7 +3,8 @@
 - emulator: the controller over the wire (`wire`); cost: the emulator's own CPU
   (`emulator`); render: the camera renderer (`render`);
 - replay: a log recorded off the rig played back (`replay`); backend: the control loop
-  and the assisted motion (`backend`); video: the cameras (`video`);
+  and the assisted motion (`backend`); collision: the collision model's distance query
+  and path check (`collision`); video: the cameras (`video`);
 - operator: the whole rig with viewers and the page in Chromium, the rig's CPU, then under
   load (`operator`, `load`, `station`); task: the scripted task (`task`); security: the
   API under hostile input (`security`); soak, on request: 10 minutes of use (`soak`).
@@ -26,6 +27,7 @@ MEASURED_BY = {
     "render": ("render", "render_figures"),
     "replay": ("replay", "replay_figures"),
     "backend": ("backend", "backend_figures"),
+    "collision": ("collision", "collision_figures"),
     "video": ("video", "video_figures"),
     "operator": ("operator", "operator_figures"),
     "task": ("task", "task_figures"),
