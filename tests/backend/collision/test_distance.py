@@ -38,3 +38,23 @@ def test_nearest_pair_agrees_with_brute_force(model, robot, scene, kin):
         overlapping += nearest.distance_m <= 0.0
     assert near >= MIN_NEAR_SHARE * POSTURES
     assert overlapping >= MIN_OVERLAP_SHARE * POSTURES
+
+
+def test_nearest_per_body_is_each_solids_nearest_pair(model, kin):
+    rng = np.random.default_rng(12)
+    bodies = set(model.bodies)
+    for q in random_postures(kin, rng, 50):
+        within = model.pairs_within(q, 0.02, 0.3)
+        nearest = model.nearest_per_body(q, 0.02, 0.3)
+        for body in bodies:
+            mine = [p for p in within if body in (p.body, p.other)]
+            if not mine:
+                assert body not in nearest
+                continue
+            best = min(mine, key=lambda p: p.distance_m)
+            seen = nearest[body]
+            assert seen.body == body and seen.distance_m == best.distance_m
+            assert {seen.body, seen.other} == {best.body, best.other}
+            np.testing.assert_array_equal(
+                seen.body_point, best.body_point if best.body == body else best.other_point
+            )

@@ -40,3 +40,14 @@ def test_obstacles_come_and_go(robot, kin):
 def test_what_the_model_cannot_use_is_refused(thing, message, robot, kin):
     with pytest.raises(ValueError, match=message):
         CollisionModel([thing], robot=robot, kinematics=kin)
+
+
+def test_an_overlap_reads_as_the_negative_depth(robot, kin):
+    """A wall 10 mm into the fingertips (they reach 8 mm beyond the TCP, 3 mm margin
+    included) reads -10 mm: the depth coal would have to push it out by."""
+    tcp = kin.fk(Q_BOOT)
+    wall = Thing("wall", "box", (0.2, 0.5, 0.5), tcp @ translation([0.098, 0.0, 0.0]))
+    model = CollisionModel([wall], robot=robot, kinematics=kin)
+    nearest = model.clearance(Q_BOOT, 0.02)
+    assert nearest.body in ("jaw_left_finger", "jaw_right_finger") and nearest.other == "wall"
+    assert nearest.distance_m == pytest.approx(-0.01, abs=1e-6)
