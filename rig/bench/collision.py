@@ -1,6 +1,6 @@
 """The collision model's figures for `uw3hil bench --only collision`, in this process:
 one full distance query, and the path check of a typical assisted motion, both against
-the emulated world's configured scene (ROV frame, bucket, seabed)."""
+the configured site's static solids (ROV frame, bucket, seabed) as the backend reads them."""
 
 from __future__ import annotations
 
@@ -8,16 +8,14 @@ import sys
 
 from backend.collision.bench import assisted_path, bench_min_distance, bench_path_check
 from backend.config import BackendConfig
-from emulator.config import EmulatorConfig
-from emulator.world.geometry import bucket_parts, rov_parts, seabed_part
 from protocol.config import load_section
+from protocol.site import SiteConfig, static_solids
 
 from ..scenes import DEFAULT_OBJECT
 
 
 def _scene() -> list:
-    scene = load_section("emulator", EmulatorConfig).scene
-    return [*rov_parts(scene), *bucket_parts(scene.bucket), seabed_part(scene)]
+    return static_solids(load_section("site", SiteConfig))
 
 
 def _goal():
