@@ -17,17 +17,20 @@ import numpy as np
 from protocol.cameras import Cameras
 from protocol.config import load_section
 from protocol.messages import ValveCommand
+from protocol.site import SiteConfig
 from protocol.timing import FixedRateRunner, wait_until
 
 from .assist import Plan, Target, make_plan, make_target
+from .collision.site import SiteClearance
 from .config import BackendConfig
+from .control.clearance import ClearanceGuard, Zone
 from .control.controllers import AssistController, Demand, HoldController, TeleopController
 from .control.faults import Fault
 from .control.hardware import ArmState, CanHardware
 from .control.limits import JointLimits
 from .control.manager import ControlManager
 from .control.supervisor import Activity, Mode, Supervisor
-from .errors import NotReady, WrongMode
+from .errors import NotReady, PathCollision, WrongMode
 from .ik import WdlsSolver
 from .kinematics import ArmKinematics
 from .vision import Camera, PoseEstimate, Taps, estimate_pose
@@ -79,6 +82,19 @@ def make_limits(config: BackendConfig, kin: ArmKinematics) -> JointLimits:
     )
 
 
+def make_guard(site: SiteClearance) -> ClearanceGuard:
+    config = site.config
+    return ClearanceGuard(
+        pairs=lambda q: site.pairs_near(q, site.grasp),
+        obstacles=site.obstacles,
+        obstacle_zone=Zone(config.slowdown_clearance_mm / 1000, config.stop_clearance_mm / 1000),
+        self_zone=Zone(
+            config.self_slowdown_clearance_mm / 1000, config.self_stop_clearance_mm / 1000
+        ),
+        lookahead_s=config.lookahead_s,
+    )
+
+
 def plan_from_state(
     target: Target,
     state: ArmState | None,
@@ -87,14 +103,16 @@ def plan_from_state(
     solver: WdlsSolver,
     limits: JointLimits,
     config: BackendConfig,
+    site: SiteClearance | None = None,
 ) -> Plan:
     """A checked plan from the arm's state ``state``; refused without fresh feedback or
-    outside mode assist. Pure: the caller stores it where the loop will find it."""
+    outside mode assist, and (with ``site``) when the path comes too close to the site
+    or to the arm itself. Pure: the caller stores it where the loop will find it."""
     if state is None or not state.valid:
         raise NotReady("no joint feedback from the controller")
     if mode != Mode.ASSIST:
         raise WrongMode(f"planning needs mode 'assist'; the mode is {mode.value!r}")
-    return make_plan(
+    plan = make_plan(
         target,
         state.q,
         kinematics,
@@ -103,6 +121,49 @@ def plan_from_state(
         limits.soft_upper,
         config.planner,
         limit_margin_rad=math.radians(config.soft_limit_margin_deg),
+    )
+    if site is not None:
+        check_clearance(plan, site)
+    return plan
+
+
+def grasp_point(target: Target, site: SiteClearance) -> np.ndarray:
+    """What the target is for (base frame, m): the estimated object's origin; for a goal
+    given without an estimate, the point the goal stands off from by the target's offset
+    along its approach, from the jaw or, with the tool held, from the tool's jaws."""
+    if target.estimate is not None:
+        return np.asarray(target.estimate.position, dtype=float)
+    reach = target.offset_m + (site.tool_length_m if target.holding_tool else 0.0)
+    return target.goal[:3, 3] + reach * target.goal[:3, 0]
+
+
+def check_clearance(plan: Plan, site: SiteClearance) -> None:
+    """Refuse a plan whose path comes nearer the site or the arm than the margins."""
+    check = plan.check
+    grasp = grasp_point(plan.target, site)
+    verdict = site.check_path(check.q_path, check.times, grasp)
+    if verdict.ok:
+        return
+    at_s = float(verdict.time_s)
+    stretch = site.too_close(check.q_path, check.times, at_s, grasp)
+    collision = {
+        "bodies": [verdict.body, verdict.other],
+        "clearance_mm": round(float(verdict.clearance_mm), 1),
+        "at_s": round(at_s, 2),
+        "fraction": round(float(verdict.fraction), 3),
+        "stretch_s": [round(t, 2) for t in stretch],
+    }
+    margin = (
+        site.config.min_clearance_mm
+        if verdict.other in site.obstacles
+        else site.config.self_clearance_mm
+    )
+    raise PathCollision(
+        f"path refused: {verdict.body} would come within {verdict.clearance_mm:.0f} mm of "
+        f"{verdict.other} (the margin is {margin:.0f} mm) at {100 * verdict.fraction:.0f} % "
+        f"of the path (t = {at_s:.1f} s of {plan.duration_s:.1f} s)",
+        collision,
+        plan,
     )
 
 
@@ -113,6 +174,7 @@ class Backend:
         config: BackendConfig | None = None,
         cameras: Cameras | None = None,
         clock: Callable[[], float] = time.monotonic,
+        site: SiteConfig | None = None,
     ) -> None:
         self.config = config = config or BackendConfig()
         self.clock = clock
@@ -124,8 +186,13 @@ class Backend:
         self.limit_margin_rad = math.radians(config.soft_limit_margin_deg)
         self.limits = make_limits(config, self.kinematics)
         gain = np.array(config.position_gain)
+        self.site = SiteClearance(site or SiteConfig(), config.collision, self.kinematics)
+        """The arm in its site: the collision model, the tool where it is believed."""
         self.supervisor = Supervisor(
-            HoldController(gain), TeleopController(config.deadman_s), assist_config=config.assist
+            HoldController(gain),
+            TeleopController(config.deadman_s),
+            assist_config=config.assist,
+            clearance=make_guard(self.site),
         )
         self.hardware = CanHardware(bus, config, clock)
         self.manager = ControlManager(self.hardware, self.supervisor, self.limits)
@@ -219,6 +286,10 @@ class Backend:
     def set_tool_possession(self, holding_tool: bool) -> None:
         with self.manager.lock:
             self.supervisor.set_tool_possession(holding_tool)
+            if holding_tool:
+                self.site.hold()
+            elif self.state is not None:  # put down where the arm is
+                self.site.put_down(self.state.q)
 
     def teleop(
         self,
@@ -249,9 +320,11 @@ class Backend:
             self.planning_solver,
             self.limits,
             self.config,
+            self.site,
         )
         with self.manager.lock:
             self.supervisor.store_plan(plan)
+            self.site.grasp = grasp_point(plan.target, self.site)
         return plan
 
     def forget_plan(self) -> None:

@@ -29,6 +29,7 @@ import numpy as np
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
 from protocol.signals import StopSignals
+from protocol.site import SiteConfig
 from protocol.timing import go_realtime
 
 from .app import Backend, load_cameras
@@ -64,7 +65,8 @@ def add_assist_arguments(parser: argparse.ArgumentParser) -> None:
 def open_backend(args: argparse.Namespace, config: BackendConfig | None = None) -> Backend:
     config = config or load_section("backend", BackendConfig, args.config)
     cameras = load_cameras(config, args.config)
-    return Backend(bus_from_args(args), config, cameras)
+    site = load_section("site", SiteConfig, args.config)
+    return Backend(bus_from_args(args), config, cameras, site=site)
 
 
 def run(args: argparse.Namespace) -> int:

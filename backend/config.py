@@ -182,11 +182,20 @@ class CollisionConfig(Section):
     min_clearance_mm: float = Field(
         30.0, ge=0.0, le=500.0, description="a planned path closer than this to anything is refused"
     )
+    self_clearance_mm: float = Field(
+        20.0, ge=0.0, le=500.0, description="... and closer than this between two arm solids"
+    )
     slowdown_clearance_mm: float = Field(
         150.0, gt=0.0, le=2000.0, description="tele-operation toward an obstacle slows from here"
     )
     stop_clearance_mm: float = Field(
         20.0, ge=0.0, le=500.0, description="... and is stopped here (backing out stays allowed)"
+    )
+    self_stop_clearance_mm: float = Field(
+        10.0, ge=0.0, le=500.0, description="two arm solids: tele-operation stops here ..."
+    )
+    self_slowdown_clearance_mm: float = Field(
+        40.0, gt=0.0, le=2000.0, description="... having slowed from here"
     )
     lookahead_s: float = Field(
         0.1, gt=0.0, le=1.0, description="the clearance is judged where the motion will be then"
@@ -201,11 +210,12 @@ class CollisionConfig(Section):
 
     @model_validator(mode="after")
     def _ordered(self) -> CollisionConfig:
-        if self.stop_clearance_mm >= self.slowdown_clearance_mm:
-            raise ValueError(
-                f"stop_clearance_mm ({self.stop_clearance_mm}) must be below "
-                f"slowdown_clearance_mm ({self.slowdown_clearance_mm})"
-            )
+        for stop, slow in (("stop", "slowdown"), ("self_stop", "self_slowdown")):
+            a, b = getattr(self, f"{stop}_clearance_mm"), getattr(self, f"{slow}_clearance_mm")
+            if a >= b:
+                raise ValueError(
+                    f"{stop}_clearance_mm ({a}) must be below {slow}_clearance_mm ({b})"
+                )
         return self
 
 

@@ -21,6 +21,19 @@ class Unreachable(BackendError):
     """A goal or path the arm cannot follow (HTTP 422)."""
 
 
+class PathCollision(Unreachable):
+    """A planned path that would come too close to the site or to the arm itself
+    (HTTP 422, kind ``collision``): the two solids, the clearance and where on the path."""
+
+    def __init__(self, message: str, collision: dict, plan: object = None) -> None:
+        super().__init__(message)
+        self.collision = collision
+        """``bodies``, ``clearance_mm``, ``at_s``, ``fraction`` of the path (0 .. 1), and
+        ``stretch_s``: the span of the path's time around it that is too close."""
+        self.plan = plan
+        """The refused `Plan` (not sent anywhere: the station draws its path)."""
+
+
 class BusFault(BackendError):
     """The CAN link to the controller is down or stale (HTTP 503)."""
 

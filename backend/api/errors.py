@@ -28,6 +28,7 @@ ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
     (e.StalePlan, 409, "stale_plan"),
     (e.NotReady, 409, "not_ready"),
     (e.NotFound, 404, "not_found"),
+    (e.PathCollision, 422, "collision"),
     (e.Unreachable, 422, "unreachable"),
     (DegenerateTaps, 422, "degenerate_taps"),
     (e.BusFault, 503, "bus_fault"),
@@ -60,8 +61,16 @@ def describe_validation(errors: Iterable[Mapping[str, Any]]) -> str:
     return "; ".join(parts) or "invalid request"
 
 
-def problem(status: int, kind: str, detail: str, **headers: str) -> JSONResponse:
-    return JSONResponse({"detail": detail, "error": kind}, status_code=status, headers=headers)
+def problem(
+    status: int, kind: str, detail: str, headers: dict[str, str] | None = None, **fields: Any
+) -> JSONResponse:
+    body = {"detail": detail, "error": kind, **fields}
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+def extras(exc: Exception) -> dict[str, Any]:
+    """What an answer carries beyond its detail: a refused path's solids and where."""
+    return {"collision": exc.collision} if isinstance(exc, e.PathCollision) else {}
 
 
 def install(app: FastAPI) -> None:
@@ -72,11 +81,11 @@ def install(app: FastAPI) -> None:
             if request.method != "GET":  # a command attempt without credentials
                 command = f"{request.method} {request.url.path}"
                 station.audit.record_unauthenticated("rest", command, str(exc))
-            return problem(status, kind, str(exc), **{"WWW-Authenticate": "Bearer"})
+            return problem(status, kind, str(exc), {"WWW-Authenticate": "Bearer"})
         if status == 500:
             log.exception("unexpected error on %s %s", request.method, request.url.path)
             return problem(500, kind, "internal error; it has been logged")
-        return problem(status, kind, str(exc))
+        return problem(status, kind, str(exc), **extras(exc))
 
     async def refuse_request(request: Request, detail: str) -> JSONResponse:
         """A request the API could not take as sent. FastAPI reads it before the route's
@@ -106,7 +115,7 @@ def install(app: FastAPI) -> None:
         headers = dict(exc.headers or {})
         if exc.status_code == 405:
             headers.setdefault("Allow", "GET, HEAD")
-        return problem(exc.status_code, kind, str(exc.detail), **headers)
+        return problem(exc.status_code, kind, str(exc.detail), headers)
 
     app.add_exception_handler(e.BackendError, on_domain_error)
     app.add_exception_handler(ValueError, on_domain_error)

@@ -27,6 +27,7 @@ from ..errors import (
     Forbidden,
     NotFound,
     NotReady,
+    PathCollision,
     StalePlan,
     Unauthorized,
 )
@@ -246,7 +247,13 @@ class Station:
             estimate = self._estimate
         if estimate is None:
             raise NotReady("no target to plan to: tap T, X and Y on both views first")
-        plan = self.backend.plan(self.backend.target(estimate))
+        try:
+            plan = self.backend.plan(self.backend.target(estimate))
+        except PathCollision as exc:  # the page draws the refused path, its stretch red
+            if exc.plan is not None:
+                refused = serialize.preview_out(exc.plan, self.cameras)
+                exc.collision |= {"path": refused["path"], "samples": refused["samples"]}
+            raise
         preview = serialize.preview_out(plan, self.cameras)
         preview["plan_id"] = plan_id(preview)
         with self._lock:

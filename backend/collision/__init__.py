@@ -2,7 +2,7 @@
 each other and a static scene, the nearest pair at a posture, and whether a whole joint
 path keeps a clearance (docs/collision.md)."""
 
-from .exemption import Exemption
+from .exemption import Exemption, Exemptions
 from .model import EXCLUDED_BY_DESIGN, GRIP_BODIES, HELD_NAME, CollisionModel, PairBounds
 from .results import PairDistance, PathVerdict
 from .scene import Obstacle, PlacedObstacle
@@ -13,6 +13,7 @@ __all__ = [
     "HELD_NAME",
     "CollisionModel",
     "Exemption",
+    "Exemptions",
     "Obstacle",
     "PairBounds",
     "PairDistance",

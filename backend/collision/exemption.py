@@ -20,14 +20,22 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Exemption:
-    """Obstacles (by name) exempt from the clearance near one point (base frame, m)."""
+    """Obstacles (by name) exempt from the clearance near one point (base frame, m), for
+    every arm solid or only for ``bodies``."""
 
     obstacles: frozenset[str]
     point: tuple[float, float, float]
     radius_m: float
+    bodies: frozenset[str] | None = None
 
     @classmethod
-    def near(cls, obstacles: Iterable[str] | str, point, radius_m: float) -> Exemption:
+    def near(
+        cls,
+        obstacles: Iterable[str] | str,
+        point,
+        radius_m: float,
+        bodies: Iterable[str] | None = None,
+    ) -> Exemption:
         names = frozenset([obstacles] if isinstance(obstacles, str) else obstacles)
         centre = tuple(float(v) for v in np.asarray(point, dtype=float).reshape(3))
         if not (math.isfinite(radius_m) and radius_m >= 0.0) or not all(
@@ -36,12 +44,25 @@ class Exemption:
             raise ValueError(
                 f"an exemption needs a finite point and radius >= 0 m, got {radius_m!r}"
             )
-        return cls(names, centre, float(radius_m))
+        return cls(names, centre, float(radius_m), None if bodies is None else frozenset(bodies))
 
-    def ignores(self, obstacle: str, obstacle_point: np.ndarray) -> bool:
-        """Whether a pair whose nearest point on `obstacle` is `obstacle_point` is ignored."""
+    def ignores(self, obstacle: str, obstacle_point: np.ndarray, body: str | None = None) -> bool:
+        """Whether a pair whose nearest point on `obstacle` is `obstacle_point` is ignored
+        (``body``: the arm solid of the pair)."""
         if obstacle not in self.obstacles:
+            return False
+        if self.bodies is not None and body not in self.bodies:
             return False
         p = obstacle_point
         dx, dy, dz = p[0] - self.point[0], p[1] - self.point[1], p[2] - self.point[2]
         return dx * dx + dy * dy + dz * dz <= self.radius_m * self.radius_m
+
+
+@dataclass(frozen=True)
+class Exemptions:
+    """Several exemptions at once: a pair is ignored when any of them ignores it."""
+
+    zones: tuple[Exemption, ...]
+
+    def ignores(self, obstacle: str, obstacle_point: np.ndarray, body: str | None = None) -> bool:
+        return any(zone.ignores(obstacle, obstacle_point, body) for zone in self.zones)

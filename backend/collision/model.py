@@ -473,7 +473,7 @@ class CollisionModel:
         return (
             exemption is not None
             and pair.with_obstacle
-            and exemption.ignores(pair.names[1], self._result.getNearestPoint2())
+            and exemption.ignores(pair.names[1], self._result.getNearestPoint2(), pair.names[0])
         )
 
     def _found(self, p: int, distance: float) -> PairDistance:

@@ -1,53 +1,74 @@
 """Tele-operation slows and stops near obstacles, as MoveIt Servo's collision check does.
 
-Every cycle of tele-operation, the nearest pair of bodies (arm vs site, arm vs itself) is
-measured where the arm is and where the commanded velocity takes it ``lookahead_s``
-later. Moving away from the nearest obstacle, or along it, is always allowed: the
-operator can back out of any corner. Moving toward it scales the whole command (its
-direction kept) linearly from 1 at ``slowdown`` to 0 at ``stop``, judged at the looked-
-ahead distance, so that a faster approach is slowed sooner. The assisted path needs no
-guard: the pre-motion check has already kept the whole of it clear (docs/collision.md).
+Every cycle of tele-operation, the pairs of solids near each other (arm vs site, arm vs
+itself) are measured where the arm is and where the commanded velocity takes it
+``lookahead_s`` later. A pair the motion takes apart, or keeps apart, never holds it
+back: the operator can always back out of a corner. A pair it brings nearer scales the
+whole command (its direction kept) linearly from 1 at the slowdown distance to 0 at the
+stop distance, judged at the looked-ahead distance, so that a faster approach is slowed
+sooner; the nearest such pair decides. Pairs of two arm solids have distances of their
+own (some sit a few centimetres apart by design). The assisted path needs no guard: the
+pre-motion check has kept the whole of it clear (docs/collision.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 
-class Nearest(Protocol):
-    """The nearest pair at a posture: its distance (m, <= 0 in contact) and its bodies."""
+class Pair(Protocol):
+    """Two solids and their distance (m, <= 0 in contact)."""
 
     distance_m: float
-    body_a: str
-    body_b: str
+    body: str
+    other: str
+
+
+@dataclass(frozen=True)
+class Zone:
+    """Where the law acts: from 1 at ``slowdown_m`` to 0 at ``stop_m``."""
+
+    slowdown_m: float
+    stop_m: float
+
+    def scale(self, distance_m: float) -> float:
+        span = self.slowdown_m - self.stop_m
+        return float(np.clip((distance_m - self.stop_m) / span, 0.0, 1.0))
 
 
 @dataclass
 class ClearanceGuard:
-    nearest: Callable[[np.ndarray], Nearest]
-    """The nearest pair at joint angles q (rad)."""
-    slowdown_m: float
-    stop_m: float
+    pairs: Callable[[np.ndarray], Iterable[Pair]]
+    """The pairs within the slowdown distances at joint angles q (rad)."""
+    obstacles: frozenset[str]
+    """The names of the solids that are not the arm's."""
+    obstacle_zone: Zone
+    self_zone: Zone
     lookahead_s: float
-    last: Nearest | None = None
+    nearest: Pair | None = None
     """The nearest pair where the arm was at the last guarded cycle (for the state)."""
     scale: float = 1.0
     """The last scale applied to the command (1 = not slowed)."""
+    limited_by: Pair | None = None
+    """The pair that set the last scale below 1, if any."""
 
     def limit(self, q: np.ndarray, velocities: np.ndarray) -> np.ndarray:
         """``velocities`` (rad/s) slowed for the clearance ahead of ``q`` (rad)."""
-        here = self.last = self.nearest(q)
+        here = {(p.body, p.other): p for p in self.pairs(q)}
+        self.nearest = min(here.values(), key=lambda p: p.distance_m, default=None)
+        self.scale, self.limited_by = 1.0, None
         if not velocities.any():
-            self.scale = 1.0
             return velocities
-        ahead = self.nearest(q + velocities * self.lookahead_s)
-        if ahead.distance_m >= here.distance_m:
-            self.scale = 1.0
-        else:
-            span = self.slowdown_m - self.stop_m
-            self.scale = float(np.clip((ahead.distance_m - self.stop_m) / span, 0.0, 1.0))
+        for pair in self.pairs(q + velocities * self.lookahead_s):
+            before = here.get((pair.body, pair.other))
+            if before is not None and pair.distance_m >= before.distance_m:
+                continue  # this motion does not bring these two nearer
+            zone = self.obstacle_zone if pair.other in self.obstacles else self.self_zone
+            scale = zone.scale(pair.distance_m)
+            if scale < self.scale:
+                self.scale, self.limited_by = scale, pair
         return velocities * self.scale

@@ -29,6 +29,7 @@ from protocol.messages import (
 
 from ..config import AssistConfig
 from ..errors import NotReady, WrongMode
+from .clearance import ClearanceGuard
 from .controllers import (
     AssistController,
     AssistResult,
@@ -105,6 +106,8 @@ class Supervisor:
     manager: a request with its mode, or an e-stop."""
     assist_config: AssistConfig = field(default_factory=AssistConfig)
     """Tracking-error abort and goal tolerances of the assisted motion."""
+    clearance: ClearanceGuard | None = None
+    """Slows and stops tele-operation near obstacles (none: not guarded)."""
     last_result: AssistResult | None = None
     now: float = 0.0
     _enable_since: float | None = None
@@ -188,6 +191,9 @@ class Supervisor:
             demand = self.teleop.update(state, now, period)
             if not self.teleop.active:  # released, or the deadman expired: a stop
                 self._switch("tele-operation released")
+            elif self.clearance is not None:
+                velocities = self.clearance.limit(state.q, demand.velocities)
+                demand = Demand(velocities, demand.jaw, demand.tool)
             return demand
         if self.activity == Activity.ASSIST and self.assist is not None:
             return self._update_assist(state, now, period)

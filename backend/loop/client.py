@@ -30,10 +30,12 @@ import can
 
 from protocol.messages import ValveCommand
 from protocol.resilient_bus import BusDown
+from protocol.site import SiteConfig
 from protocol.timing import wait_until
 
-from ..app import checked_teleop, make_limits, open_streams, plan_from_state
+from ..app import check_clearance, checked_teleop, make_limits, open_streams, plan_from_state
 from ..assist import Plan, Target, make_target
+from ..collision.site import SiteClearance
 from ..config import BackendConfig
 from ..control.faults import Fault
 from ..control.supervisor import Event, EventKind, Mode
@@ -41,7 +43,7 @@ from ..errors import BusFault, NotReady
 from ..ik import WdlsSolver
 from ..kinematics import ArmKinematics
 from ..vision import Camera, PoseEstimate, Taps, estimate_pose
-from .messages import LoopGone, PlanInfo, Snapshot, raise_error
+from .messages import LoopGone, PlanInfo, Snapshot, raise_error, unpack_state
 from .server import hang_up
 from .station_bus import StationBus
 from .view import LoopView, gone_view, view_of
@@ -66,12 +68,17 @@ class LoopClient:
         config: BackendConfig,
         bus: can.BusABC,
         cameras: Any = None,
+        site: SiteConfig | None = None,
     ) -> None:
         self.address, self._authkey, self.config = address, authkey, config
         self.loop_config = config.loop
         self.kinematics = ArmKinematics.from_urdf()
         self.planning_solver = WdlsSolver(self.kinematics)
         self.limits = make_limits(config, self.kinematics)
+        self.site = SiteClearance(site or SiteConfig(), config.collision, self.kinematics)
+        """The planning side of the arm in its site, following the loop's tool possession
+        (`_follow_tool`); planning runs on the caller's thread, under `_site_lock`."""
+        self._site_lock = threading.Lock()
         self.cameras = cameras
         self._cameras = None if cameras is None else (Camera(cameras.left), Camera(cameras.right))
         self.streams: dict = {}
@@ -281,6 +288,8 @@ class LoopClient:
             self.limits,
             self.config,
         )
+        with self._site_lock:
+            check_clearance(plan, self.site)
         self._call("store_plan", plan, fresh=True)
         return plan
 
@@ -380,6 +389,7 @@ class LoopClient:
     def _take(self, message: tuple) -> None:
         if message[0] == "state":
             snapshot: Snapshot = message[1]
+            self._follow_tool(snapshot)
             with self._lock:
                 self._snapshot, self._received_at = snapshot, time.monotonic()
                 if snapshot.events_reset:
@@ -421,6 +431,19 @@ class LoopClient:
             call.reply = ("reply", 0, "gone", why)
             call.done.set()
         self._watch_health()
+
+    def _follow_tool(self, snapshot: Snapshot) -> None:
+        """Hold or put down the tool in the planning model as the loop's did: put down
+        where the arm was in the first snapshot that says it is no longer held."""
+        if snapshot.holding_tool == self.site.holding:
+            return
+        with self._site_lock:
+            if snapshot.holding_tool:
+                self.site.hold()
+            else:
+                state = unpack_state(snapshot.state)
+                if state is not None:
+                    self.site.put_down(state.q)
 
     def _own_event(self, kind: EventKind, text: str) -> None:
         with self._lock:

@@ -14,6 +14,7 @@ import time
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
 from protocol.signals import StopSignals
+from protocol.site import SiteConfig
 from protocol.timing import go_realtime
 
 from ..app import Backend
@@ -43,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     go_realtime(config.realtime_priority, "the control loop process")
     stop = StopSignals()
     end_with_parent()
-    backend = Backend(bus_from_args(args), config)
+    site = load_section("site", SiteConfig, args.config)
+    backend = Backend(bus_from_args(args), config, site=site)
     server = LoopServer(backend, args.loop_socket, authkey, config.loop)
     backend.start(streams=False)
     server.start()

@@ -13,6 +13,7 @@ import logging
 
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args
 from protocol.config import load_section
+from protocol.site import SiteConfig
 from protocol.timing import go_realtime
 
 from ..app import load_cameras
@@ -46,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
 
     cameras = load_cameras(config, args.config)
     bus = bus_from_args(args, can_filters=RECEIVE_NOTHING)
-    client = LoopClient(args.loop_socket, authkey_from_env(), config, bus, cameras)
+    site = load_section("site", SiteConfig, args.config)
+    client = LoopClient(args.loop_socket, authkey_from_env(), config, bus, cameras, site)
     station = build_station(client, api)  # refuses a configuration without tokens
     client.start()
     try:

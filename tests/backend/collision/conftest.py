@@ -12,7 +12,8 @@ from backend.collision import CollisionModel
 from backend.kinematics import ArmKinematics
 from emulator.config import EmulatorConfig
 from emulator.world.config import SceneConfig
-from emulator.world.geometry import bucket_parts, pose_matrix, rov_parts, seabed_part
+from emulator.world.geometry import bucket_parts, rov_parts, seabed_part
+from protocol.site import pose_matrix
 from protocol.urdf import load_robot
 
 Q_BOOT = np.radians(EmulatorConfig().initial_positions_deg)  # rig.toml [emulator]

@@ -6,7 +6,8 @@ import pytest
 
 from backend.collision import CollisionModel
 from emulator.world.config import SceneConfig
-from emulator.world.geometry import pose_matrix, seabed_part
+from emulator.world.geometry import seabed_part
+from protocol.site import pose_matrix
 
 from .conftest import Thing, random_postures
 from .oracle import BruteForce
