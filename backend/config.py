@@ -195,7 +195,7 @@ class CollisionConfig(Section):
         10.0, ge=0.0, le=500.0, description="two arm solids: tele-operation stops here ..."
     )
     self_slowdown_clearance_mm: float = Field(
-        40.0, gt=0.0, le=2000.0, description="... having slowed from here"
+        30.0, gt=0.0, le=2000.0, description="... having slowed from here"
     )
     lookahead_s: float = Field(
         0.1, gt=0.0, le=1.0, description="the clearance is judged where the motion will be then"

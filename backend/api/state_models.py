@@ -90,6 +90,15 @@ class CameraStatusOut(Out):
     sequence: int | None
 
 
+class ClearanceOut(Out):
+    """While tele-operating: the nearest two solids and the guard's slowing."""
+
+    bodies: list[str] = Field(description="the arm's solid, then the other (site or arm)")
+    distance_mm: float = Field(description="their distance, mm (<= 0: in contact)")
+    scale: float = Field(description="the command's scale this cycle, 1 = not slowed, 0 = stopped")
+    slowed_by: list[str] | None = Field(description="the two solids that slow it, if any")
+
+
 class EventOut(Out):
     time_s: float | None = Field(description="the backend's clock, s")
     kind: str
@@ -108,6 +117,7 @@ class StateOut(Out):
     mode: ModeName
     activity: ActivityName
     holding_tool: bool
+    clearance: ClearanceOut | None
     fault: str | None = Field(description="the latched fault, for people")
     fault_code: FaultCodeName | None = Field(description="the same, stable, for programs")
     motion: MotionOut | None

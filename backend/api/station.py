@@ -309,6 +309,7 @@ class Station:
             "mode": supervisor.mode.value,
             "activity": supervisor.activity.value,
             "holding_tool": supervisor.holding_tool,
+            "clearance": supervisor.clearance_report,
             **fault_fields(supervisor.fault),
             "motion": serialize.motion_out(backend),
             "pending_plan": supervisor.pending_plan is not None,

@@ -56,6 +56,19 @@ class ClearanceGuard:
     limited_by: Pair | None = None
     """The pair that set the last scale below 1, if any."""
 
+    def report(self) -> dict | None:
+        """The nearest pair and the slowing, as the API gives them (None before any)."""
+        nearest = self.nearest
+        if nearest is None:
+            return None
+        by = self.limited_by
+        return {
+            "bodies": [nearest.body, nearest.other],
+            "distance_mm": round(nearest.distance_m * 1000, 1),
+            "scale": round(self.scale, 3),
+            "slowed_by": None if by is None else [by.body, by.other],
+        }
+
     def limit(self, q: np.ndarray, velocities: np.ndarray) -> np.ndarray:
         """``velocities`` (rad/s) slowed for the clearance ahead of ``q`` (rad)."""
         here = {(p.body, p.other): p for p in self.pairs(q)}

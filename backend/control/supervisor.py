@@ -117,6 +117,14 @@ class Supervisor:
     _estopped: bool = False
 
     @property
+    def clearance_report(self) -> dict | None:
+        """While tele-operating: the nearest pair of solids and how much the guard slows
+        the command (`ClearanceGuard.report`); else None."""
+        if self.activity != Activity.TELEOP or self.clearance is None:
+            return None
+        return self.clearance.report()
+
+    @property
     def enable_pending(self) -> bool:
         """Enable asked for and not yet done (or failed)."""
         return self._enable_since is not None

@@ -109,6 +109,8 @@ class Snapshot:
     """The supervisor's events since the previous snapshot sent on this connection."""
     events_reset: bool = False
     """True on a connection's first snapshot: ``events`` is the whole list."""
+    clearance: dict | None = None
+    """`Supervisor.clearance_report`: the nearest solids while tele-operating."""
     extra: dict = field(default_factory=dict)
 
 

@@ -61,6 +61,7 @@ def take_snapshot(backend: Backend, seq: int, last_event: int | None = None) -> 
             feedback_age_max_s=backend.hardware.feedback_age_max_s,
             events=events,
             events_reset=reset,
+            clearance=supervisor.clearance_report,
         )
 
 

@@ -59,6 +59,7 @@ class SupervisorView:
     last_result: AssistResult | None
     events: Sequence[Event]
     enable_pending: bool
+    clearance_report: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,7 @@ def view_of(snapshot: Snapshot, events: Sequence[Event], static: dict[str, Any])
         last_result=snapshot.last_result,
         events=events,
         enable_pending=snapshot.enable_pending,
+        clearance_report=snapshot.clearance,
     )
     return LoopView(
         state=unpack_state(snapshot.state),
