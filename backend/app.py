@@ -145,23 +145,24 @@ def check_clearance(plan: Plan, site: SiteClearance) -> None:
     if verdict.ok:
         return
     at_s = float(verdict.time_s)
-    stretch = site.too_close(check.q_path, check.times, at_s, grasp)
+    start_s, end_s, nearest = site.too_close(check.q_path, check.times, at_s, grasp)
+    body, other, clearance_mm = verdict.body, verdict.other, float(verdict.clearance_mm)
+    if nearest is not None:  # the stretch's worst, not only where the check first stopped
+        body, other, clearance_mm = nearest.body, nearest.other, nearest.distance_m * 1000
     collision = {
-        "bodies": [verdict.body, verdict.other],
-        "clearance_mm": round(float(verdict.clearance_mm), 1),
+        "bodies": [body, other],
+        "clearance_mm": round(clearance_mm, 1),
+        "margin_mm": site.margin_mm(other),
         "at_s": round(at_s, 2),
         "fraction": round(float(verdict.fraction), 3),
-        "stretch_s": [round(t, 2) for t in stretch],
+        "stretch_s": [round(start_s, 2), round(end_s, 2)],
     }
-    margin = (
-        site.config.min_clearance_mm
-        if verdict.other in site.obstacles
-        else site.config.self_clearance_mm
-    )
+    duration = plan.duration_s
     raise PathCollision(
-        f"path refused: {verdict.body} would come within {verdict.clearance_mm:.0f} mm of "
-        f"{verdict.other} (the margin is {margin:.0f} mm) at {100 * verdict.fraction:.0f} % "
-        f"of the path (t = {at_s:.1f} s of {plan.duration_s:.1f} s)",
+        f"path refused: {body} would come within {max(clearance_mm, 0.0):.0f} mm of {other} "
+        f"(the margin is {site.margin_mm(other):.0f} mm) from {100 * start_s / duration:.0f} % "
+        f"to {100 * end_s / duration:.0f} % of the path (t = {start_s:.1f} .. {end_s:.1f} s "
+        f"of {duration:.1f} s)",
         collision,
         plan,
     )

@@ -118,33 +118,46 @@ class SiteClearance:
         distance = self.config.slowdown_clearance_mm / 1000
         return self.loop.pairs_within(q, 0.0, distance, self.exemption(q, grasp))
 
+    def margin_mm(self, other: str) -> float:
+        """The margin a planned path keeps from ``other`` (a site solid or an arm solid)."""
+        config = self.config
+        return config.min_clearance_mm if other in self.obstacles else config.self_clearance_mm
+
     def too_close(
         self, q_rows: np.ndarray, times: np.ndarray, at_s: float, grasp: np.ndarray | None
-    ) -> tuple[float, float]:
-        """The span of a path's time (s) around ``at_s`` where it is nearer than the
-        margins, measured every `STRETCH_STEP_S` of it (what the page draws red)."""
+    ) -> tuple[float, float, PairDistance | None]:
+        """The span of a refused path's time (s) around ``at_s`` where it is nearer than
+        the margins, measured every `STRETCH_STEP_S` of it (what the page draws red), and
+        the pair that comes nearest there (None if none measured does)."""
         times = np.asarray(times, dtype=float)
         step = max(1, int(np.searchsorted(times, times[0] + STRETCH_STEP_S)))
-        rows = list(range(0, len(times), step))
+        rows = [*range(0, len(times) - 1, step), len(times) - 1]  # the end too
         exemption = self.exemption(None, grasp)
-        close = [self._too_close(q_rows[i], exemption) for i in rows]
+        worst = [self._worst(q_rows[i], exemption) for i in rows]
         k = int(np.argmin(np.abs(times[rows] - at_s)))
         lo = hi = k
-        while lo > 0 and close[lo - 1]:
+        while lo > 0 and worst[lo - 1] is not None:
             lo -= 1
-        while hi < len(rows) - 1 and close[hi + 1]:
+        while hi < len(rows) - 1 and worst[hi + 1] is not None:
             hi += 1
-        return float(times[rows[lo]]), float(times[rows[hi]])
+        found = [w for w in worst[lo : hi + 1] if w is not None]
+        nearest = min(
+            found, key=lambda p: p.distance_m - self.margin_mm(p.other) / 1000, default=None
+        )
+        return float(times[rows[lo]]), float(times[rows[hi]]), nearest
 
-    def _too_close(self, q: np.ndarray, exemption: Exemptions) -> bool:
+    def _worst(self, q: np.ndarray, exemption: Exemptions) -> PairDistance | None:
+        """The pair furthest inside its margin at ``q``, if any is."""
         config = self.config
         reach = max(config.min_clearance_mm, config.self_clearance_mm) / 1000
-        for pair in self.planning.pairs_within(q, 0.0, reach, exemption):
-            obstacle = pair.other in self.obstacles
-            margin = config.min_clearance_mm if obstacle else config.self_clearance_mm
-            if pair.distance_m * 1000 < margin:
-                return True
-        return False
+        inside = [
+            pair
+            for pair in self.planning.pairs_within(q, 0.0, reach, exemption)
+            if pair.distance_m * 1000 < self.margin_mm(pair.other)
+        ]
+        return min(
+            inside, key=lambda p: p.distance_m * 1000 - self.margin_mm(p.other), default=None
+        )
 
     def check_path(
         self, q_rows: np.ndarray, times: np.ndarray, grasp: np.ndarray | None
