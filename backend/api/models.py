@@ -94,6 +94,9 @@ class Problem(BaseModel):
 
     detail: str = Field(description="what was wrong and what is allowed")
     error: str = Field(description="kind: unauthorized, forbidden, not_in_control, ...")
+    collision: dict | None = Field(
+        None, description="with 422 collision: the two solids, the clearance, where (docs/api.md)"
+    )
 
 
 def problem_response(when: str) -> dict:
@@ -104,7 +107,10 @@ PROBLEMS: dict[int | str, dict] = {
     401: problem_response("no token, or an unknown one (WWW-Authenticate: Bearer)"),
     403: problem_response("the token's role may not do this"),
     409: problem_response("not_in_control, wrong_mode or not_ready: not allowed now"),
-    422: problem_response("invalid, degenerate_taps or unreachable: cannot be carried out"),
+    422: problem_response(
+        "invalid, degenerate_taps, unreachable, or collision (with the solids and where: "
+        "docs/api.md): cannot be carried out"
+    ),
     503: problem_response("bus_fault: no fresh feedback from the arm's controller"),
 }
 """The error answers every route may give, for the OpenAPI description (errors.py)."""
