@@ -114,7 +114,6 @@ def test_killing_the_emulator_faults_the_backend(rig, backend):
     rig.kill_emulator()
     assert backend.wait(lambda b: b.fault is not None, 2.0)
     assert backend.fault.code == FaultCode.STALE_FEEDBACK
-    assert backend.fault.code == FaultCode.STALE_FEEDBACK
 
 
 def run_assist_cli(rig, taps: dict, tmp_path) -> tuple[int, dict]:
