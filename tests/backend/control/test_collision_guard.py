@@ -9,18 +9,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from backend.collision.site import SiteClearance
 from emulator.config import EmulatorConfig
-from protocol.site import SiteConfig, static_solids
-from protocol.urdf import load_robot
-from tests.solid_oracles import distance_to, surface_points, to_base, to_frame
+from tests.site_oracle import SAMPLING_M, distance_mm
 
 # Shoulder up, elbow folded, wrist pitched back: the jaw 0.16 m in front of the ROV's
 # frame; folding the elbow further (joint 3 toward its lower limit) takes it into it.
 FOLDED_DEG = [0.0, -30.0, -110.0, -60.0, 0.0, 0.0]
 INTO_FRAME = (0.0, 0.0, -0.1, 0.0, 0.0, 0.0)
 OUT_OF_IT = (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
-SAMPLING_MM = 4.0  # the oracle's surface sampling resolution
+SAMPLING_MM = 1000 * SAMPLING_M  # the oracle's surface sampling resolution
+JAW_AND_WRIST = ("jaw_left_finger", "jaw_right_finger", "wrist_roll_link")
 LAG_MM = 3.0  # the hydraulics' lag may carry the arm a little past the commanded stop
 
 
@@ -31,20 +29,8 @@ def jog(loop, velocities, seconds, every=0.05) -> None:
 
 
 def frame_clearance_mm(loop) -> float:
-    """The jaw's and wrist's distance to the ROV's frame at the emulator's true joint
-    angles, from points sampled on their URDF solids (an upper bound, within the
-    sampling of the truth)."""
-    site = SiteClearance(SiteConfig(), loop.backend.config.collision, loop.backend.kinematics)
-    poses = site.loop.body_poses(loop.q_true)  # where each solid is (the kinematics)
-    frame = next(s for s in static_solids(SiteConfig()) if s.name == "frame")
-    solids = {c.link: c for c in load_robot().collisions}
-    nearest = np.inf
-    for body in ("jaw_left_finger", "jaw_right_finger", "wrist_roll_link"):
-        solid = solids[body]
-        points, _ = surface_points(solid.shape, solid.size, SAMPLING_MM / 1000)
-        in_frame = to_frame(frame.pose, to_base(poses[body], points))
-        nearest = min(nearest, float(distance_to("box", frame.size, in_frame).min()))
-    return 1000 * nearest
+    """The jaw's and wrist's distance to the ROV's frame at the emulator's true joints."""
+    return distance_mm(loop.q_true, JAW_AND_WRIST, "frame")
 
 
 def test_a_jog_into_the_rov_frame_stops_short_and_backing_out_is_allowed(make_loop) -> None:
