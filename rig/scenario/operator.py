@@ -31,7 +31,7 @@ TELEOP_HZ = 20.0
 JOG_GAIN = 1.5  # 1/s near the target: ~35 deg phase margin with 0.25 s lag + 0.4 s latency
 # Braking before the target as a person does (speed ~ sqrt(2 a e)): 60 % of the backend's
 # default acceleration limits, so the operator stops the joint, not the limiter.
-JOG_DECEL_RAD_S2 = 0.6 * np.array(BackendConfig.model_fields["accel_limit_rad_s2"].default)
+JOG_DECEL_RAD_S2 = 0.6 * np.array(BackendConfig().accel_limit_rad_s2)
 JOG_TOLERANCE_RAD = 0.003  # 6 mm at the 2 m reach: far inside the grasp tolerances
 JOG_MIN_RAD_S = 0.006  # a floor so a jog ends in finite time; overshoot ~ floor x latency
 CART_GAIN = 1.5  # 1/s, on the position and the rotation error
