@@ -3,11 +3,14 @@
 // behind a reverse proxy that serves it under a path prefix.
 
 export class ApiError extends Error {
-  constructor(status, kind, detail) {
+  constructor(status, kind, detail, body = null) {
     super(detail);
     this.status = status; // 0: no answer at all
     this.kind = kind;
     this.detail = detail;
+    // The whole answer: some refusals carry more than their detail (a refused path, its
+    // solids and where: "collision").
+    this.body = body;
   }
 }
 
@@ -68,7 +71,7 @@ export function createRest({ getToken, onUnauthorized }) {
     }
     if (!res.ok) {
       const err = new ApiError(res.status, data?.error ?? `http_${res.status}`,
-        detailText(data, `${res.status} ${res.statusText}`));
+        detailText(data, `${res.status} ${res.statusText}`), data);
       if (res.status === 401) onUnauthorized(err);
       throw err;
     }

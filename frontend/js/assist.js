@@ -5,7 +5,7 @@
 import { app, emit, iHoldControl, otherCamera, tapsComplete } from "./store.js";
 import { h, num, setEnabled, setLine, setText } from "./format.js";
 import { showError, showMessage } from "./message.js";
-import { describeRefusal, planReason, goReason } from "./reasons.js";
+import { COLLISION_ADVICE, describeCollision, describeRefusal, planReason, goReason } from "./reasons.js";
 
 // Display hints only (the backend decides what it refuses): a wide ray gap or a shallow
 // plane angle make the estimate less trustworthy (the paper, eqs. 2-3; docs/assistance.md).
@@ -90,7 +90,7 @@ export class Assist {
     const hadTarget = app.target !== null;
     app.target = null;
     app.preview = null;
-    this.planRefusal = null;
+    this.setPlanRefusal(null);
     this.refusal = null;
     this.renderEstimate("idle");
     this.renderPlan();
@@ -125,6 +125,7 @@ export class Assist {
       if (generation !== this.generation) return;
       app.target = null;
       app.preview = null;
+      this.setPlanRefusal(null); // it was a path to the old target
       this.refusal = err;
       if (err.status === 422) this.forgetOnServer();
       this.renderEstimate("refused");
@@ -139,7 +140,7 @@ export class Assist {
     app.target = target;
     this.targetSetAt = performance.now();
     app.preview = null; // planned for another goal
-    this.planRefusal = null;
+    this.setPlanRefusal(null); // so was a refused path
     this.renderEstimate(target ? "ok" : "idle");
     this.renderPlan();
     this.redraw();
@@ -153,23 +154,33 @@ export class Assist {
 
   // -- plan and go ----------------------------------------------------------------------
   async plan() {
+    const generation = this.generation;
     this.planning = true;
+    this.setPlanRefusal(null); // the old refused path is not what is being checked now
+    this.redraw();
     this.refresh();
     this.planEl.dataset.state = "planning";
     setText(this.planEl, "Planning and checking the path…");
     try {
       app.preview = await this.rest.post("/plan", {}, { timeoutMs: 30000 });
-      this.planRefusal = null;
       this.previewRan = false;
     } catch (err) {
       app.preview = null;
-      this.planRefusal = err;
+      // A path refused for taps moved meanwhile is not about the target now on screen.
+      if (generation === this.generation) this.setPlanRefusal(err);
     } finally {
       this.planning = false;
     }
     this.renderPlan();
     this.redraw();
     this.refresh();
+  }
+
+  // A refused path that came too close is drawn on the views (views.js) until a new target
+  // or a new plan replaces it; it is not a plan: nothing is pending, Go stays disabled.
+  setPlanRefusal(err) {
+    this.planRefusal = err;
+    app.refused = err?.kind === "collision" ? err.body?.collision ?? null : null;
   }
 
   async go() {
@@ -274,7 +285,11 @@ export class Assist {
   renderPlan() {
     const el = this.planEl;
     const p = app.preview;
-    if (this.planRefusal && !p) {
+    if (this.planRefusal && !p && app.refused) {
+      el.dataset.state = "collision";
+      el.replaceChildren(h("div", { class: "refusal" }, describeCollision(app.refused)),
+        h("div", { class: "advice" }, COLLISION_ADVICE));
+    } else if (this.planRefusal && !p) {
       el.dataset.state = "refused";
       el.replaceChildren(h("div", { class: "refusal" }, describeRefusal("Path", this.planRefusal)));
     } else if (p) {

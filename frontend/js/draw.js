@@ -13,6 +13,9 @@ export const COLORS = {
   axisZ: "#4f8dff",
   epipolar: "#00e5ff",
   path: "#ff00ff", // the previewed path (the tests look for this magenta)
+  // A refused path's too-close stretch: a red of its own, apart from the x axis's and the
+  // X marker's (the tests look for this one exactly).
+  collision: "#ff2020",
   outline: "rgba(0, 0, 0, 0.85)",
 };
 
@@ -52,6 +55,29 @@ export function polyline(ctx, points, unit, { color, width = 3, dash = null, min
   strokePath(ctx, points);
   ctx.strokeStyle = color;
   ctx.lineWidth = lw;
+  strokePath(ctx, points);
+  ctx.restore();
+}
+
+// A stretch to warn of: twice as thick as a path, in its colour all along, with a dark
+// dashed line down its middle, so it stands apart from a plain line by its width and
+// pattern too, not by colour alone (red and magenta are close for a colour-blind eye).
+export function warningLine(ctx, points, unit, { color, width = 7, dash = [6, 5] }) {
+  if (!Array.isArray(points) || points.length < 2) return;
+  const lw = width * unit;
+  ctx.save();
+  ctx.lineJoin = "round";
+  ctx.lineCap = "round";
+  ctx.strokeStyle = COLORS.outline;
+  ctx.lineWidth = lw + 3 * unit;
+  strokePath(ctx, points);
+  ctx.strokeStyle = color;
+  ctx.lineWidth = lw;
+  strokePath(ctx, points);
+  ctx.lineCap = "butt"; // square dash ends: the gaps stay open
+  ctx.setLineDash(dash.map((d) => d * unit));
+  ctx.strokeStyle = COLORS.outline;
+  ctx.lineWidth = lw / 3;
   strokePath(ctx, points);
   ctx.restore();
 }

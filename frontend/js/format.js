@@ -66,4 +66,8 @@ export function describe(value) {
   return value.reason ?? value.detail ?? value.message ?? value.text ?? JSON.stringify(value);
 }
 
+// A solid's name as the backend gives it (a URDF link, a site part) in plain words:
+// "wrist_roll_link" reads "wrist roll link", "bucket_wall_-y" "bucket wall -y".
+export const solidName = (name) => (name ?? "–").replaceAll("_", " ");
+
 export const capitalize = (s) => (s ? s[0].toUpperCase() + s.slice(1) : s);

@@ -3,6 +3,7 @@
 // "available"; the backend still has the last word and its refusals are shown as they come.
 
 import { app, holder, iHoldControl, mayOperate, myRole } from "./store.js";
+import { finite, num, solidName } from "./format.js";
 
 export function commandReason() {
   if (!app.linkUp) return "no link to the backend";
@@ -30,6 +31,7 @@ export function planReason() {
 
 export function goReason() {
   return commandReason()
+    || (app.refused ? "the path was refused" : "") // the path panel says what to do
     || (!app.state?.pending_plan ? "preview a path first" : "")
     // A plan made elsewhere (or before a reload) has no path on this screen: never run
     // something the operator has not seen.
@@ -50,3 +52,25 @@ export function describeRefusal(what, err) {
   const status = err?.status ? ` (${err.status})` : "";
   return `${what} refused${status}: ${err?.detail ?? err?.message ?? String(err)}`;
 }
+
+// A path refused as too close (the answer's `collision`), in plain words: the two solids,
+// how near and where along the path (the stretch drawn red on the views).
+export function describeCollision(collision) {
+  const [arm, other] = (collision.bodies ?? []).map(solidName);
+  const nearest = num(Math.max(collision.clearance_mm, 0));
+  return `Path refused: ${arm} would come within ${nearest} mm of ${other}`
+    + ` (margin ${num(collision.margin_mm)} mm), ${whereOnPath(collision)}.`;
+}
+
+function whereOnPath({ samples, stretch_s: stretch, fraction }) {
+  const duration = samples?.at(-1)?.t_s;
+  if (!(duration > 0) || !finite(stretch?.[0]) || !finite(stretch?.[1])) {
+    return `at ${num(fraction * 100)} % of the path`;
+  }
+  const pct = (t) => num((100 * t) / duration);
+  return `from ${pct(stretch[0])} % to ${pct(stretch[1])} % of the path`;
+}
+
+// What to do about it: the path cannot be pushed through, only another one planned. One
+// short line: the card's height is fixed, and the views show where (the red stretch).
+export const COLLISION_ADVICE = "Move the target or approach from elsewhere.";

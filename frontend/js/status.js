@@ -1,13 +1,19 @@
 // What the operator reads: the status bar, the joint bars (with the jog buttons either
-// side), the fault banner, the link-lost banner and the motion progress. Text is only
-// written when it changes, so 25 state messages a second cost little and nothing flickers.
+// side), the clearance while jogging, the fault banner, the link-lost banner and the
+// motion progress. Text is only written when it changes, so 25 state messages a second
+// cost little and nothing flickers.
 
 import { app, CAMERAS, holder, myName } from "./store.js";
-import { capitalize, deg, describe, finite, h, num, RAD_TO_DEG, setHidden, setLine, setText } from "./format.js";
+import {
+  capitalize, deg, describe, finite, h, num, RAD_TO_DEG, setHidden, setLine, setText, solidName,
+} from "./format.js";
 import { JOINT_KEYS } from "./jog.js";
 
 const $ = (id) => document.getElementById(id);
 const rows = [];
+// A jog slowed by a few per cent is not worth the operator's eye (the line would flicker
+// between two texts at the slowdown distance's edge); the tooltip has the exact scale.
+const SLOWED_SHOWN = 0.9;
 
 function stat(id, text, level = "") {
   const el = $(id);
@@ -105,6 +111,7 @@ export function renderState(state) {
   const g = state.gripper ?? {};
   setText($("jaw-state"), `${(g.jaw_state ?? "–").toLowerCase()} · ${num((g.jaw_opening_m ?? NaN) * 1000)} mm`);
   setText($("tool-state"), `${(g.tool_state ?? "–").toLowerCase()}${finite(g.tool_opening) ? ` · ${num(g.tool_opening * 100)} % open` : ""}`);
+  renderClearance(state);
 
   const fault = describe(state.fault);
   setHidden($("fault-banner"), !fault);
@@ -112,6 +119,42 @@ export function renderState(state) {
   setText($("fault-hint"), fault ? (state.hint ?? "") : "");
   setLine($("hint"), !fault && state.hint ? `Next: ${state.hint}` : "");
   renderMotion(state);
+}
+
+// While jogging, the clearance takes the jog card's reason line (which then only says "hold
+// a button to move"): the card keeps its height, and the joint rows under the operator's
+// finger never move. The whole of it, the nearest pair too, is in the tooltip.
+function renderClearance(state) {
+  const line = clearanceLine(state.clearance, state.activity);
+  const el = $("clearance");
+  setHidden($("jog-reason"), line !== null);
+  setHidden(el, line === null);
+  if (!line) return;
+  setText(el, line.text);
+  if (el.title !== line.title) el.title = line.title;
+  if ((el.dataset.level ?? "") !== line.level) el.dataset.level = line.level;
+}
+
+// The nearest two solids and their distance, or what the clearance guard does about the
+// pair that slows the jog; null when not jogging (the backend reports the clearance while
+// tele-operating only, and a jog with nothing within the guard's reach has no pair).
+export function clearanceLine(clearance, activity) {
+  if (activity !== "teleop") return null;
+  if (!clearance) return { text: "Nearest: nothing near", title: "Nothing near the arm", level: "" };
+  const [arm, other] = clearance.bodies ?? [];
+  const mm = `${num(clearance.distance_mm)} mm`;
+  const nearest = `Nearest: ${solidName(arm)} – ${solidName(other)} ${mm}`;
+  const scale = clearance.scale;
+  const by = clearance.slowed_by ?? [arm, other];
+  const pair = `${solidName(by[0])} – ${solidName(by[1])}`;
+  const exact = scale > 0 ? `slowed ×${num(scale, 3)} by ${pair}` : `stopped by ${pair}`;
+  const title = `${nearest}; ${scale < 1 ? exact : "not slowed"}`;
+  if (!(scale < SLOWED_SHOWN)) return { text: nearest, title, level: "" };
+  // The distance is the nearest pair's: said only when that is the pair that slows the jog.
+  const same = by[0] === arm && by[1] === other;
+  const near = same ? `${mm} from ${solidName(by[1])}` : `near ${solidName(by[1])}`;
+  const text = scale > 0 ? `Slowed ×${num(scale, scale < 0.1 ? 2 : 1)}, ${near}` : `Stopped ${near} — back out`;
+  return { text, title, level: scale > 0 ? "warn" : "bad" };
 }
 
 function renderMotion(state) {

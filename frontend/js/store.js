@@ -1,8 +1,8 @@
 // Shared page state and a tiny event bus.
 //
 // `app` is also `window.uw3hil`: the browser tests and the latency benchmark read it, so
-// its first eight names (state, target, preview, taps, stats, imageToClient, ws, ready)
-// are a contract. Modules keep their own working state; they publish here what others
+// its first nine names (state, target, preview, refused, taps, stats, imageToClient, ws,
+// ready) are a contract. Modules keep their own working state; they publish here what others
 // (and the tests) need to see.
 
 export const CAMERAS = ["left", "right"];
@@ -34,6 +34,7 @@ export const app = {
   state: null, // the newest State message (the server is the truth)
   target: null, // the Target this page estimated (or found current at load)
   preview: null, // the Preview of the pending plan, while it is valid
+  refused: null, // a path refused as too close (the answer's `collision`), until replaced
   taps: { left: emptyTaps(), right: emptyTaps() }, // image px, (0, 0) = top-left pixel centre
   stats: { glass_ms: [], frames: { left: 0, right: 0 }, state_messages: 0, video: newVideoStats() },
   imageToClient: () => null, // set by main.js once the views exist

@@ -7,7 +7,7 @@
 
 import { app, POINTS, recordGlass, recordHops } from "./store.js";
 import { DEFAULT_MAX_AGE_MS, frameAgeMs } from "./frames.js";
-import { COLORS, frameAxes, marker, placeholder, polyline } from "./draw.js";
+import { COLORS, frameAxes, marker, placeholder, polyline, warningLine } from "./draw.js";
 
 const LETTERS = { t: "T", x: "X", y: "Y" };
 
@@ -174,6 +174,8 @@ export class View {
       polyline(ctx, path, unit, { color: COLORS.path, width: 3, minWidthPx: 3 });
       ctx.restore();
     }
+    const refused = app.refused;
+    if (!path && refused?.path?.[this.name]) drawRefused(ctx, refused, refused.path[this.name], unit);
     if (drag && showDrag) marker(ctx, drag.pos, LETTERS[drag.key], COLORS[drag.key], unit, { lifted: true });
   }
 
@@ -187,6 +189,36 @@ export class View {
     const age = this.frameAgeMs();
     return age !== null && age > this.maxAgeMs();
   }
+}
+
+// A refused path, at full strength (it is what the operator has to read): magenta where it
+// keeps its clearance, the warning line over the stretch where it comes too close, on top.
+function drawRefused(ctx, refused, points, unit) {
+  const runs = refusedRuns(points, refused.samples ?? [], refused.stretch_s ?? []);
+  for (const run of runs.filter((r) => !r.tooClose)) {
+    polyline(ctx, run.points, unit, { color: COLORS.path, width: 3, minWidthPx: 3 });
+  }
+  for (const run of runs.filter((r) => r.tooClose)) {
+    warningLine(ctx, run.points, unit, { color: COLORS.collision });
+  }
+}
+
+// The path cut into runs that are clear or too close: a segment is too close when either
+// end's sample time lies in the stretch, so the red begins no later than the trouble does.
+// Consecutive runs share a point, so the line stays unbroken where the colour changes.
+function refusedRuns(points, samples, [from, to] = []) {
+  const inStretch = (i) => {
+    const t = samples[i]?.t_s;
+    return Number.isFinite(t) && t >= from && t <= to;
+  };
+  const runs = [];
+  for (let i = 0; i + 1 < points.length; i += 1) {
+    const tooClose = inStretch(i) || inStretch(i + 1);
+    const run = runs.at(-1);
+    if (run?.tooClose === tooClose) run.points.push(points[i + 1]);
+    else runs.push({ tooClose, points: [points[i], points[i + 1]] });
+  }
+  return runs;
 }
 
 export const pointLetter = (key) => LETTERS[key];
