@@ -51,12 +51,16 @@ class OperatorPostures(Section):
     carry_posture_deg: PerJoint = per_joint(
         "scripted_operator.carry_posture_deg", "after the seize, before the approach to the cable"
     )
+    ready_order: list[int] = Field(
+        default_factory=shipped("scripted_operator.ready_order"),
+        description="joints (1-based), one by one, from the boot to the ready posture",
+    )
     lift_order: list[int] = Field(
         default_factory=shipped("scripted_operator.lift_order"),
         description="joints (1-based), one by one, from the seize to the carry posture",
     )
 
-    @field_validator("lift_order")
+    @field_validator("ready_order", "lift_order")
     @classmethod
     def _every_joint_once(cls, order: list[int]) -> list[int]:
         if sorted(order) != list(range(1, N_JOINTS + 1)):
