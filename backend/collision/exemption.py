@@ -27,6 +27,9 @@ class Exemption:
     point: tuple[float, float, float]
     radius_m: float
     bodies: frozenset[str] | None = None
+    may_overlap: bool = False
+    """Whether the solids may pass into each other there (the jaw closing on the handle
+    it seizes); else the exemption relaxes the margin only (`model.EXEMPT_OVERLAP_M`)."""
 
     @classmethod
     def near(
@@ -35,6 +38,7 @@ class Exemption:
         point,
         radius_m: float,
         bodies: Iterable[str] | None = None,
+        may_overlap: bool = False,
     ) -> Exemption:
         names = frozenset([obstacles] if isinstance(obstacles, str) else obstacles)
         centre = tuple(float(v) for v in np.asarray(point, dtype=float).reshape(3))
@@ -44,12 +48,19 @@ class Exemption:
             raise ValueError(
                 f"an exemption needs a finite point and radius >= 0 m, got {radius_m!r}"
             )
-        return cls(names, centre, float(radius_m), None if bodies is None else frozenset(bodies))
+        chosen = None if bodies is None else frozenset(bodies)
+        return cls(names, centre, float(radius_m), chosen, may_overlap)
 
-    def ignores(self, obstacle: str, obstacle_point: np.ndarray, body: str | None = None) -> bool:
+    def ignores(
+        self,
+        obstacle: str,
+        obstacle_point: np.ndarray,
+        body: str | None = None,
+        overlapping: bool = False,
+    ) -> bool:
         """Whether a pair whose nearest point on `obstacle` is `obstacle_point` is ignored
-        (``body``: the arm solid of the pair)."""
-        if obstacle not in self.obstacles:
+        (``body``: the arm solid of the pair; ``overlapping``: its solids overlap)."""
+        if obstacle not in self.obstacles or (overlapping and not self.may_overlap):
             return False
         if self.bodies is not None and body not in self.bodies:
             return False
@@ -64,5 +75,11 @@ class Exemptions:
 
     zones: tuple[Exemption, ...]
 
-    def ignores(self, obstacle: str, obstacle_point: np.ndarray, body: str | None = None) -> bool:
-        return any(zone.ignores(obstacle, obstacle_point, body) for zone in self.zones)
+    def ignores(
+        self,
+        obstacle: str,
+        obstacle_point: np.ndarray,
+        body: str | None = None,
+        overlapping: bool = False,
+    ) -> bool:
+        return any(z.ignores(obstacle, obstacle_point, body, overlapping) for z in self.zones)

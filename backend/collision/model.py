@@ -37,6 +37,9 @@ from .scene import Obstacle, PlacedObstacle, SceneSolid, scene_solid
 from .sweep import ChainGeometry, sweep_radii
 
 HELD_NAME = "tool"
+EXEMPT_OVERLAP_M = 0.002
+"""An exempt pair may touch, not overlap by more than this: less than the 3 mm the URDF's
+collision solids add to what is drawn, so the drawn solids still do not meet."""
 GRIP_BODIES = ("jaw_left_finger", "jaw_right_finger", "wrist_roll_link")
 """A held solid sits between the fingers against the roll flange: never measured
 against these."""
@@ -246,7 +249,7 @@ class CollisionModel:
                 break
             bounds[p] = math.inf  # measured: not again
             distance = self._distance(posture, p)
-            if distance < best_distance and not self._set_aside(p, exemption):
+            if distance < best_distance and not self._set_aside(p, distance, exemption):
                 best_distance, best = distance, self._found(p, distance)
         return best
 
@@ -262,7 +265,7 @@ class CollisionModel:
         found = []
         for p in np.flatnonzero(posture.bounds < distance_m).tolist():
             distance = self._distance(posture, p)
-            if distance < distance_m and not self._set_aside(p, exemption):
+            if distance < distance_m and not self._set_aside(p, distance, exemption):
                 found.append(self._found(p, distance))
         return sorted(found, key=lambda pair: pair.distance_m)
 
@@ -304,7 +307,7 @@ class CollisionModel:
         ignored = np.zeros(len(values), dtype=bool)
         for p in np.flatnonzero(values < exact_below_m).tolist():
             values[p] = self._distance(posture, p)
-            ignored[p] = self._set_aside(p, exemption)
+            ignored[p] = self._set_aside(p, values[p], exemption)
         return PairBounds(values, ignored)
 
     def check_path(
@@ -467,13 +470,16 @@ class CollisionModel:
         body = self._placement(posture, pair.body)
         return pair.measure(body, other, self._request, self._result)
 
-    def _set_aside(self, p: int, exemption: Exemption | None) -> bool:
-        """Whether the exemption ignores pair p as just measured."""
+    def _set_aside(self, p: int, distance: float, exemption: Exemption | None) -> bool:
+        """Whether the exemption ignores pair p as just measured (overlapping by more than
+        `EXEMPT_OVERLAP_M` only where it says the solids may)."""
         pair = self._pairs[p]
+        point = self._result.getNearestPoint2()
+        overlapping = distance <= -EXEMPT_OVERLAP_M
         return (
             exemption is not None
             and pair.with_obstacle
-            and exemption.ignores(pair.names[1], self._result.getNearestPoint2(), pair.names[0])
+            and exemption.ignores(pair.names[1], point, pair.names[0], overlapping)
         )
 
     def _found(self, p: int, distance: float) -> PairDistance:

@@ -26,7 +26,7 @@ from protocol.site import SiteConfig, static_solids, tool_rest_pose
 
 from ..config import CollisionConfig
 from .exemption import Exemption, Exemptions
-from .model import HELD_NAME, CollisionModel
+from .model import GRIP_BODIES, HELD_NAME, CollisionModel
 from .results import PairDistance, PathVerdict
 from .scene import PlacedObstacle
 
@@ -50,11 +50,11 @@ class SiteClearance:
         """Where the tool's handle is while it is not held (base frame, m)."""
         bucket = [s.name for s in static_solids(site) if s.name.startswith("bucket")]
         depth, radius = site.bucket.inner_size_m[2], config.exempt_radius_mm / 1000
-        self._holster = Exemption.near(
-            bucket, rest[:3, 3] - self.tool_length_m * rest[:3, 2], depth + radius, [HELD_NAME]
-        )
-        """The tool itself may touch its own bucket, which holds it: within the bucket's
-        depth (and the exemption radius) of where its jaws stand on the floor."""
+        tip = rest[:3, 3] - self.tool_length_m * rest[:3, 2]
+        self._holster = Exemption.near(bucket, tip, depth + radius, [HELD_NAME], True)
+        """The tool itself may touch its own bucket, which holds it (its envelope here is
+        a plain cylinder, not its jaws' shape): within the bucket's depth (and the
+        exemption radius) of where its jaws stand on the floor."""
         resting = PlacedObstacle(HELD_NAME, "cylinder", self.tool_size, rest @ self._body())
         obstacles = [*static_solids(site), resting]
         self.loop = CollisionModel(obstacles, kinematics=kinematics)
@@ -101,15 +101,22 @@ class SiteClearance:
         frame, m) if there is one."""
         radius = self.config.exempt_radius_mm / 1000
         zones = [self._holster]
+        # Where a solid is only an envelope of what closes on something (the tool's plain
+        # cylinder over its jaws, the jaw's fingers on the handle), it may also pass into
+        # what it closes on; the emulator's world judges the real contact.
+        tool = [HELD_NAME]
         if self.holding:
             if q is not None:  # the seabed under the tool's jaws, where they close
                 tcp = self.kinematics.fk(np.asarray(q, dtype=float))
                 tip = tcp[:3, 3] + self.tool_length_m * tcp[:3, 0]
-                zones.append(Exemption.near("seabed", tip, radius))
-        else:
+                zones.append(Exemption.near("seabed", tip, radius, tool, True))
+        else:  # the jaw closes on the handle
+            zones.append(Exemption.near(HELD_NAME, self.handle_point, radius, GRIP_BODIES, True))
             zones.append(Exemption.near(HELD_NAME, self.handle_point, radius))
         if grasp is not None:  # the planned grasp: the object there, whatever it is
             zones.append(Exemption.near(self.obstacles, grasp, radius))
+            if self.holding:
+                zones.append(Exemption.near(self.obstacles, grasp, radius, tool, True))
         return Exemptions(tuple(zones))
 
     # -- queries ------------------------------------------------------------------------
