@@ -53,8 +53,16 @@ def _backend(rig, config: BackendConfig, cameras: Cameras | None = None) -> Back
     return backend
 
 
-def control_jitter_ms_p99(rate_hz: float, seconds: float) -> float:
-    """p99 of the backend loop's wake-up lateness, holding the enabled arm."""
+JOG = (0.0, 0.0, 0.0, 0.0, 0.0, 0.05)  # the wrist roll, slowly: a jog the guard measures
+JOG_PERIOD_S = 0.05
+
+
+def control_jitter_ms_p99(
+    rate_hz: float, seconds: float, jogging: bool = False, guarded: bool = True
+) -> float:
+    """p99 of the backend loop's wake-up lateness, holding the enabled arm, or with
+    ``jogging`` tele-operating it, with the clearance guard measuring every cycle unless
+    not ``guarded`` (the same jog without it: the guard's cost is the difference)."""
     with remote_rig() as rig:
         config = rig_config(loop_rate_hz=rate_hz)
         backend = _backend(rig, config)
@@ -65,8 +73,14 @@ def control_jitter_ms_p99(rate_hz: float, seconds: float) -> float:
         try:
             if not backend.enable(timeout=5.0):
                 raise RuntimeError(f"cannot enable: {backend.fault}")
+            if not guarded:
+                backend.supervisor.clearance = None
             first = backend.runner.stats.cycles
-            time.sleep(seconds)
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                if jogging:
+                    backend.teleop(JOG)
+                time.sleep(JOG_PERIOD_S)
             samples = backend.runner.stats.samples()[first:]
         finally:
             backend.close()
@@ -115,6 +129,13 @@ def backend_figures(jitter_seconds: float = 5.0) -> dict:
             _progress(f"control loop at {rate} Hz with the emulator running")
             figures[f"control_period_jitter_ms_p99_{rate}hz"] = round(
                 control_jitter_ms_p99(rate, jitter_seconds), 3
+            )
+        # Tele-operating: the clearance guard measures every cycle; the same jog without
+        # it in the same run shows what it costs the loop.
+        _progress("control loop at 100 Hz jogging, with and without the clearance guard")
+        for name, guarded in (("jogging", True), ("jogging_unguarded", False)):
+            figures[f"control_period_jitter_ms_p99_100hz_{name}"] = round(
+                control_jitter_ms_p99(100, jitter_seconds, jogging=True, guarded=guarded), 3
             )
         figures |= assist_figures()
     return figures
