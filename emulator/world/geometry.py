@@ -145,7 +145,7 @@ class LinkPose:
                 origins[-1] = origins[-1] @ origin
                 terms[-1] = (terms[-1][0] @ origin, terms[-1][1] @ origin)
                 continue
-            k1, k2 = _motion_terms(joint)
+            k1, k2 = motion_terms(joint)
             origins.append(origin)
             terms.append((origin @ k1, origin @ k2))
             self._joints.append(None if joint.type == "fixed" else joint)
@@ -153,7 +153,7 @@ class LinkPose:
         self._first = np.array([t[0] for t in terms])
         self._second = np.array([t[1] for t in terms])
         inputs = [*self._names, "jaw"]
-        self._sources = [_source(j, inputs) for j in self._joints]
+        self._sources = [joint_source(j, inputs) for j in self._joints]
         """Per chain joint: which input drives it (None: none), the factor, revolute?"""
         self._length_m = sum(math.hypot(*joint.origin.xyz) for joint in chain)
         arm = range(len(self._names))
@@ -194,7 +194,7 @@ class LinkPose:
         return pose
 
 
-def _source(joint: Joint | None, inputs: list[str]) -> tuple[int | None, float, bool]:
+def joint_source(joint: Joint | None, inputs: list[str]) -> tuple[int | None, float, bool]:
     """(the index in ``inputs`` of what drives ``joint``, its factor, whether it turns):
     a mimic joint follows the joint it mimics, times its multiplier; a fixed joint or one
     no input names stays at 0."""
@@ -206,7 +206,7 @@ def _source(joint: Joint | None, inputs: list[str]) -> tuple[int | None, float, 
     return index, factor, joint.type != "prismatic"
 
 
-def _motion_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
+def motion_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
     """The 4x4 matrices that `joint_motion` is identity + a * first + b * second of."""
     first, second = np.zeros((4, 4)), np.zeros((4, 4))
     if joint.type == "fixed":

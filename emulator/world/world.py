@@ -1,4 +1,5 @@
-"""The emulated world's state and its grasp physics, stepped by the emulator's control loop.
+"""The emulated world's state, its grasp physics and its contacts, stepped by the
+emulator's control loop.
 
 What it models, and no more (no gravity, no contact forces, no cable dynamics):
 
@@ -9,7 +10,11 @@ What it models, and no more (no gravity, no contact forces, no cable dynamics):
   than the handle plus `RELEASE_MARGIN_M` releases it where it is;
 - the tool's own jaws closing on the cable: the cable stops them at its diameter
   (`tool_block_at`, a tool-opening fraction), and once they are on it the cable is
-  *gripped*: the task is done. The cable itself never moves; opening the tool lets go.
+  *gripped*: the task is done. The cable itself never moves; opening the tool lets go;
+- contact (rules in `contact.py`, stepped by `step_arm` only, which knows every link): a
+  link, a finger or the carried tool touching a solid it is not meant to begins a
+  contact, counted since the last reset; `contact_stops` are the joint angles the
+  contacts let the arm reach, which the plant stops the joints at.
 
 Every change of state appends exactly one `WorldEvent`. Methods are thread-safe: the
 control loop steps the world while a harness reads `truth()` or calls `reset`/`place`.
@@ -31,6 +36,7 @@ from protocol.urdf import Robot, load_robot
 
 from . import geometry as geo
 from .config import SceneConfig, validate_scene
+from .contact import Contact, ContactMonitor, Grips
 from .grasp import (
     RELEASE_MARGIN_M,
     SEIZE_EPS_M,
@@ -52,6 +58,8 @@ EventKind = Literal[
     "cable_released",
     "scene_reset",
     "object_placed",
+    "contact_began",
+    "contact_ended",
 ]
 JAW_MOTION_EPS_M = 1e-5  # smaller opening changes between steps are not motion
 REACH_ROUNDING_M = 1e-6  # far above the rounding of a computed distance, far below a grasp
@@ -127,6 +135,9 @@ class World:
         the TCP then was from the handle (negative: within it), m."""
         self._reach_memo: tuple[list[float], bytes, float] | None = None
         """(joint angles, tool pose, clearance) at the last TCP pose `step_arm` computed."""
+        self._contact = ContactMonitor(scene, self.robot)
+        self.contacts_begun = 0
+        """Contacts begun since the world was made or last reset."""
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -144,6 +155,18 @@ class World:
     def tool_block_at(self) -> float | None:
         """Tool opening (0..1) the cable stops the closing tool at, or None."""
         return self._tool.block_at
+
+    def contact_stops(self) -> tuple[list[float], list[float]]:
+        """Per arm joint, the lowest and highest angle (rad) the contacts let it reach
+        (infinite where none blocks it): the plant's contact stops."""
+        with self._lock:
+            return self._contact.stops()
+
+    @property
+    def contacts(self) -> list[Contact]:
+        """The contacts now (intended touching is none)."""
+        with self._lock:
+            return self._contact.contacts
 
     def link_frames(self, joint_positions: Sequence[float], jaw_m: float) -> dict[str, np.ndarray]:
         """Every link's 4x4 pose for the arm joint angles (rad) and finger travel (m)."""
@@ -166,7 +189,8 @@ class World:
     ) -> None:
         """Advance to ``now_s`` (emulator elapsed, s) with the true arm link frames (4x4,
         base; only "tcp" is used), the jaw's opening (m, = 2 x finger travel), the tool's
-        opening (0..1), and whether each is commanded to close."""
+        opening (0..1), and whether each is commanded to close. The grasps only: contact
+        needs the joint angles (`step_arm`)."""
         with self._lock:
             tcp = np.asarray(link_frames["tcp"], dtype=float)
             self._advance(now_s, tcp, jaw_opening_m, jaw_closing, tool_opening, tool_closing)
@@ -185,13 +209,30 @@ class World:
         cannot reach the handle: nothing is seized or between the fingers, the tool has
         not moved, and the TCP has moved less since its last pose computed here than it
         then stood outside the handle's position tolerance (the fit's distance is the TCP
-        point's to the handle's axis segment, which moves no more than the point does)."""
+        point's to the handle's axis segment, which moves no more than the point does).
+        Then the contacts, with the tool where the grasps have left it."""
         with self._lock:
             q = [float(v) for v in joint_positions]
             tcp = None if self._out_of_reach(q) else self.tcp_frame(q, jaw_opening_m / 2)
             self._advance(now_s, tcp, jaw_opening_m, jaw_closing, tool_opening, tool_closing)
             if tcp is not None:
                 self._reach_memo = (q, *self._last_fit)
+            self._step_contact(q, jaw_opening_m / 2, tool_opening)
+
+    def _step_contact(self, q: list[float], jaw_m: float, tool_opening: float) -> None:
+        grips = Grips(
+            tool_held=self.tool_in_tcp is not None,
+            jaw_on_tool=self._jaw.between or self._jaw.held,
+            tool_on_cable=self._tool.between or self._tool.held,
+        )
+        began, ended = self._contact.update(
+            q, jaw_m, self.tool_pose, self.tool_in_tcp, tool_opening, grips
+        )
+        for contact in ended:
+            self._event("contact_ended", bodies=list(contact.bodies))
+        for contact in began:
+            self.contacts_begun += 1
+            self._event("contact_began", **contact.to_dict())
 
     def _out_of_reach(self, joint_positions: list[float]) -> bool:
         memo = self._reach_memo
@@ -275,12 +316,16 @@ class World:
 
     # -- the harness -------------------------------------------------------------------------
     def reset(self) -> None:
-        """Put the tool back in its bucket, nothing seized or gripped."""
+        """Put the tool back in its bucket, nothing seized or gripped, no contact counted."""
         with self._lock:
             self.tool_pose = self._initial.copy()
             self.tool_in_tcp = None
             self._jaw.reset()
             self._tool.reset()
+            # A contact that lasts through the reset begins again at the next step.
+            for contact in self._contact.forget():
+                self._event("contact_ended", bodies=list(contact.bodies), reason="scene reset")
+            self.contacts_begun = 0
             self._event("scene_reset")
 
     def place(self, name: str, pose: np.ndarray) -> None:
@@ -315,6 +360,8 @@ class World:
                 "seized": self.seized,
                 "tool_in_tcp": None if self.tool_in_tcp is None else self.tool_in_tcp.tolist(),
                 "cable_gripped": self.cable_gripped,
+                "contacts_begun": self.contacts_begun,
+                "contacts": [c.to_dict() for c in self._contact.contacts],
                 "events": [e.to_dict() for e in self.events],
             }
 

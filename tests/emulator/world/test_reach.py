@@ -76,8 +76,9 @@ class _Twin:
             w.step(time_s, {"tcp": w.tcp_frame(q, self.jaw.opening / 2)}, *args)
 
     def state(self) -> tuple:
+        """The grasps' state; contact is `step_arm`'s alone (`step` knows only the TCP)."""
         w = self.world
-        events = [(e.time_s, e.kind, e.detail) for e in w.events]
+        events = [(e.time_s, e.kind, e.detail) for e in w.events if "contact" not in e.kind]
         return events, w.tool_pose.tobytes(), w.jaw_block_at(), w.tool_block_at(), w.seized
 
 

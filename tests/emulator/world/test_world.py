@@ -302,6 +302,7 @@ def test_truth_is_json_ready_and_consistent(world, driver, scene):
     assert truth["seized"] and not truth["cable_gripped"]
     assert truth["time_s"] == pytest.approx(driver.time_s)
     assert [e["kind"] for e in truth["events"]] == kinds(world)
+    assert truth["contacts_begun"] == 0 and truth["contacts"] == []  # judged by `step_arm`
 
 
 def test_the_tcp_frame_is_the_link_frames_tcp():
