@@ -4,9 +4,12 @@ Loopback HTTP with JSON, clearly apart from anything the backend uses (the backe
 the arm only through CAN and the camera streams, and never calls this):
 
   GET    /truth            true joint angles and speeds, jaw and tool, controller state,
-                           the world's object poses and attachments
-  GET    /events?since=N   world events (jaw, tool, seized, released, gripped), from index N
-  POST   /reset            put every object back where the scene starts it
+                           the world's object poses and attachments, its contacts now
+                           and how many began since the last reset (docs/emulator.md)
+  GET    /events?since=N   world events (jaw, tool, seized, released, gripped, contact
+                           began / ended), from index N
+  POST   /reset            put every object back where the scene starts it, and clear
+                           the contact count
   POST   /place            {"object": "tool", "pose": 4x4 nested list} move an object
   GET    /faults           active fault specs
   POST   /faults           {"spec": "stuck=3@0+2"} inject a fault

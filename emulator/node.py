@@ -423,7 +423,8 @@ class EmulatorNode(Reports):
         return min(self._next_feedback, self._next_slow, self.faults.next_due(), internal)
 
     def _step_world(self, elapsed: float) -> None:
-        """The world sees the true arm; what lies between the fingers blocks them."""
+        """The world sees the true arm; what lies between the fingers blocks them, and a
+        solid the arm touches stops the joints that would press it further."""
         world = self.world
         world.step_arm(
             elapsed,
@@ -435,6 +436,7 @@ class EmulatorNode(Reports):
         )
         self.jaw.block_at = world.jaw_block_at()
         self.tool.block_at = world.tool_block_at()
+        self.plant.set_contact_stops(*world.contact_stops())
 
     def scene_state(self) -> SceneState:
         """The true state the cameras draw, sampled under the loop's lock."""

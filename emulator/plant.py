@@ -2,11 +2,13 @@
 
 Per joint: the valve command passes a deadband, a first-order lag (the spool and flow
 dynamics) follows it under velocity and acceleration saturation, and the position
-integrates against hard stops at the URDF limits. A stop (watchdog, disable, hold,
-e-stop) overrides the lag with a monitored deceleration ramp, as a controller's safe
-stop does: each joint's speed may only fall, at its max speed / ramp time, so every
-joint is at exactly zero within the ramp time (sooner when it was slower). Arrays are
-joint 1 .. N_JOINTS, SI units.
+integrates against hard stops at the URDF limits and against the stops the world's
+contacts set (`set_contact_stops`: a joint whose motion would press a link further into a
+solid stops there, as on a hard stop, and stays free to move back out). A stop (watchdog,
+disable, hold, e-stop) overrides the lag with a monitored deceleration ramp, as a
+controller's safe stop does: each joint's speed may only fall, at its max speed / ramp
+time, so every joint is at exactly zero within the ramp time (sooner when it was slower).
+Arrays are joint 1 .. N_JOINTS, SI units.
 """
 
 from __future__ import annotations
@@ -82,6 +84,11 @@ class Plant:
         ]
         self._target = [0.0] * N_JOINTS
         """The lag's target speed per joint: the demand through the deadband."""
+        self.contact_lower = [-math.inf] * N_JOINTS
+        self.contact_upper = [math.inf] * N_JOINTS
+        """The contacts' stops per joint, rad (infinite where no contact blocks it)."""
+        self._stops = list(zip(self.lower.tolist(), self.upper.tolist(), strict=True))
+        """Per joint, the nearer of the hard stop and the contact stop on either side."""
 
     # -- commands -------------------------------------------------------------------
     def command(self, velocities: np.ndarray) -> None:
@@ -105,6 +112,26 @@ class Plant:
             return
         self._ramp = (now, np.abs(self.v).tolist(), decel)
 
+    def set_contact_stops(self, lower: list[float], upper: list[float]) -> None:
+        """The angles (rad) the world's contacts let each joint reach (infinite: free).
+        A joint already on a new stop loses its speed into it at once, as on a hard stop."""
+        if lower == self.contact_lower and upper == self.contact_upper:
+            return  # the same as the last step's: mostly none at all
+        self.contact_lower, self.contact_upper = list(lower), list(upper)
+        self._stops = [
+            (max(hard_lo, lo), min(hard_hi, hi))
+            for hard_lo, hard_hi, lo, hi in zip(
+                self.lower.tolist(), self.upper.tolist(), lower, upper, strict=True
+            )
+        ]
+        v = self.v.tolist()
+        for i, (q, (lo, hi)) in enumerate(zip(self.q.tolist(), self._stops, strict=True)):
+            if q <= lo:
+                v[i] = max(v[i], 0.0)
+            if q >= hi:  # not elif: two contacts may block both ways at one angle
+                v[i] = min(v[i], 0.0)
+        self.v = np.array(v)
+
     @property
     def stopping(self) -> bool:
         return self._ramp is not None
@@ -121,7 +148,8 @@ class Plant:
         caps = self._ramp_caps(now)
         stuck = self.stuck.tolist()
         v_after, q_after = [], []
-        for i, (tau, a_max, v_max, _, lower, upper, _) in enumerate(self._joints):
+        for i, (tau, a_max, v_max, _, _, _, _) in enumerate(self._joints):
+            lower, upper = self._stops[i]
             v0, q0 = v_before[i], q_before[i]
             v, q = _lag(v0, q0, self._target[i], tau, a_max, dt)
             v = min(max(v, -v_max), v_max)
@@ -131,11 +159,11 @@ class Plant:
                 q = q0 + 0.5 * (v0 + v) * dt
             if stuck[i]:
                 v, q = 0.0, q0
-            # Hard stops: the joint lands on the stop and loses its velocity into it
-            # (a continuous joint's limits are infinite).
+            # Hard stops and contact stops: the joint lands on the stop and loses its
+            # velocity into it (a continuous joint's limits are infinite).
             if q <= lower:
                 q, v = lower, max(v, 0.0)
-            elif q >= upper:
+            if q >= upper:  # not elif: two contacts may block both ways at one angle
                 q, v = upper, min(v, 0.0)
             v_after.append(v)
             q_after.append(q)
@@ -165,11 +193,14 @@ class Plant:
 
     @property
     def at_min(self) -> np.ndarray:
-        return ~self.continuous & (self.q <= self.lower + self.flag_margin)
+        """On (or within the flag margin of) the lower hard stop or a contact's stop."""
+        hard = ~self.continuous & (self.q <= self.lower + self.flag_margin)
+        return hard | (self.q <= np.array(self.contact_lower) + self.flag_margin)
 
     @property
     def at_max(self) -> np.ndarray:
-        return ~self.continuous & (self.q >= self.upper - self.flag_margin)
+        hard = ~self.continuous & (self.q >= self.upper - self.flag_margin)
+        return hard | (self.q >= np.array(self.contact_upper) - self.flag_margin)
 
     def measured_positions(self) -> np.ndarray:
         """Resolver readings: noisy, quantised, clipped to the stops, roll wrapped to [-pi, pi)."""

@@ -10,6 +10,8 @@ import pytest
 
 from emulator.harness import HarnessServer
 
+from .test_contact_stops import ONTO_THE_ROV, drive
+
 TOKEN = "harness-token-0123456789"
 AUTHORIZED = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
 
@@ -72,3 +74,26 @@ def test_bad_requests_get_a_json_error_and_change_nothing(server, method, path, 
     code, reply = call(server, method, path, body)
     assert code == status and text in reply["error"]
     assert call(server, "GET", "/faults")[1] == []
+
+
+def test_truth_counts_the_contacts_and_a_reset_clears_them(make_harness):
+    """The arm driven onto the ROV: /truth counts one contact and lists it, /events has
+    its beginning; POST /reset clears the count."""
+    harness = make_harness(initial_positions_deg=list(ONTO_THE_ROV.posture_deg))
+    server = HarnessServer(harness.node, TOKEN)
+    server.start()
+    try:
+        world = call(server, "GET", "/truth")[1]["world"]
+        assert world["contacts_begun"] == 0 and world["contacts"] == []
+        harness.enable()
+        harness.run(2.5, command=drive(ONTO_THE_ROV))
+        world = call(server, "GET", "/truth")[1]["world"]
+        assert world["contacts_begun"] == 1
+        assert [c["bodies"] for c in world["contacts"]] == [["jaw_right_finger", "rov_frame"]]
+        events = call(server, "GET", "/events")[1]
+        (began,) = [e for e in events if e["kind"] == "contact_began"]
+        assert set(began["detail"]) == {"bodies", "distance_mm", "point_m", "blocks"}
+        assert call(server, "POST", "/reset", {})[0] == 200
+        assert call(server, "GET", "/truth")[1]["world"]["contacts_begun"] == 0
+    finally:
+        server.stop()

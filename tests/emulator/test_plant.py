@@ -236,3 +236,59 @@ def test_per_joint_integration_equals_the_vectorised_1ms_stepping(events):
             ref.step(t, DT, p.stuck)
             assert np.allclose(p.q, ref.q, rtol=0, atol=1e-12)
             assert np.allclose(p.v, ref.v, rtol=0, atol=1e-12)
+
+
+# -- contact stops ------------------------------------------------------------------------------
+def test_a_contact_stop_holds_a_joint_as_a_hard_stop_does_and_lets_it_back_out():
+    """Joint 3 driven up against a contact stop 0.05 rad on: it lands on it and loses its
+    speed into it, is flagged, stays free the other way, and passes once it is lifted."""
+    p = plant()
+    free = ([-math.inf] * 6, [math.inf] * 6)
+    q0 = float(p.q[2])
+    upper = list(free[1])
+    upper[2] = q0 + 0.05
+    p.set_contact_stops(free[0], upper)
+    t = run(p, [0, 0, 0.2, 0, 0, 0], 1.0)
+    assert p.q[2] == q0 + 0.05 and p.v[2] == 0.0
+    assert p.at_max[2] and not p.at_min[2]
+    t = run(p, [0, 0, -0.2, 0, 0, 0], 0.5, t)
+    assert p.q[2] < q0 + 0.05 - 0.02 and p.v[2] < 0.0
+    assert not p.at_max[2]
+    p.set_contact_stops(*free)
+    run(p, [0, 0, 0.2, 0, 0, 0], 1.5, t)
+    assert p.q[2] > q0 + 0.1
+
+
+def test_a_contact_stop_set_under_a_moving_joint_takes_its_speed_at_once():
+    """The world sets a stop where the joint is when it touches: its speed into the
+    stop is gone that instant (a report before the next step shows it at rest), its
+    speed away is kept, and other joints run on."""
+    p = plant()
+    run(p, [0.1, 0, -0.2, 0, 0, 0], 1.0)
+    lower, upper = [-math.inf] * 6, [math.inf] * 6
+    lower[2] = float(p.q[2])  # joint 3 is moving down onto it
+    upper[0] = float(p.q[0]) + 1.0  # joint 1 is moving up, far from it
+    speed = float(p.v[0])
+    p.set_contact_stops(lower, upper)
+    assert p.v[2] == 0.0 and p.v[0] == speed
+    q = p.q.copy()
+    run(p, [0.1, 0, -0.2, 0, 0, 0], 0.5, 1.0)
+    assert p.q[2] == q[2] and p.q[0] > q[0]
+
+
+@settings(max_examples=30, deadline=None)
+@given(commands, st.lists(st.floats(-0.3, 0.3), min_size=6, max_size=6))
+def test_contact_stops_are_never_passed(sequence, offsets):
+    """Random commands against contact stops some way off each joint: never beyond."""
+    p = plant()
+    stops = (p.q + np.asarray(offsets)).tolist()
+    lower = [s if o < 0 else -math.inf for s, o in zip(stops, offsets, strict=True)]
+    upper = [s if o >= 0 else math.inf for s, o in zip(stops, offsets, strict=True)]
+    p.set_contact_stops(lower, upper)
+    t = 0.0
+    for fractions, seconds in sequence:
+        p.command(np.asarray(fractions) * V_MAX)
+        for _ in range(round(seconds / DT)):
+            t += DT
+            p.step(t, DT)
+            assert np.all(p.q >= np.array(lower)) and np.all(p.q <= np.array(upper))

@@ -3,7 +3,7 @@ scripted operator on the public API of a rig of separate processes on the `remot
 
 The runner judges success from the emulator's truth itself; this test checks its report
 and, independently, the final truth snapshot in it: the tool's own jaws (where the tool's
-pose puts them) lie on the cable's axis, the arm at rest."""
+pose puts them) lie on the cable's axis, the arm at rest, no contact counted."""
 
 from __future__ import annotations
 
@@ -68,6 +68,8 @@ def test_the_scripted_operator_grips_the_cable(tmp_path, mode):
     truth = report["final"]["truth"]
     world = truth["world"]
     assert world["seized"] and world["cable_gripped"]
+    contacts = [e for e in report["events"] if e["kind"].startswith("contact")]
+    assert world["contacts_begun"] == 0, contacts  # touched nothing it was not meant to
     scene = load_section("emulator", EmulatorConfig).scene
     centre, _ = geo.tool_grip(scene.tool, np.array(world["tool"]["pose"]))
     on_cable, _, _ = geo.cable_closest(scene.cable, centre)

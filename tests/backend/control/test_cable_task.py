@@ -1,6 +1,6 @@
 """The cable gripping task can physically succeed: the backend's loop drives the emulated
 arm (fake clock, one process) to seize the tool by its handle and close it on the cable,
-judged by the emulator's world model."""
+judged by the emulator's world model, without touching anything it is not meant to."""
 
 from __future__ import annotations
 
@@ -61,6 +61,8 @@ def test_seize_the_tool_and_grip_the_cable(loop):
     move_to(loop, cable)
     valve(loop, tool=ValveCommand.CLOSE)
     assert world.cable_gripped, world.truth()["events"]
-    kinds = [e["kind"] for e in world.truth()["events"]]
+    truth = world.truth()
+    kinds = [e["kind"] for e in truth["events"]]
     for kind in ("jaw_opened", "jaw_closed", "tool_seized", "tool_closed", "cable_gripped"):
         assert kind in kinds
+    assert truth["contacts_begun"] == 0, [e for e in truth["events"] if "contact" in e["kind"]]
