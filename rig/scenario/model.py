@@ -53,7 +53,7 @@ class OperatorPostures(Section):
     )
     ready_order: list[int] = Field(
         default_factory=shipped("scripted_operator.ready_order"),
-        description="joints (1-based), one by one, from the boot to the ready posture",
+        description="joints (1-based), one by one, to the ready posture and the handle's stand-off",
     )
     lift_order: list[int] = Field(
         default_factory=shipped("scripted_operator.lift_order"),

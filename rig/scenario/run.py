@@ -184,6 +184,11 @@ def report(
         reason = "the world never saw the cable gripped"
     if reason is None and not at_rest:
         reason = "the arm is not at rest at the end"
+    contacts = world.get("contacts_begun", 0)
+    if reason is None and contacts:
+        began = [e["detail"]["bodies"] for e in events if e["kind"] == "contact_began"]
+        touched = sorted({" and ".join(bodies) for bodies in began})
+        reason = f"the arm touched what it must not, {contacts} times: {', '.join(touched)}"
     if reason is None:
         result = "success"
     else:
@@ -198,6 +203,7 @@ def report(
         "reason": reason,
         "steps_s": steps,
         "total_s": None if steps is None else round(sum(steps.values()), 2),
+        "contacts": contacts,
         "world_steps_s": _world_steps(events, task.started_wall),
         "events": events,
         "assist": task.gross_motions,

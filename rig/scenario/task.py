@@ -40,6 +40,7 @@ from ..scenes import ideal_taps
 from .model import OperatorPostures, Scenario
 from .operator import MAX_RECOVERIES, ApiError, Operator, OperatorError
 
+FINE_STEPS_M = (0.1, 0.07, 0.05, 0.035, 0.02, 0.01, 0.0)  # the conventional stops on the way in
 TAP_ATTEMPTS = 3  # a refused estimate or plan is tapped again, as an operator would
 IK_MARGIN_RAD = math.radians(1.0)  # jog targets stay this far inside the soft limits
 
@@ -100,7 +101,7 @@ class Task:
         ready = np.radians(self.postures.ready_posture_deg)
         order = tuple(joint - 1 for joint in self.postures.ready_order)
         op.jog_joints_to(ready, not self.assisted, "jogging to the ready posture", order)
-        self._gross_motion(grasp, grasp, "to the handle")
+        self._gross_motion(grasp, grasp, "to the handle", order)
         self.switches["approaching"], _ = op.valve("jaw", "open", ("OPEN",))
         self._step("seizing: fine positioning on the handle")
         self._fine(grasp, "onto the handle")
@@ -189,12 +190,20 @@ class Task:
             self.harness.call("POST", "/faults", {"spec": text})
             self._step(f"fault injected: {text}")
 
-    def _gross_motion(self, grip_tcp: np.ndarray, object_frame: np.ndarray, what: str) -> None:
+    def _gross_motion(
+        self,
+        grip_tcp: np.ndarray,
+        object_frame: np.ndarray,
+        what: str,
+        order: tuple[int, ...] | None = None,
+    ) -> None:
         """To the stand-off ``T_O`` in front of ``grip_tcp`` (the TCP pose of the grip):
-        assisted by taps on ``object_frame``, or jogged joint by joint to its IK solution."""
+        assisted by taps on ``object_frame``, or jogged joint by joint (in ``order``) to its
+        IK solution."""
         stand_off = backed_off(grip_tcp, self.stand_off_m)
         if not self.assisted:
-            self.operator.jog_joints_to(self._ik(stand_off, what), True, f"jogging {what}")
+            goal = self._ik(stand_off, what)
+            self.operator.jog_joints_to(goal, True, f"jogging {what}", order)
             return
         op = self.operator
         for attempt in range(1, TAP_ATTEMPTS + 1):
@@ -265,8 +274,11 @@ class Task:
         if self.assisted:
             op.set_mode("teleop")
             op.cartesian_approach(grip_tcp, f"fine positioning {what}")
-        else:
-            op.jog_joints_to(self._ik(grip_tcp, what), True, f"jogging {what}")
+        else:  # joint by joint, inching along the approach: one long joint-by-joint move
+            # would sweep the open fingers across the tool's body or the cable
+            for distance_m in FINE_STEPS_M:
+                goal = backed_off(grip_tcp, distance_m)
+                op.jog_joints_to(self._ik(goal, what), True, f"jogging {what}")
 
     def _ik(self, goal: np.ndarray, what: str) -> np.ndarray:
         """The joint angles the conventional operator aims for, near the present ones."""
