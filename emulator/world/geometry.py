@@ -178,16 +178,7 @@ class LinkPose:
         if len(inputs) != len(self._names):
             raise ValueError(f"{len(self._names)} joint positions expected, got {len(inputs)}")
         inputs.append(float(jaw_m))
-        # A handful of joints: Python's math beats NumPy's per-call cost here.
-        coefficients = []
-        for index, factor, revolute in self._sources:
-            value = 0.0 if index is None else inputs[index] * factor
-            if revolute:
-                coefficients.append((math.sin(value), 1.0 - math.cos(value)))
-            else:
-                coefficients.append((value, 0.0))
-        k = np.array(coefficients)[:, :, None, None]
-        steps = self._origins + k[:, 0] * self._first + k[:, 1] * self._second
+        steps = joint_steps(self._sources, inputs, self._origins, self._first, self._second)
         pose = steps[0]
         for step in steps[1:]:
             pose = pose @ step
@@ -221,6 +212,28 @@ def motion_terms(joint: Joint) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -- the tool -------------------------------------------------------------------------------
+def joint_steps(
+    sources: Sequence[tuple[int | None, float, bool]],
+    inputs: Sequence[float],
+    origins: np.ndarray,
+    first: np.ndarray,
+    second: np.ndarray,
+) -> np.ndarray:
+    """Each joint's 4x4 step (origin times its motion) for the ``inputs`` (joint angles,
+    then the finger travel): R = I + sin(a) K + (1 - cos(a)) K^2 folded into ``first``
+    and ``second`` (`motion_terms`), a slide as its travel times ``first``."""
+    # A handful of joints: Python's math beats NumPy's per-call cost here.
+    coefficients = []
+    for index, factor, revolute in sources:
+        value = 0.0 if index is None else inputs[index] * factor
+        if revolute:
+            coefficients.append((math.sin(value), 1.0 - math.cos(value)))
+        else:
+            coefficients.append((value, 0.0))
+    k = np.array(coefficients)[:, :, None, None]
+    return origins + k[:, 0] * first + k[:, 1] * second
+
+
 def tool_length_m(tool: ToolConfig) -> float:
     return tool.length_mm / 1000.0
 

@@ -129,15 +129,7 @@ class ArmChain:
     def frames(self, joint_positions: Sequence[float], jaw_m: float) -> dict[str, np.ndarray]:
         """Every link's 4x4 pose in the root (base) frame."""
         values = [*(float(v) for v in joint_positions), float(jaw_m)]
-        coefficients = []
-        for index, factor, revolute in self._drives:
-            value = 0.0 if index is None else values[index] * factor
-            if revolute:
-                coefficients.append((math.sin(value), 1.0 - math.cos(value)))
-            else:
-                coefficients.append((value, 0.0))
-        k = np.array(coefficients)[:, :, None, None]
-        steps = self._origins + k[:, 0] * self._first + k[:, 1] * self._second
+        steps = geo.joint_steps(self._drives, values, self._origins, self._first, self._second)
         poses = {self.root: np.eye(4)}
         for joint, step in zip(self.joints, steps, strict=True):
             poses[joint.child] = poses[joint.parent] @ step

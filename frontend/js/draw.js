@@ -47,16 +47,21 @@ export function polyline(ctx, points, unit, { color, width = 3, dash = null, min
   if (!Array.isArray(points) || points.length < 2) return;
   const lw = Math.max(width * unit, minWidthPx);
   ctx.save();
+  ctx.setLineDash(dash ? dash.map((d) => d * unit) : []);
+  outlined(ctx, points, unit, color, lw);
+  ctx.restore();
+}
+
+// The line in its colour over a dark outline 3 CSS px wider, so it reads on any water.
+function outlined(ctx, points, unit, color, lw) {
   ctx.lineJoin = "round";
   ctx.lineCap = "round";
-  ctx.setLineDash(dash ? dash.map((d) => d * unit) : []);
   ctx.strokeStyle = COLORS.outline;
   ctx.lineWidth = lw + 3 * unit;
   strokePath(ctx, points);
   ctx.strokeStyle = color;
   ctx.lineWidth = lw;
   strokePath(ctx, points);
-  ctx.restore();
 }
 
 // A stretch to warn of: twice as thick as a path, in its colour all along, with a dark
@@ -66,14 +71,7 @@ export function warningLine(ctx, points, unit, { color, width = 7, dash = [6, 5]
   if (!Array.isArray(points) || points.length < 2) return;
   const lw = width * unit;
   ctx.save();
-  ctx.lineJoin = "round";
-  ctx.lineCap = "round";
-  ctx.strokeStyle = COLORS.outline;
-  ctx.lineWidth = lw + 3 * unit;
-  strokePath(ctx, points);
-  ctx.strokeStyle = color;
-  ctx.lineWidth = lw;
-  strokePath(ctx, points);
+  outlined(ctx, points, unit, color, lw);
   ctx.lineCap = "butt"; // square dash ends: the gaps stay open
   ctx.setLineDash(dash.map((d) => d * unit));
   ctx.strokeStyle = COLORS.outline;
