@@ -45,6 +45,7 @@ def test_a_jog_into_the_rov_frame_stops_short_and_backing_out_is_allowed(make_lo
     stopped_mm = frame_clearance_mm(loop)
     assert stopped_mm >= stop_mm - SAMPLING_MM - LAG_MM, f"stopped {stopped_mm:.0f} mm away"
     assert stopped_mm < 0.5 * start_mm, "the jog was not carried toward the frame"
+    assert loop.node.world.truth()["contacts_begun"] == 0  # the emulator's world
     # Jogging on into it moves nothing; backing out is not held back.
     jog(loop, INTO_FRAME, 1.0)
     loop.run(1.0)

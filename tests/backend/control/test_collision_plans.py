@@ -1,6 +1,7 @@
 """Plans refused for what they would hit, on the backend's loop against the emulated
 controller (fake clock): a goal under the seabed, a posture folding the wrist back onto
-the forearm. Each refusal names the solids, and nothing moves."""
+the forearm. Each refusal names the solids, nothing moves, and the emulator's world
+counts no contact."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ def refused_plan(loop, goal: np.ndarray) -> PathCollision:
     loop.run(1.0)
     assert np.abs(loop.q_true - q0).max() < STILL_RAD, "the arm moved"
     assert loop.backend.supervisor.pending_plan is None
+    assert loop.node.world.truth()["contacts_begun"] == 0  # the emulator's world
     return refused.value
 
 
