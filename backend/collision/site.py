@@ -48,7 +48,8 @@ class SiteClearance:
         rest = tool_rest_pose(site)
         self.handle_point = rest[:3, 3].copy()
         """Where the tool's handle is while it is not held (base frame, m)."""
-        bucket = [s.name for s in static_solids(site) if s.name.startswith("bucket")]
+        solids = static_solids(site)
+        bucket = [s.name for s in solids if s.name.startswith("bucket")]
         depth, radius = site.bucket.inner_size_m[2], config.exempt_radius_mm / 1000
         tip = rest[:3, 3] - self.tool_length_m * rest[:3, 2]
         self._holster = Exemption.near(bucket, tip, depth + radius, [HELD_NAME], True)
@@ -56,7 +57,7 @@ class SiteClearance:
         a plain cylinder, not its jaws' shape): within the bucket's depth (and the
         exemption radius) of where its jaws stand on the floor."""
         resting = PlacedObstacle(HELD_NAME, "cylinder", self.tool_size, rest @ self._body())
-        obstacles = [*static_solids(site), resting]
+        obstacles = [*solids, resting]
         self.loop = CollisionModel(obstacles, kinematics=kinematics)
         self.planning = CollisionModel(obstacles, kinematics=kinematics)
         self.obstacles = frozenset(self.loop.obstacles)

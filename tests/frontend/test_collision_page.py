@@ -39,6 +39,7 @@ from .test_page import (
     is_magenta,
     js,
     path_samples,
+    press_jog_of_joint_1,
     pytestmark,  # noqa: F401  (the same marks and skip: a browser, processes)
     ready_to_move,
     state,
@@ -201,12 +202,7 @@ def test_jogging_shows_the_nearest_solids_and_release_clears_them(operator_page,
     )
     # Some solids are always within the guard's reach (at the boot posture the fingers are
     # about 40 mm from the wrist yaw link): a jog of joint 1 has a nearest pair throughout.
-    q0 = np.array(sim.truth()["joints_rad"])
-    joint = state(page)["joints"][0]
-    direction = 1 if q0[0] < (joint["soft_lower_rad"] + joint["soft_upper_rad"]) / 2 else -1
-    box = page.locator(f'button.jog[data-joint="1"][data-dir="{direction:+d}"]').bounding_box()
-    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    page.mouse.down()
+    press_jog_of_joint_1(page, sim)
     try:
         shown = wait_until(
             lambda: (r := readout(page))["shown"] and NEAREST_TEXT.match(r["text"]) and r,

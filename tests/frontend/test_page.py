@@ -494,15 +494,22 @@ def test_stop_and_estop_from_other_stations(operator_page, second_station, sim, 
     wait_until(lambda: state(page)["fault"] is None, UI_TIMEOUT_S, "the fault to clear")
 
 
-def test_a_jog_button_moves_its_joint_only_while_held(operator_page, sim):
-    page = operator_page
-    ready_to_move(page, "teleop")
+def press_jog_of_joint_1(page: Any, sim: Any) -> tuple[int, np.ndarray]:
+    """Press (and hold: the caller releases) joint 1's jog button toward the middle of its
+    range; the direction (+1 or -1) and the true joint angles before."""
     q0 = np.array(sim.truth()["joints_rad"])
     joint = state(page)["joints"][0]
     direction = 1 if q0[0] < (joint["soft_lower_rad"] + joint["soft_upper_rad"]) / 2 else -1
     box = page.locator(f'button.jog[data-joint="1"][data-dir="{direction:+d}"]').bounding_box()
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     page.mouse.down()
+    return direction, q0
+
+
+def test_a_jog_button_moves_its_joint_only_while_held(operator_page, sim):
+    page = operator_page
+    ready_to_move(page, "teleop")
+    direction, q0 = press_jog_of_joint_1(page, sim)
     try:
         wait_until(
             lambda: direction * (sim.truth()["joints_rad"][0] - q0[0]) > JOG_MOVED_RAD,

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from backend.collision import CollisionModel
+from backend.ik.sampling import random_configuration
 from backend.kinematics import ArmKinematics
 from emulator.config import EmulatorConfig
 from emulator.world.config import SceneConfig
 from emulator.world.geometry import bucket_parts, rov_parts, seabed_part
 from protocol.site import pose_matrix
-from protocol.urdf import load_robot
 
 Q_BOOT = np.radians(EmulatorConfig().initial_positions_deg)  # rig.toml [emulator]
 JAW_TRAVEL_M = (0.0, 0.05)
@@ -49,19 +49,7 @@ def default_scene() -> list:
 
 
 def random_postures(kin: ArmKinematics, rng: np.random.Generator, count: int) -> np.ndarray:
-    lower = np.where(kin.continuous, -np.pi, kin.lower)
-    upper = np.where(kin.continuous, np.pi, kin.upper)
-    return rng.uniform(lower, upper, size=(count, kin.n))
-
-
-@pytest.fixture(scope="session")
-def robot():
-    return load_robot()
-
-
-@pytest.fixture(scope="session")
-def kin(robot):
-    return ArmKinematics.from_urdf(robot)
+    return np.array([random_configuration(kin, rng) for _ in range(count)])
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""Fixtures for the kinematics tests: the UW3 chain, built once."""
+"""Fixtures of the backend's tests: the UW3 chain, built once."""
 
 import pytest
 
