@@ -136,13 +136,19 @@ class SiteClearance:
     ) -> tuple[float, float, PairDistance | None]:
         """The span of a refused path's time (s) around ``at_s`` where it is nearer than
         the margins, measured every `STRETCH_STEP_S` of it (what the page draws red), and
-        the pair that comes nearest there (None if none measured does)."""
+        the pair that comes nearest there (None if none measured does). The check may stop
+        a little before the margin is crossed (on a bound of the travel to its next
+        sample): the span is then the first one after ``at_s``."""
         times = np.asarray(times, dtype=float)
         step = max(1, int(np.searchsorted(times, times[0] + STRETCH_STEP_S)))
         rows = [*range(0, len(times) - 1, step), len(times) - 1]  # the end too
         exemption = self.exemption(None, grasp)
         worst = [self._worst(q_rows[i], exemption) for i in rows]
         k = int(np.argmin(np.abs(times[rows] - at_s)))
+        if worst[k] is None:  # the check stops on a bound, before the margin is crossed
+            inside = [i for i, w in enumerate(worst) if w is not None]
+            after = [i for i in inside if i >= k]
+            k = after[0] if after else (inside[-1] if inside else k)
         lo = hi = k
         while lo > 0 and worst[lo - 1] is not None:
             lo -= 1

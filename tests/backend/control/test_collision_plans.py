@@ -16,9 +16,13 @@ STILL_RAD = 1e-4
 # The jaw pointing down 0.1 m ahead of the boot posture's reach, 10 mm under the seabed.
 UNDER_THE_SEABED_M = (1.1, 0.1, -1.61)
 DOWNWARD_DEG = [0.0, 80.0, -60.0, 40.0, 0.0, 0.0]  # only its orientation is used
-# A posture whose wrist yaw link folds back within 20 mm of the forearm: its TCP pose
-# as the goal, which the IK reaches the same way from the boot posture.
-FOLDED_WRIST_DEG = [28.0, 23.0, -105.0, 46.0, -62.0, 0.0]
+# Postures whose wrist yaw link folds back within 20 mm of the forearm: their TCP poses
+# as goals, which the IK reaches the same way from the boot posture. The path to the
+# second crosses the margin a little after the check's bound first stops it.
+FOLDED_WRIST_DEG = {
+    "elbow bent": [28.0, 23.0, -105.0, 46.0, -62.0, 0.0],
+    "stretched, pitched down": [-8.6, 63.0, -7.8, -48.8, -50.1, 24.1],
+}
 
 
 def refused_plan(loop, goal: np.ndarray) -> PathCollision:
@@ -44,10 +48,13 @@ def test_a_goal_under_the_seabed_is_refused(loop) -> None:
     assert "seabed" in str(refusal)
 
 
-def test_a_posture_folding_the_wrist_onto_the_forearm_is_refused(loop) -> None:
-    goal = loop.backend.kinematics.fk(np.radians(FOLDED_WRIST_DEG))
+@pytest.mark.parametrize("posture", FOLDED_WRIST_DEG.values(), ids=FOLDED_WRIST_DEG.keys())
+def test_a_posture_folding_the_wrist_onto_the_forearm_is_refused(loop, posture) -> None:
+    goal = loop.backend.kinematics.fk(np.radians(posture))
     refusal = refused_plan(loop, goal)
     arm = set(loop.backend.site.loop.bodies)
     a, b = refusal.collision["bodies"]
     assert a in arm and b in arm, "two of the arm's own solids"
-    assert refusal.collision["margin_mm"] == loop.backend.config.collision.self_clearance_mm
+    margin = loop.backend.config.collision.self_clearance_mm
+    assert refusal.collision["margin_mm"] == margin
+    assert refusal.collision["clearance_mm"] < margin, "it names how near it would come"
