@@ -6,6 +6,9 @@ the arm only through CAN and the camera streams, and never calls this):
   GET    /truth            true joint angles and speeds, jaw and tool, controller state,
                            the world's object poses and attachments, its contacts now
                            and how many began since the last reset (docs/emulator.md)
+  GET    /clearance[?count=N]
+                           the arm's N (5) nearest pairs of solids now, by their exact
+                           distance (intended touching left out; a few ms a query)
   GET    /events?since=N   world events (jaw, tool, seized, released, gripped, contact
                            began / ended), from index N
   POST   /reset            put every object back where the scene starts it, and clear
@@ -40,6 +43,8 @@ from .faults import FaultSpec
 
 log = logging.getLogger(__name__)
 MAX_BODY = 64 * 1024
+DEFAULT_NEAREST = 5
+MAX_NEAREST = 100
 
 
 class HarnessError(Exception):
@@ -74,6 +79,8 @@ class HarnessServer:
         node = self.node
         if (method, path) == ("GET", "/truth"):
             return node.truth()
+        if (method, path) == ("GET", "/clearance"):
+            return node.clearance(_count(query))
         if (method, path) == ("GET", "/events"):
             since = int(query.get("since", ["0"])[0])
             return node.world_events(since)
@@ -118,6 +125,13 @@ class HarnessServer:
                 faults.clear(kind)
             return {"cleared": kind or "all"}
         raise HarnessError(404, f"no route {method} /faults")
+
+
+def _count(query: dict) -> int:
+    text = query.get("count", [str(DEFAULT_NEAREST)])[0]
+    if not text.isdigit() or not 1 <= int(text) <= MAX_NEAREST:
+        raise HarnessError(400, f"count must be a whole number 1..{MAX_NEAREST}, got {text!r}")
+    return int(text)
 
 
 def _spec_json(spec: FaultSpec) -> dict:

@@ -211,6 +211,15 @@ class EmulatorNode(Reports):
                 "loop": self.loop_figures(),
             }
 
+    def clearance(self, count: int) -> dict:
+        """The arm's ``count`` nearest pairs of solids now (the harness' `GET /clearance`):
+        the state is taken under the loop's lock, the distances measured after it."""
+        with self.lock:
+            now = self._catch_up(self.clock())
+            frozen = self.world.frozen_contact()
+        nearest = [] if frozen is None else self.world.nearest(frozen, count)
+        return {"time_s": self.elapsed(now), "nearest": [n.to_dict() for n in nearest]}
+
     def loop_figures(self) -> dict:
         """The loop's own counters: wake-ups and overruns since start, lateness p99 (s)."""
         stats = self.runner.stats

@@ -51,7 +51,7 @@ LEFT_BUCKET_M = 0.1
 the scripted operator's joint-by-joint lift swings it some 7 cm off the bucket and back
 across a wall on its way out."""
 
-__all__ = ["CONTACT_TOLERANCE_M", "Contact", "ContactMonitor", "Grips"]
+__all__ = ["CONTACT_TOLERANCE_M", "Contact", "ContactMonitor", "Frozen", "Grips", "Nearness"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,30 @@ class Contact:
             "point_m": [round(v, 6) for v in self.point_m],
             "blocks": list(self.blocks),
         }
+
+
+@dataclass(frozen=True)
+class Nearness:
+    """How far apart two solids are (coal's signed distance), for the harness."""
+
+    bodies: tuple[str, str]
+    distance_m: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"bodies": list(self.bodies), "distance_mm": round(1000 * self.distance_m, 3)}
+
+
+@dataclass(frozen=True)
+class Frozen:
+    """What `ContactMonitor.nearest` needs of the last update, copied: taken under the
+    world's lock, measured outside it, so the loop is not held up by a harness query."""
+
+    inputs: tuple[float, ...]
+    tool_pose: np.ndarray
+    tool_local: dict[str, np.ndarray]
+    pairs: np.ndarray
+    """The pairs to measure: the arm's (or a held tool's) with anything, not touching
+    on purpose."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +175,7 @@ class ContactMonitor:
         self._leaving_within = np.where(self.pairs.tool_bucket, LEFT_BUCKET_M, -np.inf)
         self._request, self._result = coal.DistanceRequest(), coal.DistanceResult()
         self._tool_key: tuple | None = None
+        self._tool_pose = np.eye(4)
         self._held = False
         self._leaving = False
         """Seized, and not yet clear of its bucket by `LEFT_BUCKET_M` since."""
@@ -180,6 +205,44 @@ class ContactMonitor:
         """Per arm joint, the lowest and highest angle (rad) the contacts let it reach:
         where a contact blocks a direction, the angle it is blocked at; else infinite."""
         return list(self._lower), list(self._upper)
+
+    # -- the harness' question: how near is the arm to anything? ----------------------------
+    def frozen(self) -> Frozen | None:
+        """The state `nearest` measures (None before the first update)."""
+        if self._last is None:
+            return None
+        arm = np.array([s.carrier == "arm" for s in self.solids])
+        moving = arm | (self._tool & self._held)
+        pairs = np.flatnonzero((moving[self._a] | moving[self._b]) & ~self._excused)
+        return Frozen(
+            tuple(self._last[0]), self._tool_pose.copy(), dict(self.tool_local), pairs
+        )
+
+    def nearest(self, frozen: Frozen, count: int) -> list[Nearness]:
+        """The ``count`` nearest of ``frozen``'s pairs, every one queried exactly (a few
+        milliseconds: for the harness, never the loop's step)."""
+        n = len(frozen.inputs) - 2
+        frames = self.chain.frames(frozen.inputs[:n], frozen.inputs[n])
+        transforms = []
+        for solid in self.solids:
+            if solid.carrier == "arm":
+                pose = frames[solid.link] @ solid.local
+            elif solid.carrier == "tool":
+                pose = frozen.tool_pose @ frozen.tool_local[solid.name]
+            else:
+                pose = solid.local
+            transforms.append(coal.Transform3s(np.ascontiguousarray(pose[:3, :3]), pose[:3, 3]))
+        request, result = coal.DistanceRequest(), coal.DistanceResult()
+        found = []
+        for p in frozen.pairs.tolist():
+            a, b = int(self._a[p]), int(self._b[p])
+            result.clear()
+            distance = coal.distance(
+                self.solids[a].shape, transforms[a], self.solids[b].shape, transforms[b],
+                request, result,
+            )
+            found.append(Nearness((self.solids[a].name, self.solids[b].name), float(distance)))
+        return sorted(found, key=lambda near: near.distance_m)[:count]
 
     # -- the update -------------------------------------------------------------------------
     def forget(self) -> list[Contact]:
@@ -216,6 +279,7 @@ class ContactMonitor:
         inputs = [*joint_positions, jaw_m, tool_opening]
         key = (inputs, tool_pose.tobytes(), grips)
         last, self._last = self._last, key
+        self._tool_pose = tool_pose
         if key == last:
             return [], []  # nothing moved, nothing changed
         self._follow_tool(tool_pose, tool_in_tcp, tool_opening)

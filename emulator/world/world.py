@@ -36,7 +36,7 @@ from protocol.urdf import Robot, load_robot
 
 from . import geometry as geo
 from .config import SceneConfig, validate_scene
-from .contact import Contact, ContactMonitor, Grips
+from .contact import Contact, ContactMonitor, Frozen, Grips, Nearness
 from .grasp import (
     RELEASE_MARGIN_M,
     SEIZE_EPS_M,
@@ -167,6 +167,15 @@ class World:
         """The contacts now (intended touching is none)."""
         with self._lock:
             return self._contact.contacts
+
+    def frozen_contact(self) -> Frozen | None:
+        """The contact monitor's state for `nearest`, copied under the world's lock."""
+        with self._lock:
+            return self._contact.frozen()
+
+    def nearest(self, frozen: Frozen, count: int) -> list[Nearness]:
+        """The arm's ``count`` nearest pairs at ``frozen``, measured outside the lock."""
+        return self._contact.nearest(frozen, count)
 
     def link_frames(self, joint_positions: Sequence[float], jaw_m: float) -> dict[str, np.ndarray]:
         """Every link's 4x4 pose for the arm joint angles (rad) and finger travel (m)."""

@@ -7,10 +7,15 @@ import urllib.error
 import urllib.request
 
 import pytest
+from scipy.spatial import cKDTree
 
 from emulator.harness import HarnessServer
+from emulator.world import geometry as geo
+from emulator.world.contact import CONTACT_TOLERANCE_M
+from emulator.world.meshes import scene_primitives
 
-from .test_contact_stops import ONTO_THE_ROV, drive
+from .test_contact_stops import FINGER, ONTO_THE_ROV, SPACING_M, drive
+from .world.surfaces import Sampled
 
 TOKEN = "harness-token-0123456789"
 AUTHORIZED = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
@@ -95,5 +100,49 @@ def test_truth_counts_the_contacts_and_a_reset_clears_them(make_harness):
         assert set(began["detail"]) == {"bodies", "distance_mm", "point_m", "blocks"}
         assert call(server, "POST", "/reset", {})[0] == 200
         assert call(server, "GET", "/truth")[1]["world"]["contacts_begun"] == 0
+    finally:
+        server.stop()
+
+
+def sampled_distance_m(node, finger: str, solid: str) -> float:
+    """The drawn finger's and the drawn solid's nearest surface samples, apart (m): an
+    upper bound on their distance, within the two spacings of it."""
+    world, scene = node.world, node.config.scene
+    frames = geo.arm_link_frames(world.robot, node.plant.q, node.jaw.opening / 2)
+    drawn = {
+        p.name: p
+        for p in scene_primitives(scene, world.robot, frames, world.tool_pose, node.tool.opening)
+    }
+    a = Sampled.of(next(p for n, p in drawn.items() if finger in n), SPACING_M)
+    b = Sampled.of(drawn[solid], SPACING_M)
+    return float(cKDTree(b.points).query(a.points)[0].min())
+
+
+def test_clearance_gives_the_arms_nearest_pairs_by_their_distance(make_harness):
+    """Folded back over the ROV, the lower finger's nearest solid is the ROV's frame, as
+    far as their sampled surfaces say; driven onto it, it touches; a bad count is refused."""
+    harness = make_harness(initial_positions_deg=list(ONTO_THE_ROV.posture_deg))
+    server = HarnessServer(harness.node, TOKEN)
+    server.start()
+    try:
+        harness.run(0.05)
+        status, clearance = call(server, "GET", "/clearance?count=3")
+        assert status == 200 and len(clearance["nearest"]) == 3
+        distances = [n["distance_mm"] for n in clearance["nearest"]]
+        assert distances == sorted(distances)
+        frame = next(n for n in clearance["nearest"] if "rov_frame" in n["bodies"])
+        assert frame["bodies"] == [FINGER, "rov_frame"]
+        sampled_mm = 1000 * sampled_distance_m(harness.node, FINGER, ONTO_THE_ROV.solid)
+        assert frame["distance_mm"] <= sampled_mm + 1e-3  # the samples lie on the surfaces
+        assert sampled_mm <= frame["distance_mm"] + 2000 * SPACING_M
+        assert frame["distance_mm"] > 20.0  # apart, before the drive
+        harness.enable()
+        harness.run(2.5, command=drive(ONTO_THE_ROV))
+        nearest = call(server, "GET", "/clearance?count=1")[1]["nearest"]
+        assert nearest[0]["bodies"] == [FINGER, "rov_frame"]
+        assert nearest[0]["distance_mm"] <= 1000 * CONTACT_TOLERANCE_M
+        for bad in ("0", "x", "1000"):
+            code, reply = call(server, "GET", f"/clearance?count={bad}")
+            assert code == 400 and "count" in reply["error"]
     finally:
         server.stop()
