@@ -87,9 +87,15 @@ def make_guard(site: SiteClearance) -> ClearanceGuard:
     return ClearanceGuard(
         pairs=lambda q: site.pairs_near(q, site.grasp),
         obstacles=site.obstacles,
-        obstacle_zone=Zone(config.slowdown_clearance_mm / 1000, config.stop_clearance_mm / 1000),
+        obstacle_zone=Zone(
+            config.slowdown_clearance_mm / 1000,
+            config.stop_clearance_mm / 1000,
+            config.creep_scale,
+        ),
         self_zone=Zone(
-            config.self_slowdown_clearance_mm / 1000, config.self_stop_clearance_mm / 1000
+            config.self_slowdown_clearance_mm / 1000,
+            config.self_stop_clearance_mm / 1000,
+            config.creep_scale,
         ),
         lookahead_s=config.lookahead_s,
     )

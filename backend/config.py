@@ -200,6 +200,13 @@ class CollisionConfig(Section):
     lookahead_s: float = Field(
         0.1, gt=0.0, le=1.0, description="the clearance is judged where the motion will be then"
     )
+    creep_scale: float = Field(
+        0.05,
+        gt=0.0,
+        le=1.0,
+        description="an approach slows to no less than this share of its command until it "
+        "reaches the stop distance, and there stops",
+    )
     exempt_radius_mm: float = Field(
         80.0,
         ge=0.0,

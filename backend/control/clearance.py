@@ -4,9 +4,11 @@ Every cycle of tele-operation, the pairs of solids near each other (arm vs site,
 itself) are measured where the arm is and where the commanded velocity takes it
 ``lookahead_s`` later. A pair the motion takes apart, or keeps apart, never holds it
 back: the operator can always back out of a corner. A pair it brings nearer scales the
-whole command (its direction kept) linearly from 1 at the slowdown distance to 0 at the
-stop distance, judged at the looked-ahead distance, so that a faster approach is slowed
-sooner; the nearest such pair decides. Pairs of two arm solids have distances of their
+whole command (its direction kept) linearly from 1 at the slowdown distance down toward
+0 at the stop distance, judged at the looked-ahead distance, so that a faster approach
+is slowed sooner; the nearest such pair decides. The scale keeps a floor, the creep,
+until the looked-ahead distance reaches the stop, where it is 0: the approach ends, at
+rest, instead of slowing ever more without end. Pairs of two arm solids have distances of their
 own (some sit a few centimetres apart by design). The assisted path needs no guard: the
 pre-motion check has kept the whole of it clear (docs/collision.md).
 """
@@ -30,14 +32,18 @@ class Pair(Protocol):
 
 @dataclass(frozen=True)
 class Zone:
-    """Where the law acts: from 1 at ``slowdown_m`` to 0 at ``stop_m``."""
+    """Where the law acts: from 1 at ``slowdown_m`` down to ``creep``, then 0 from
+    ``stop_m`` in."""
 
     slowdown_m: float
     stop_m: float
+    creep: float
 
     def scale(self, distance_m: float) -> float:
+        if distance_m <= self.stop_m:
+            return 0.0
         span = self.slowdown_m - self.stop_m
-        return float(np.clip((distance_m - self.stop_m) / span, 0.0, 1.0))
+        return float(np.clip((distance_m - self.stop_m) / span, self.creep, 1.0))
 
 
 @dataclass

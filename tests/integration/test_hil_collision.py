@@ -29,7 +29,7 @@ from tests.site_oracle import SAMPLING_M, distance_mm
 pytestmark = [pytest.mark.processes, pytest.mark.hil]
 
 FOLDED_DEG = "[0.0, -30.0, -110.0, -60.0, 0.0, 0.0]"  # the jaw 0.16 m before the ROV frame
-INTO_FRAME = (0.0, 0.0, -0.1, 0.0, 0.0, 0.0)  # folding the elbow on: into the frame
+INTO_FRAME = (0.0, 0.0, -0.1, 0.0, 0.0, 0.0)  # folding the elbow on: within 10 mm of it
 OUT_OF_IT = (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
 JAW_AND_WRIST = ("jaw_left_finger", "jaw_right_finger", "wrist_roll_link")
 JOG_PERIOD_S = 0.05  # as the page sends while a button is held
@@ -80,7 +80,7 @@ def test_a_jog_into_the_rov_frame_stops_short_without_contact_and_backs_out(came
             stop_mm = backend.config.collision.stop_clearance_mm
             start_mm = distance_mm(truth_q(rig), JAW_AND_WRIST, "frame")
             assert start_mm > 100.0
-            jog(backend, INTO_FRAME, 10.0)  # at full speed it would have hit in 3 s
+            jog(backend, INTO_FRAME, 10.0)  # at full speed: 10 mm from it in 3 s
             settle(backend)
             stopped = truth_q(rig)
             stopped_mm = distance_mm(stopped, JAW_AND_WRIST, "frame")

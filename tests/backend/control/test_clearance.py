@@ -11,7 +11,7 @@ import pytest
 from backend.control.clearance import ClearanceGuard, Zone
 
 WALL_M = 1.0
-SLOW_M, STOP_M, LOOKAHEAD_S = 0.15, 0.02, 0.1
+SLOW_M, STOP_M, LOOKAHEAD_S, CREEP = 0.15, 0.02, 0.1, 0.05
 SELF_GAP_M = 0.039
 
 
@@ -30,7 +30,7 @@ def world(q: np.ndarray) -> list[Pair]:
 
 
 def guard() -> ClearanceGuard:
-    zones = Zone(SLOW_M, STOP_M), Zone(0.04, 0.01)
+    zones = Zone(SLOW_M, STOP_M, CREEP), Zone(0.04, 0.01, CREEP)
     return ClearanceGuard(world, frozenset({"wall"}), *zones, LOOKAHEAD_S)
 
 
@@ -51,10 +51,8 @@ def test_far_from_the_wall_the_command_is_untouched() -> None:
 
 
 # At 0.1 rad/s the arm travels 0.01 m (1 m per rad here) in the lookahead: gaps picked so
-# that the looked-ahead gap is the stop distance, a quarter, the midpoint, the slowdown.
-@pytest.mark.parametrize(
-    ("gap_m", "scale"), [(0.03, 0.0), (0.0625, 0.25), (0.095, 0.5), (0.16, 1.0)]
-)
+# that the looked-ahead gap is a quarter of the way out, the midpoint, the slowdown.
+@pytest.mark.parametrize(("gap_m", "scale"), [(0.0625, 0.25), (0.095, 0.5), (0.16, 1.0)])
 def test_toward_the_wall_the_command_scales_linearly_with_the_gap_ahead(
     gap_m: float, scale: float
 ) -> None:
@@ -64,6 +62,20 @@ def test_toward_the_wall_the_command_scales_linearly_with_the_gap_ahead(
     np.testing.assert_allclose(out, velocity(0.1) * scale, atol=1e-12)  # direction kept
     if scale < 1.0:
         assert g.limited_by.other == "wall"
+
+
+# The looked-ahead gap 1 mm outside the stop, a micrometre outside it, a micrometre
+# inside it, 5 mm inside it.
+@pytest.mark.parametrize(
+    ("gap_m", "scale"), [(0.031, CREEP), (0.030001, CREEP), (0.029999, 0.0), (0.025, 0.0)]
+)
+def test_near_the_stop_the_approach_creeps_until_it_reaches_it_and_then_stops(
+    gap_m: float, scale: float
+) -> None:
+    g = guard()
+    out = g.limit(at_gap(gap_m), velocity(0.1))
+    assert g.scale == pytest.approx(scale, abs=1e-12)
+    np.testing.assert_allclose(out, velocity(0.1) * scale, atol=1e-12)
 
 
 def test_a_nearer_pair_that_does_not_change_does_not_hide_the_wall() -> None:

@@ -13,7 +13,8 @@ from emulator.config import EmulatorConfig
 from tests.site_oracle import SAMPLING_M, distance_mm
 
 # Shoulder up, elbow folded, wrist pitched back: the jaw 0.16 m in front of the ROV's
-# frame; folding the elbow further (joint 3 toward its lower limit) takes it into it.
+# frame; folding the elbow further (joint 3 toward its lower limit) brings it within
+# 10 mm of it, inside the stop distance.
 FOLDED_DEG = [0.0, -30.0, -110.0, -60.0, 0.0, 0.0]
 INTO_FRAME = (0.0, 0.0, -0.1, 0.0, 0.0, 0.0)
 OUT_OF_IT = (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
@@ -39,17 +40,19 @@ def test_a_jog_into_the_rov_frame_stops_short_and_backing_out_is_allowed(make_lo
     loop.enable()
     start_mm = frame_clearance_mm(loop)
     assert start_mm > 100.0
-    jog(loop, INTO_FRAME, 10.0)  # long enough to have hit the frame at full speed
+    jog(loop, INTO_FRAME, 10.0)  # long enough to have reached the joint's limit at full speed
     loop.run(1.0)
     stopped_q = loop.q_true
     stopped_mm = frame_clearance_mm(loop)
     assert stopped_mm >= stop_mm - SAMPLING_MM - LAG_MM, f"stopped {stopped_mm:.0f} mm away"
     assert stopped_mm < 0.5 * start_mm, "the jog was not carried toward the frame"
     assert loop.node.world.truth()["contacts_begun"] == 0  # the emulator's world
-    # Jogging on into it moves nothing; backing out is not held back.
+    # The approach ended at rest: jogging on into it moves nothing at all; backing out
+    # is not held back.
+    assert not loop.node.plant.v.any()
     jog(loop, INTO_FRAME, 1.0)
     loop.run(1.0)
-    assert np.abs(loop.q_true - stopped_q).max() < 2e-3
+    np.testing.assert_array_equal(loop.q_true, stopped_q)
     jog(loop, OUT_OF_IT, 2.0)
     assert loop.q_true[2] - stopped_q[2] > 0.1, "backing out was held back"
     assert frame_clearance_mm(loop) > stopped_mm + 20.0
