@@ -214,9 +214,7 @@ class ContactMonitor:
         arm = np.array([s.carrier == "arm" for s in self.solids])
         moving = arm | (self._tool & self._held)
         pairs = np.flatnonzero((moving[self._a] | moving[self._b]) & ~self._excused)
-        return Frozen(
-            tuple(self._last[0]), self._tool_pose.copy(), dict(self.tool_local), pairs
-        )
+        return Frozen(tuple(self._last[0]), self._tool_pose.copy(), dict(self.tool_local), pairs)
 
     def nearest(self, frozen: Frozen, count: int) -> list[Nearness]:
         """The ``count`` nearest of ``frozen``'s pairs, every one queried exactly (a few
@@ -238,8 +236,12 @@ class ContactMonitor:
             a, b = int(self._a[p]), int(self._b[p])
             result.clear()
             distance = coal.distance(
-                self.solids[a].shape, transforms[a], self.solids[b].shape, transforms[b],
-                request, result,
+                self.solids[a].shape,
+                transforms[a],
+                self.solids[b].shape,
+                transforms[b],
+                request,
+                result,
             )
             found.append(Nearness((self.solids[a].name, self.solids[b].name), float(distance)))
         return sorted(found, key=lambda near: near.distance_m)[:count]

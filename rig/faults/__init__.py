@@ -15,11 +15,12 @@ from collections.abc import Callable, Iterable
 
 from .cases import CAN_CASES, Case, Result
 from .cases_backend import BACKEND_CASES
+from .cases_collision import COLLISION_CASES
 from .replay_case import REPLAY_CASE
 from .rig import FaultRig, Inconclusive, fault_rig, go_realtime
 
 CASE_ATTEMPTS = 3
-CASES: list[Case] = [*CAN_CASES, REPLAY_CASE, *BACKEND_CASES]
+CASES: list[Case] = [*CAN_CASES, REPLAY_CASE, *BACKEND_CASES, *COLLISION_CASES]
 
 
 def select(quick: bool = False, only: Iterable[str] = ()) -> list[Case]:

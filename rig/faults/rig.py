@@ -45,9 +45,31 @@ AT_REST_RAD_S = 1e-6
 TRUTH_PERIOD_S = 0.01  # the truth is polled at up to 100 Hz (>= 50 Hz asked for)
 STARTUP_ATTEMPTS = 2
 REALTIME_PRIORITY = 10
-RIG_KINDS = ("can", "backend", "strict", "video")
-"""can: bus + emulator; backend: + the backend with its API (the rig's tolerant stale
-limit); strict: the same with the configured stale limit; video: the emulator's cameras too."""
+NEAR_FRAME_DEG = (0.0, -25.0, -130.0, -60.0, 0.0, 90.0)
+"""Folded back over the ROV, the wrist rolled a quarter turn and pitched down: pitching it
+up (joint 4 positive) drives the lower finger onto the frame's front face, 45 mm off."""
+
+
+@dataclass(frozen=True)
+class RigKind:
+    backend: bool = True
+    """The backend with its API, beside the bus and the emulator."""
+    strict: bool = False
+    """The configured stale-feedback limit (else the rig's tolerant one)."""
+    video: bool = False
+    """The emulator's cameras too."""
+    posture_deg: tuple[float, ...] | None = None
+    """Where the emulator starts the arm (else the configured boot posture)."""
+
+
+RIG_KINDS = {
+    "can": RigKind(backend=False),
+    "backend": RigKind(),
+    "strict": RigKind(strict=True),
+    "video": RigKind(video=True),
+    "near-frame": RigKind(posture_deg=NEAR_FRAME_DEG),
+    "near-frame-can": RigKind(backend=False, posture_deg=NEAR_FRAME_DEG),
+}
 
 
 class Inconclusive(RuntimeError):
@@ -127,6 +149,14 @@ class Harness:
     def emulator_time(self, monotonic: float) -> float:
         """An instant of this process (or the backend's events) on the emulator's clock."""
         return monotonic - self.offset_s
+
+    def clearance(self, count: int = 5) -> dict:
+        """The arm's ``count`` nearest pairs of solids now, by the world's exact distances."""
+        return self._call("GET", f"/clearance?count={count}")
+
+    def events(self, since: int = 0) -> list[dict]:
+        """The world's events (jaw, tool, contacts), from index ``since``."""
+        return self._call("GET", f"/events?since={since}")
 
     def inject(self, spec: str, lead_s: float = 0.2) -> float:
         """Schedule ``spec`` (KIND[=VALUE][+DURATION]) ``lead_s`` ahead on the emulator's
@@ -315,15 +345,18 @@ def _children(pid: int) -> list[int]:
 
 
 def rig_options(kind: str, workdir: Path) -> RigOptions:
-    """What a rig of ``kind`` starts: the stale limit is under test only in "strict"."""
+    """What a rig of ``kind`` starts (`RIG_KINDS`)."""
+    what = RIG_KINDS[kind]
     tokens = make_tokens(
         ("op", "system"), ("viewer", "viewer"), ("flood", "viewer"), ("other", "operator")
     )
-    settings = {} if kind == "strict" else TOLERANT_SETTINGS
+    settings = {} if what.strict else dict(TOLERANT_SETTINGS)
+    if what.posture_deg is not None:
+        settings["UW3HIL_EMULATOR__INITIAL_POSITIONS_DEG"] = json.dumps(list(what.posture_deg))
     return RigOptions(
-        video=kind == "video",
-        backend=kind != "can",
-        tokens=tokens if kind != "can" else None,
+        video=what.video,
+        backend=what.backend,
+        tokens=tokens if what.backend else None,
         settings=settings,
         workdir=workdir,
     )
