@@ -3,8 +3,9 @@
 from .camera import Camera
 from .errors import DegenerateTaps
 from .goal import goal_pose, offset_length
-from .taps import EstimationConfig, ImageTaps, PoseEstimate, Taps
+from .taps import EstimationConfig, ImageTaps, PoseEstimate, PoseUncertainty, Taps
 from .touch import estimate_pose
+from .uncertainty import checked_estimate, pose_uncertainty
 
 __all__ = [
     "Camera",
@@ -12,8 +13,11 @@ __all__ = [
     "EstimationConfig",
     "ImageTaps",
     "PoseEstimate",
+    "PoseUncertainty",
     "Taps",
+    "checked_estimate",
     "estimate_pose",
     "goal_pose",
     "offset_length",
+    "pose_uncertainty",
 ]

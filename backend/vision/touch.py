@@ -24,6 +24,7 @@ from .sign import axis_evidence_px, paper_sign, robust_sign
 from .taps import EstimationConfig, ImageTaps, PoseEstimate, Taps
 
 DEFAULT_CONFIG = EstimationConfig()
+BOTH_T = (("left", "t"), ("right", "t"))  # the taps to redo when the T rays do not meet
 
 __all__ = [
     "DegenerateTaps",
@@ -31,6 +32,7 @@ __all__ = [
     "ImageTaps",
     "PoseEstimate",
     "Taps",
+    "estimate_from_normalised",
     "estimate_pose",
     "goal_pose",
     "offset_length",
@@ -77,7 +79,24 @@ def estimate_pose(
     ``min_axis_angle_deg``. The inputs are never modified.
     """
     config = DEFAULT_CONFIG if config is None else config
-    v1, v2 = _views(left, right, taps, config)
+    return _estimate(*_views(left, right, taps, config), config)
+
+
+def estimate_from_normalised(
+    left: Camera, right: Camera, points: list[list[float]], config: EstimationConfig | None = None
+) -> PoseEstimate:
+    """`estimate_pose` from taps already undistorted: ``points`` are T, X, Y of the left
+    image, then of the right, each ``[x, y]`` on its camera's z = 1 plane.
+
+    The pixel checks are left out (they belong to the taps); every later refusal stands.
+    `uncertainty` differentiates the estimator through this function.
+    """
+    config = DEFAULT_CONFIG if config is None else config
+    return _estimate(_view("left", left, points[:3]), _view("right", right, points[3:]), config)
+
+
+def _estimate(v1: _View, v2: _View, config: EstimationConfig) -> PoseEstimate:
+    """Steps 2-6 of `estimate_pose`, from the two views' rays."""
     t_star, gap = _nearest_point(v1, v2, config)
     n_x, n_y, angle_x, angle_y = _axes(v1, v2, config)
     n_x, ambiguous_x = _signed(n_x, t_star, v1, v2, 1, "X", "approach", config)
@@ -152,7 +171,8 @@ def _pixels(
             raise DegenerateTaps(
                 f"{side} image: {name} is {separation:.1f} px from T, closer than "
                 f"{config.min_tap_separation_px} px; {name} must lie visibly away from T "
-                "along its axis"
+                "along its axis",
+                [(side, name.lower())],
             )
     return pixels
 
@@ -162,18 +182,21 @@ def _pixel(side: str, camera: Camera, name: str, tap: object) -> tuple[float, fl
         u, v = (float(c) for c in tap)  # type: ignore[attr-defined]
     except (TypeError, ValueError):
         raise DegenerateTaps(
-            f"{side} tap {name} must be a pair of numbers (u, v) in px, got {tap!r}"
+            f"{side} tap {name} must be a pair of numbers (u, v) in px, got {tap!r}",
+            [(side, name.lower())],
         ) from None
     if not (math.isfinite(u) and math.isfinite(v)):
         raise DegenerateTaps(
             f"{side} tap {name} is not finite, got ({u}, {v}); taps must be finite pixel "
-            "coordinates"
+            "coordinates",
+            [(side, name.lower())],
         )
     if not (-0.5 <= u <= camera.width - 0.5 and -0.5 <= v <= camera.height - 0.5):
         raise DegenerateTaps(
             f"{side} tap {name} at ({u:.1f}, {v:.1f}) px lies outside the {camera.width}x"
             f"{camera.height} image; allowed: u in [-0.5, {camera.width - 0.5}], "
-            f"v in [-0.5, {camera.height - 0.5}]"
+            f"v in [-0.5, {camera.height - 0.5}]",
+            [(side, name.lower())],
         )
     return u, v
 
@@ -189,7 +212,8 @@ def _nearest_point(v1: _View, v2: _View, config: EstimationConfig) -> tuple[Vec,
         raise DegenerateTaps(
             f"the rays through the two T taps are nearly parallel ({angle_deg:.2f} deg, at "
             f"least {config.min_ray_angle_deg} deg needed): the cameras see T from almost the "
-            "same direction, so its distance is undefined"
+            "same direction, so its distance is undefined",
+            BOTH_T,
         )
     w0 = sub(c1, c2)
     d, e = dot(d1, w0), dot(d2, w0)
@@ -202,14 +226,16 @@ def _nearest_point(v1: _View, v2: _View, config: EstimationConfig) -> tuple[Vec,
         if depth <= 0.0:
             raise DegenerateTaps(
                 f"the rays through the T taps meet behind the {view.side} camera (depth "
-                f"{depth:.3f} m): the two T taps cannot mark the same point; tap T again"
+                f"{depth:.3f} m): the two T taps cannot mark the same point; tap T again",
+                BOTH_T,
             )
     gap = norm(sub(p1, p2))
     if gap > config.max_ray_gap_m:
         raise DegenerateTaps(
             f"the rays through the two T taps miss each other by {gap * 1e3:.1f} mm (limit "
             f"{config.max_ray_gap_m * 1e3:.1f} mm): the T taps do not mark the same point; "
-            "tap T again on the same feature in both images"
+            "tap T again on the same feature in both images",
+            BOTH_T,
         )
     return t_star, gap
 
@@ -271,7 +297,8 @@ def _parallel_planes(
         f"the two planes through T and {name} meet at {math.degrees(angle):.2f} deg{both}, at "
         f"least {config.min_plane_angle_deg} deg needed: the {axis} axis lies almost in the "
         f"plane through T and both cameras, so the two views cannot fix it; tap {name} on "
-        "another feature, or use another camera pair"
+        "another feature, or use another camera pair",
+        [(side, name.lower()) for side in ("left", "right")],
     )
 
 
