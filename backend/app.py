@@ -33,7 +33,7 @@ from .control.supervisor import Activity, Mode, Supervisor
 from .errors import NotReady, PathCollision, WrongMode
 from .ik import WdlsSolver
 from .kinematics import ArmKinematics
-from .vision import Camera, PoseEstimate, Taps, estimate_pose
+from .vision import Camera, EstimationConfig, PoseEstimate, Taps, checked_estimate
 from .vision.stream import CameraStream
 
 ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
@@ -42,6 +42,11 @@ ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
 def load_cameras(config: BackendConfig, path: str | None = None) -> Cameras:
     """The calibration the backend believes: its own override, else the rig's cameras."""
     return config.cameras or load_section("cameras", Cameras, path)
+
+
+def estimation_config(config: BackendConfig) -> EstimationConfig:
+    """The estimator's limits with the configured noise model (``[backend.estimation]``)."""
+    return EstimationConfig(**config.estimation.model_dump())
 
 
 def open_streams(config: BackendConfig) -> dict[str, CameraStream]:
@@ -309,9 +314,10 @@ class Backend:
             self.supervisor.command_teleop(Demand(v, jaw, tool))
 
     def estimate(self, taps: Taps) -> PoseEstimate:
+        """The pose from six taps with its uncertainty; refused when that is too large."""
         if self._cameras is None:
             raise NotReady("no camera calibration configured")
-        return estimate_pose(*self._cameras, taps)
+        return checked_estimate(*self._cameras, taps, estimation_config(self.config))
 
     def target(self, estimate: PoseEstimate, holding_tool: bool | None = None) -> Target:
         holding = self.supervisor.holding_tool if holding_tool is None else holding_tool

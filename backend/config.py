@@ -48,6 +48,37 @@ class AssistConfig(Section):
     goal_tolerance_deg: float = Field(0.5, gt=0.0, le=10.0, description="and this, deg")
 
 
+class EstimationSettings(Section):
+    """The touch estimate's noise model and the refusals it gives (docs/assistance.md)."""
+
+    tap_sigma_px: float = Field(
+        1.5,
+        gt=0.0,
+        le=20.0,
+        description="standard deviation of each tap coordinate's error, px of the raw image",
+    )
+    min_sign_margin_sigma: float = Field(
+        3.0,
+        ge=0.0,
+        le=10.0,
+        description="an axis's direction counts as decided when, in a view that votes, its "
+        "tap lies this many standard deviations of the offset's noise from T along it",
+    )
+    min_plane_angle_sigma: float = Field(
+        3.0,
+        ge=0.0,
+        le=10.0,
+        description="the angle at which an axis's two planes meet must be this many standard "
+        "deviations of its noise (below it the axis is too near the cameras' common plane)",
+    )
+    max_rotation_bound_deg: float = Field(
+        25.0,
+        gt=0.0,
+        le=180.0,
+        description="an estimate whose axis is uncertain to more than this (95 %) is refused",
+    )
+
+
 class StreamsConfig(Section):
     """The camera streams the backend reads (the emulator's, or the ROV's IP cameras)."""
 
@@ -307,6 +338,7 @@ class BackendConfig(Section):
     api: ApiConfig = ApiConfig()
     planner: PlannerConfig = PlannerConfig()
     assist: AssistConfig = AssistConfig()
+    estimation: EstimationSettings = EstimationSettings()
     collision: CollisionConfig = CollisionConfig()
     trials: TrialsConfig = TrialsConfig()
     loop: LoopConfig = LoopConfig()

@@ -69,8 +69,13 @@ def problem(
 
 
 def extras(exc: Exception) -> dict[str, Any]:
-    """What an answer carries beyond its detail: a refused path's solids and where."""
-    return {"collision": exc.collision} if isinstance(exc, e.PathCollision) else {}
+    """What an answer carries beyond its detail: a refused path's solids and where; the
+    taps to place again."""
+    if isinstance(exc, e.PathCollision):
+        return {"collision": exc.collision}
+    if isinstance(exc, DegenerateTaps) and exc.redo:
+        return {"redo": [{"camera": side, "tap": key} for side, key in exc.redo]}
+    return {}
 
 
 def install(app: FastAPI) -> None:

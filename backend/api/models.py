@@ -97,6 +97,11 @@ class Problem(BaseModel):
     collision: dict | None = Field(
         None, description="with 422 collision: the two solids, the clearance, where (docs/api.md)"
     )
+    redo: list[dict[str, str]] | None = Field(
+        None,
+        description="with 422 degenerate_taps: the taps to place again, likeliest first, "
+        '[{"camera": "left", "tap": "x"}, ...]',
+    )
 
 
 def problem_response(when: str) -> dict:
@@ -138,6 +143,39 @@ class FramePixels(BaseModel):
 class Overlay(BaseModel):
     object: FramePixels
     goal: FramePixels
+    ellipse: list[PixelOut] | None = Field(
+        None, description="outline of the 95 % position ellipsoid's image, closed, px"
+    )
+    cones: dict[str, list[PixelOut] | None] | None = Field(
+        None,
+        description="x, y, z: the image of each object axis's 95 % cone (0.1 m long), a "
+        "convex polygon, px",
+    )
+
+
+class UncertaintyOut(BaseModel):
+    """The estimate's first-order uncertainty under the configured tap noise."""
+
+    tap_sigma_px: float = Field(description="the modelled std dev of each tap coordinate, px")
+    position_95_mm: Vector3 = Field(
+        description="semi-axes of T*'s 95 % ellipsoid, largest first, mm"
+    )
+    position_95_axes: tuple[Vector3, Vector3, Vector3] = Field(
+        description="their unit directions in the base frame, in the same order"
+    )
+    rotation_95_deg: Vector3 = Field(
+        description="for the object's X, Y, Z axes: the angle each lies within (95 %), deg"
+    )
+    position_cov_m2: tuple[Vector3, Vector3, Vector3] = Field(
+        description="T*'s covariance, base frame, m^2"
+    )
+    rotation_cov_rad2: tuple[Vector3, Vector3, Vector3] = Field(
+        description="the covariance of the small rotation vector from the true frame to the "
+        "estimated one, object frame, rad^2"
+    )
+    sign_margin_px: dict[str, tuple[float, float]] = Field(
+        description="x, y: the tap's offset from T along the axis, left and right view, px"
+    )
 
 
 class TargetOut(BaseModel):
@@ -153,6 +191,9 @@ class TargetOut(BaseModel):
     holding_tool: bool
     offset_mm: float = Field(description="T_O (+ T_tool when holding the tool), mm")
     goal: PoseOut = Field(description="the TCP goal in front of the object (eq. 6)")
+    uncertainty: UncertaintyOut | None = Field(
+        None, description="the estimate's 95 % bounds under the modelled tap noise"
+    )
     overlay: dict[str, Overlay] = Field(description="the frames projected into each view")
 
 

@@ -12,8 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from ..assist import Plan, Target
 from ..control.supervisor import Activity
-from ..vision import Camera
-from .overlays import frame_pixels, project_points
+from ..vision import Camera, PoseEstimate, PoseUncertainty
+from .overlays import cone_outline, ellipsoid_outline, frame_pixels, project_points
 
 if TYPE_CHECKING:
     from ..app import Backend
@@ -43,6 +43,7 @@ def target_out(target: Target, cameras: tuple[Camera, Camera]) -> dict:
         side: {
             "object": frame_pixels(camera, estimate.pose),
             "goal": frame_pixels(camera, target.goal),
+            **uncertainty_pixels(camera, estimate),
         }
         for side, camera in zip(SIDES, cameras, strict=True)
     }
@@ -57,7 +58,40 @@ def target_out(target: Target, cameras: tuple[Camera, Camera]) -> dict:
         "holding_tool": target.holding_tool,
         "offset_mm": finite(target.offset_m * 1000, 3),
         "goal": pose_out(target.goal),
+        "uncertainty": uncertainty_out(estimate.uncertainty),
         "overlay": overlay,
+    }
+
+
+def uncertainty_out(u: PoseUncertainty | None) -> dict | None:
+    if u is None:
+        return None
+    return {
+        "tap_sigma_px": finite(u.tap_sigma_px, 3),
+        "position_95_mm": vector(u.position_95_m * 1000, 3),
+        "position_95_axes": [vector(column) for column in u.position_95_axes.T],
+        "rotation_95_deg": vector(np.degrees(u.axis_95_rad), 3),
+        "position_cov_m2": [vector(row, 12) for row in u.position_cov_m2],
+        "rotation_cov_rad2": [vector(row, 12) for row in u.rotation_cov_rad2],
+        "sign_margin_px": {
+            axis: vector(margins, 2) for axis, margins in zip("xy", u.sign_margin_px, strict=True)
+        },
+    }
+
+
+def uncertainty_pixels(camera: Camera, estimate: PoseEstimate) -> dict:
+    """The 95 % position ellipsoid and the axes' 95 % cones in one view (none without an
+    uncertainty)."""
+    u = estimate.uncertainty
+    if u is None:
+        return {"ellipse": None, "cones": None}
+    cones = {
+        axis: cone_outline(camera, estimate.position, estimate.rotation[:, i], u.axis_95_rad[i])
+        for i, axis in enumerate("xyz")
+    }
+    return {
+        "ellipse": ellipsoid_outline(camera, estimate.position, u.position_cov_m2),
+        "cones": cones,
     }
 
 

@@ -33,7 +33,14 @@ from protocol.resilient_bus import BusDown
 from protocol.site import SiteConfig
 from protocol.timing import wait_until
 
-from ..app import check_clearance, checked_teleop, make_limits, open_streams, plan_from_state
+from ..app import (
+    check_clearance,
+    checked_teleop,
+    estimation_config,
+    make_limits,
+    open_streams,
+    plan_from_state,
+)
 from ..assist import Plan, Target, make_target
 from ..collision.site import SiteClearance
 from ..config import BackendConfig
@@ -42,7 +49,7 @@ from ..control.supervisor import Event, EventKind, Mode
 from ..errors import BusFault, NotReady
 from ..ik import WdlsSolver
 from ..kinematics import ArmKinematics
-from ..vision import Camera, PoseEstimate, Taps, estimate_pose
+from ..vision import Camera, PoseEstimate, Taps, checked_estimate
 from .messages import LoopGone, PlanInfo, Snapshot, raise_error, unpack_state
 from .server import hang_up
 from .station_bus import StationBus
@@ -268,7 +275,7 @@ class LoopClient:
     def estimate(self, taps: Taps) -> PoseEstimate:
         if self._cameras is None:
             raise NotReady("no camera calibration configured")
-        return estimate_pose(*self._cameras, taps)
+        return checked_estimate(*self._cameras, taps, estimation_config(self.config))
 
     def target(self, estimate: PoseEstimate, holding_tool: bool | None = None) -> Target:
         holding = self.view().supervisor.holding_tool if holding_tool is None else holding_tool

@@ -1,4 +1,5 @@
-"""Timing of `estimate_pose` on the default cameras (a benchmark, never a test assertion)."""
+"""Timing of `estimate_pose` and of its uncertainty on the default cameras (a benchmark,
+never a test assertion)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from protocol.cameras import DEFAULT_CAMERAS
 
 from .camera import Camera
 from .touch import ImageTaps, Taps, estimate_pose
+from .uncertainty import pose_uncertainty
 
 # A valid, fixed target in the work area the default cameras look at.
 BENCH_POSITION_M = (1.25, 0.08, -0.55)
@@ -39,15 +41,25 @@ def bench_taps(left: Camera, right: Camera) -> Taps:
 
 def bench_estimate(n: int = 2000) -> float:
     """The median time of one `estimate_pose` call over ``n`` calls, microseconds."""
+    return _median_us(lambda left, right, taps: estimate_pose(left, right, taps), n)
+
+
+def bench_uncertainty(n: int = 500) -> float:
+    """The median time of one `pose_uncertainty` call (what `checked_estimate` adds to the
+    estimate) over ``n`` calls, microseconds."""
+    return _median_us(lambda left, right, taps: pose_uncertainty(left, right, taps), n)
+
+
+def _median_us(call, n: int) -> float:
     left = Camera.from_calibration(DEFAULT_CAMERAS.left)
     right = Camera.from_calibration(DEFAULT_CAMERAS.right)
     taps = bench_taps(left, right)
     for _ in range(min(n, 100)):  # warm-up
-        estimate_pose(left, right, taps)
+        call(left, right, taps)
     times_ns = []
     clock = time.perf_counter_ns
     for _ in range(n):
         start = clock()
-        estimate_pose(left, right, taps)
+        call(left, right, taps)
         times_ns.append(clock() - start)
     return statistics.median(times_ns) / 1e3

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 from pydantic import TypeAdapter
@@ -23,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from backend.api.state_models import AuditEntryOut, EventOut, StateOut
 from backend.control.supervisor import Activity
 from protocol.messages import ControllerState
-from rig.scenes import DEFAULT_OBJECT, object_pose, project
+from rig.scenes import DEFAULT_OBJECT, project
 
 from .conftest import (
     MOVED_RAD,
@@ -59,7 +60,10 @@ TELEOP_SPEED_RAD_S = 0.1  # joint 1, well inside its 0.262 rad/s limit
 
 ZERO = [0.0] * 6
 NO_PLAN = {"plan_id": "0" * 12}  # well-formed, and never previewed
-FAR_OBJECT = object_pose([2.6, 0.0, -1.6], [1.0, 0.0, -0.3], [0.0, 1.0, 0.3])  # 2.6 m away
+# The default object's orientation 2.5 m from the shoulder (the arm reaches 2.05 m), where
+# the cameras still fix it well enough for the estimate to be accepted.
+FAR_OBJECT = DEFAULT_OBJECT.copy()
+FAR_OBJECT[:3, 3] = (2.3, 0.2, -1.3)
 
 
 def eq6_goal(pose: np.ndarray, offset_m: float = OFFSET_M) -> np.ndarray:
@@ -711,6 +715,64 @@ def test_overlays_are_the_projections_of_the_object_and_goal_frames(api: Api) ->
         goal = project(calibration, eq6_goal(DEFAULT_OBJECT)[None, :])[0]
         goal_drawn = np.array(overlay[side]["goal"]["origin"])
         assert np.linalg.norm(goal_drawn - goal) < PIXEL_TOLERANCE_PX
+
+
+def inside(polygon: np.ndarray, points: np.ndarray, slack_px: float) -> np.ndarray:
+    """Whether each point lies in the closed polygon or within ``slack_px`` of it (OpenCV)."""
+    contour = polygon.astype(np.float32).reshape(-1, 1, 2)
+    return np.array(
+        [cv2.pointPolygonTest(contour, (float(u), float(v)), True) >= -slack_px for u, v in points]
+    )
+
+
+def test_the_target_carries_its_95_percent_bounds_drawn_as_opencv_projects_them(api: Api) -> None:
+    """The ellipse holds the image of the reported ellipsoid (semi-axes and directions,
+    sampled on its surface, projected by OpenCV) and touches its edge; each cone holds the
+    image of the cone of its reported bound around the true axis."""
+    api.take_control("op")
+    target = api.ok("POST", "/targets", json=taps_of(api.rig))
+    u = target["uncertainty"]
+    assert u["tap_sigma_px"] == pytest.approx(1.5)
+    semi = np.array(u["position_95_mm"]) / 1000
+    directions = np.array(u["position_95_axes"])
+    assert np.all(np.diff(semi) <= 0) and np.allclose(
+        directions @ directions.T, np.eye(3), atol=1e-5
+    )
+    assert all(0.0 < b < 25.0 for b in u["rotation_95_deg"])
+    rng = np.random.default_rng(1)
+    sphere = rng.normal(size=(2000, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    surface = DEFAULT_OBJECT[:3, 3] + (sphere * semi) @ directions
+    for side in ("left", "right"):
+        calibration = getattr(api.rig.cameras, side)
+        ellipse = np.array(target["overlay"][side]["ellipse"])
+        pixels = project(calibration, surface)
+        assert inside(ellipse, pixels, 0.05).all(), side
+        reach = np.linalg.norm(pixels - pixels.mean(axis=0), axis=1).max()
+        edge = np.linalg.norm(ellipse - pixels.mean(axis=0), axis=1).max()
+        assert edge == pytest.approx(reach, rel=0.02), side  # not larger than the ellipsoid
+        for i, axis in enumerate("xyz"):
+            bound = np.radians(u["rotation_95_deg"][i])
+            n = DEFAULT_OBJECT[:3, i]
+            across = np.cross(n, [0.0, 0.0, 1.0])
+            across /= np.linalg.norm(across)
+            around = np.cross(n, across)
+            phi = np.linspace(0, 2 * np.pi, 90)[:, None]
+            rim = DEFAULT_OBJECT[:3, 3] + 0.1 * (
+                np.cos(bound) * n + np.sin(bound) * (np.cos(phi) * across + np.sin(phi) * around)
+            )
+            cone = np.array(target["overlay"][side]["cones"][axis])
+            assert inside(cone, project(calibration, rim), 0.1).all(), (side, axis)
+
+
+def test_an_x_flipped_in_one_view_is_refused_naming_the_taps_to_redo(api: Api) -> None:
+    taps = taps_of(api.rig)
+    t, x = np.array(taps["left"]["t"]), np.array(taps["left"]["x"])
+    taps["left"]["x"] = tuple(2 * t - x)  # on the other side of T
+    api.take_control("op")
+    body = assert_problem(api.post("/targets", json=taps), 422, "degenerate_taps")
+    assert "disagree on the direction of the approach axis" in body["detail"]
+    assert sorted((r["camera"], r["tap"]) for r in body["redo"]) == [("left", "x"), ("right", "x")]
 
 
 @pytest.mark.parametrize(("source", "other"), [("left", "right"), ("right", "left")])

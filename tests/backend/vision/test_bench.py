@@ -34,3 +34,15 @@ def test_bench_estimate_times_every_call_it_makes(monkeypatch):
     monkeypatch.setattr(bench, "estimate_pose", lambda *a: calls.append(1) or real(*a))
     assert bench_estimate(n=7) == 1.0
     assert len(calls) == 7 + 7  # the warm-up, then the timed ones
+
+
+def test_bench_uncertainty_times_the_uncertainty(monkeypatch):
+    import backend.vision.bench as bench
+
+    ticks = iter(range(0, 10**9, 1000))
+    monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
+    calls = []
+    real = bench.pose_uncertainty
+    monkeypatch.setattr(bench, "pose_uncertainty", lambda *a: calls.append(1) or real(*a))
+    assert bench.bench_uncertainty(n=3) == 1.0
+    assert len(calls) == 3 + 3
