@@ -5,7 +5,9 @@
 import { app, emit, iHoldControl, otherCamera, tapsComplete } from "./store.js";
 import { h, num, setEnabled, setLine, setText } from "./format.js";
 import { showError, showMessage } from "./message.js";
-import { COLLISION_ADVICE, describeCollision, describeRefusal, planReason, goReason } from "./reasons.js";
+import {
+  COLLISION_ADVICE, describeCollision, describeRedo, describeRefusal, planReason, goReason,
+} from "./reasons.js";
 
 // Display hints only (the backend decides what it refuses): a wide ray gap or a shallow
 // plane angle make the estimate less trustworthy (the paper, eqs. 2-3; docs/assistance.md).
@@ -77,6 +79,7 @@ export class Assist {
 
   tapPlaced(camera, key) {
     this.generation += 1;
+    app.redo = []; // the taps changed: the last refusal's advice is spent
     if (key === "t") this.epipolar(camera, app.taps[camera].t);
     // Only the holder of the control lock sets the target (the one Go drives to).
     if (tapsComplete() && iHoldControl()) this.estimate();
@@ -92,6 +95,7 @@ export class Assist {
     app.preview = null;
     this.setPlanRefusal(null);
     this.refusal = null;
+    app.redo = [];
     this.renderEstimate("idle");
     this.renderPlan();
     this.redraw();
@@ -127,6 +131,7 @@ export class Assist {
       app.preview = null;
       this.setPlanRefusal(null); // it was a path to the old target
       this.refusal = err;
+      app.redo = err.body?.redo ?? [];
       if (err.status === 422) this.forgetOnServer();
       this.renderEstimate("refused");
       this.renderPlan();
@@ -138,6 +143,7 @@ export class Assist {
 
   setTarget(target) {
     app.target = target;
+    if (target) app.redo = [];
     this.targetSetAt = performance.now();
     app.preview = null; // planned for another goal
     this.setPlanRefusal(null); // so was a refused path
@@ -261,19 +267,26 @@ export class Assist {
     if (status === "estimating") {
       el.replaceChildren("Estimating the target…");
     } else if (status === "refused") {
+      const redo = describeRedo(app.redo);
       el.replaceChildren(h("div", { class: "refusal" }, describeRefusal("Estimate", this.refusal)),
+        redo ? h("div", { class: "advice", id: "estimate-redo" }, redo) : null,
         h("div", { class: "dim" }, "Move a marker to try again, or Clear taps."));
     } else if (status === "ok" && t) {
       const p = t.position_m ?? [];
       const gapWarn = t.ray_gap_mm > RAY_GAP_WARN_MM;
       const angleWarn = Math.min(t.plane_angle_x_deg, t.plane_angle_y_deg) < PLANE_ANGLE_WARN_DEG;
-      const kept = t.kept === "y" ? "Y (normal)" : "X (approach)";
+      const kept = t.kept === "y" ? "Y kept" : "X kept";
+      const u = t.uncertainty;
       el.replaceChildren(h("dl", { class: "facts" },
         fact("Position", `x ${num(p[0] * 1000)}  y ${num(p[1] * 1000)}  z ${num(p[2] * 1000)} mm`),
+        u ? fact("95 % within", `±${(u.position_95_mm ?? []).map((v) => num(v)).join(" × ±")} mm`,
+          "", "estimate-position-95") : null,
+        u ? fact("Axes 95 %", (u.rotation_95_deg ?? []).map((v, i) => `${"XYZ"[i]} ±${num(v, 1)}°`)
+          .join("  "), "", "estimate-axes-95") : null,
         fact("Ray gap", `${num(t.ray_gap_mm, 1)} mm`, gapWarn ? "check T in both views" : ""),
-        fact("Plane angles", `X ${num(t.plane_angle_x_deg, 1)}°  Y ${num(t.plane_angle_y_deg, 1)}°`,
+        fact("Plane angles",
+          `X ${num(t.plane_angle_x_deg, 1)}°  Y ${num(t.plane_angle_y_deg, 1)}° (${kept})`,
           angleWarn ? "shallow" : ""),
-        fact("Kept axis", kept),
         fact("Offset", `${num(t.offset_mm)} mm ${t.holding_tool ? "(with tool)" : "(no tool)"}`)));
     } else if (tapsComplete() && !iHoldControl()) {
       el.replaceChildren("Take control to estimate a target from these taps.");

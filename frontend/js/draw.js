@@ -16,8 +16,13 @@ export const COLORS = {
   // A refused path's too-close stretch: a red of its own, apart from the x axis's and the
   // X marker's (the tests look for this one exactly).
   collision: "#ff2020",
+  // The 95 % position ellipse: an orange of its own, apart from T's yellow (the tests look
+  // for this one exactly).
+  ellipse: "#ff9a1f",
+  redo: "#ffb020", // a tap the backend asks to place again: the page's warning colour
   outline: "rgba(0, 0, 0, 0.85)",
 };
+const CONE_FILL_ALPHA = 0.3;
 
 export const MARKER_RADIUS_CSS = 13;
 // Each letter sits in its own direction from its ring: T, X and Y are often only a few
@@ -78,6 +83,54 @@ export function warningLine(ctx, points, unit, { color, width = 7, dash = [6, 5]
   ctx.lineWidth = lw / 3;
   strokePath(ctx, points);
   ctx.restore();
+}
+
+// A closed outline (the 95 % position ellipse): the outlined line, closed on itself.
+export function closedLine(ctx, points, unit, { color, width = 2 }) {
+  if (!Array.isArray(points) || points.length < 3 || !points.every(isPoint)) return;
+  ctx.save();
+  outlined(ctx, [...points, points[0]], unit, color, width * unit);
+  ctx.restore();
+}
+
+// A 95 % cone around an axis (its image, a convex polygon): a translucent fill in the
+// axis's colour with a thin edge in it over a dark one, under the axis line itself.
+export function cone(ctx, points, unit, color) {
+  if (!Array.isArray(points) || points.length < 3 || !points.every(isPoint)) return;
+  ctx.save();
+  ctx.beginPath();
+  points.forEach(([u, v], i) => (i ? ctx.lineTo(u, v) : ctx.moveTo(u, v)));
+  ctx.closePath();
+  ctx.globalAlpha = CONE_FILL_ALPHA;
+  ctx.fillStyle = color;
+  ctx.fill();
+  ctx.globalAlpha = 1;
+  ctx.lineJoin = "round";
+  ctx.strokeStyle = COLORS.outline;
+  ctx.lineWidth = 3 * unit;
+  ctx.stroke();
+  ctx.strokeStyle = color;
+  ctx.lineWidth = 1.5 * unit;
+  ctx.stroke();
+  ctx.restore();
+}
+
+// A tap the backend asks to place again: a dashed ring in the warning colour around its
+// marker and "redo" beside it, so the operator sees which one to move.
+export function redoRing(ctx, p, unit) {
+  if (!isPoint(p)) return;
+  const r = MARKER_RADIUS_CSS * unit * 2;
+  ctx.save();
+  ctx.setLineDash([5 * unit, 4 * unit]);
+  for (const [color, width] of [[COLORS.outline, 6], [COLORS.redo, 3]]) {
+    ctx.beginPath();
+    ctx.arc(p[0], p[1], r, 0, 2 * Math.PI);
+    ctx.strokeStyle = color;
+    ctx.lineWidth = width * unit;
+    ctx.stroke();
+  }
+  ctx.restore();
+  label(ctx, "redo", p[0], p[1] + r + 12 * unit, unit, COLORS.redo, { size: 13, align: "center" });
 }
 
 export function label(ctx, text, u, v, unit, color, { size = 15, align = "left" } = {}) {

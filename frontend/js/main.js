@@ -18,6 +18,8 @@ const $ = (id) => document.getElementById(id);
 const STOP_ACK_MS = 600; // no ack by then: say it again over REST
 
 const views = { left: new View("left", $("view-left")), right: new View("right", $("view-right")) };
+// Redraw both views now (the tests change an overlay and read the canvases back).
+app.redraw = () => CAMERAS.forEach((name) => views[name].invalidate());
 app.imageToClient = (camera, u, v) => views[typeof camera === "number" ? CAMERAS[camera] : camera].imageToClient(u, v);
 buildJointRows();
 

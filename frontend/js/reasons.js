@@ -74,3 +74,13 @@ function whereOnPath({ samples, stretch_s: stretch, fraction }) {
 // What to do about it: the path cannot be pushed through, only another one planned. One
 // short line: the card's height is fixed, and the views show where (the red stretch).
 export const COLLISION_ADVICE = "Move the target or approach from elsewhere.";
+
+// Which taps a refused estimate asks to place again (the answer's `redo`, likeliest
+// first), in plain words; the views ring the same markers.
+export function describeRedo(redo) {
+  if (!Array.isArray(redo) || !redo.length) return "";
+  const view = ({ camera, tap }) => `${tap.toUpperCase()} in the ${camera} view`;
+  const [first, ...others] = redo;
+  const rest = others.length ? ` (or ${others.map(view).join(", or ")})` : "";
+  return `Place again: ${view(first)}${rest}.`;
+}

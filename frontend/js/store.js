@@ -47,6 +47,7 @@ export const app = {
   linkUp: false, // WebSocket open and hello received
   epipolar: { left: null, right: null }, // guide drawn IN that view (from the other's T)
   drag: null, // {camera, key, pos} while a marker is being placed or dragged
+  redo: [], // [{camera, tap}]: the taps a refused estimate asks to place again
 };
 window.uw3hil = app;
 

@@ -7,7 +7,9 @@
 
 import { app, POINTS, recordGlass, recordHops } from "./store.js";
 import { DEFAULT_MAX_AGE_MS, frameAgeMs } from "./frames.js";
-import { COLORS, frameAxes, marker, placeholder, polyline, warningLine } from "./draw.js";
+import {
+  closedLine, COLORS, cone, frameAxes, marker, placeholder, polyline, redoRing, warningLine,
+} from "./draw.js";
 
 const LETTERS = { t: "T", x: "X", y: "Y" };
 
@@ -152,17 +154,27 @@ export class View {
       if (drag?.key === key) continue;
       marker(ctx, taps[key], LETTERS[key], COLORS[key], unit);
     }
-    const overlay = app.target?.overlay?.[this.name];
-    if (overlay) {
-      frameAxes(ctx, overlay.goal, unit, { dashed: true, name: "goal" });
-      frameAxes(ctx, overlay.object, unit, { name: "object" });
+    for (const { camera, tap } of app.redo ?? []) {
+      if (camera === this.name && drag?.key !== tap) redoRing(ctx, taps[tap], unit);
     }
+    // The guide under the target: it passes through T, where the ellipse is drawn.
     const guide = app.epipolar[this.name];
     if (guide) {
       ctx.save();
       ctx.globalAlpha = taps.t ? 0.5 : 1; // its job is done once T is placed here
       polyline(ctx, guide, unit, { color: COLORS.epipolar, width: 2, dash: [10, 7] });
       ctx.restore();
+    }
+    const overlay = app.target?.overlay?.[this.name];
+    if (overlay) {
+      frameAxes(ctx, overlay.goal, unit, { dashed: true, name: "goal" });
+      // The estimate's 95 % bounds: each axis's cone under its line, the position's
+      // ellipse over the origin (it is often only a few pixels across).
+      for (const [axis, color] of [["x", COLORS.axisX], ["y", COLORS.axisY], ["z", COLORS.axisZ]]) {
+        cone(ctx, overlay.cones?.[axis], unit, color);
+      }
+      frameAxes(ctx, overlay.object, unit, { name: "object" });
+      closedLine(ctx, overlay.ellipse, unit, { color: COLORS.ellipse });
     }
     // The path last (but for a marker being moved): after Preview it is what is checked.
     const state = app.state;

@@ -68,12 +68,25 @@ FUZZ_SETTINGS = settings(
 
 
 def is_problem(body: Any) -> bool:
+    """``{"detail": str, "error": kind}``, and for refused taps at most the documented
+    ``redo``: the taps to place again."""
     return (
         isinstance(body, dict)
-        and set(body) == {"detail", "error"}
+        and set(body) - {"redo"} == {"detail", "error"}
         and isinstance(body["detail"], str)
         and bool(body["detail"])
         and isinstance(body["error"], str)
+        and ("redo" not in body or (body["error"] == "degenerate_taps" and is_redo(body["redo"])))
+    )
+
+
+def is_redo(redo: Any) -> bool:
+    return isinstance(redo, list) and all(
+        isinstance(r, dict)
+        and set(r) == {"camera", "tap"}
+        and r["camera"] in ("left", "right")
+        and r["tap"] in ("t", "x", "y")
+        for r in redo
     )
 
 

@@ -1,0 +1,193 @@
+"""The estimate's uncertainty on the page, in a real Chromium against a real `uw3hil sim`:
+taps with X on the wrong side of T in one view are refused, the panel says why and which
+taps to place again, and both X markers are ringed; an accepted target is drawn with its
+95 % ellipse (the orange outline over the projected ellipsoid the backend sends) and a cone
+on each axis (the canvas changes inside each cone's polygon when the cones are drawn).
+
+The tests share the rig and the station of the page tests' module fixtures (conftest.py)
+and run in file order.
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from rig.scenes import ideal_taps
+from rig.study import OBJECTS
+
+from .conftest import SCREENSHOT_DIR_ENV
+from .test_page import (
+    SIDES,
+    UI_TIMEOUT_S,
+    canvas_patches,
+    image_to_client,
+    js,
+    pytestmark,  # noqa: F401  (the same marks and skip: a browser, processes)
+    state,
+    take_control,
+    tap_pose,
+    wait_until,
+)
+
+REDO_RGB = (0xFF, 0xB0, 0x20)  # draw.js COLORS.redo
+COLOUR_TOLERANCE = 12
+RING_RADIUS_CSS = 26  # draw.js: twice a marker's radius
+DRAWN_FRACTION = 0.8  # of the sampled points that show what is drawn there
+CONE_FRACTION = 0.6  # of a cone's points: markers, labels and other axes cover some of it
+CHANGED_LEVEL = 12  # a channel changing more than this: something was drawn there
+AXIS_CLEARANCE_PX = 4.0  # cone samples this far from the axis line (drawn over the cone)
+# The second of the study's Table 1 points: its axes' bounds are near 20 deg at 1.5 px, so
+# the cones are wide enough to see and to sample.
+WIDE = OBJECTS["P2"]
+
+
+def is_colour(rgb: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
+    return (np.abs(rgb.astype(int) - colour) <= COLOUR_TOLERANCE).all(axis=-1)
+
+
+def is_orange(rgb: np.ndarray) -> np.ndarray:
+    """The ellipse's orange, smoothed at the edges of a thin stroke: red high, green half,
+    blue low (T's yellow has more green, the x axis's red none)."""
+    r, g, b = (rgb[..., k].astype(int) for k in range(3))
+    return (r > 200) & (g > 120) & (g < 185) & (b < 90)
+
+
+def image_px_per_css_px(page: Any, side: str) -> float:
+    return js(
+        page,
+        "(s) => { const c = document.querySelector(s); "
+        "return c.width / c.getBoundingClientRect().width; }",
+        f"#view-{side}",
+    )
+
+
+def tap_pixels(page: Any, taps: dict) -> None:
+    """Clears the taps and taps these pixels, T, X, Y on each view, with the mouse."""
+    take_control(page)
+    if page.locator("#btn-clear-taps").is_enabled():
+        page.locator("#btn-clear-taps").click()
+    wait_until(
+        lambda: js(page, "() => Object.values(window.uw3hil.taps).every((v) => !v.t)"),
+        UI_TIMEOUT_S,
+        "the taps cleared",
+        page=page,
+    )
+    for side in SIDES:
+        for key in "txy":
+            page.mouse.click(*image_to_client(page, side, taps[side][key]))
+
+
+def test_an_x_flipped_in_one_view_is_refused_and_both_x_are_ringed(operator_page, cameras):
+    page = operator_page
+    taps = ideal_taps(cameras, WIDE)
+    t, x = np.array(taps["left"]["t"]), np.array(taps["left"]["x"])
+    taps["left"]["x"] = tuple(2 * t - x)  # X on the other side of T in the left view
+    tap_pixels(page, taps)
+    panel = page.locator("#estimate-info")
+    wait_until(
+        lambda: panel.get_attribute("data-state") == "refused", UI_TIMEOUT_S, "the refusal", page
+    )
+    text = panel.inner_text()
+    assert "disagree on the direction of the approach axis" in text, text
+    assert "tap X again in that view" in text, text
+    redo = page.locator("#estimate-redo").inner_text()
+    assert redo.startswith("Place again: X in the") and "or X in the" in redo, redo
+    assert sorted((r["camera"], r["tap"]) for r in js(page, "() => window.uw3hil.redo")) == [
+        ("left", "x"),
+        ("right", "x"),
+    ]
+    assert state(page)["has_target"] is False
+    page.wait_for_timeout(300)  # the next animation frame draws the rings
+    for side in SIDES:
+        radius = RING_RADIUS_CSS * image_px_per_css_px(page, side)
+        angles = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+        ring = np.array(taps[side]["x"]) + radius * np.column_stack(
+            [np.cos(angles), np.sin(angles)]
+        )
+        patches = canvas_patches(page, side, ring.tolist(), half=2)
+        drawn = is_colour(patches, REDO_RGB).any(axis=(1, 2)).mean()
+        # The ring is dashed (5 on, 4 off): some of its points fall in the gaps.
+        assert drawn >= 0.4, f"{side}: the redo ring at only {drawn:.0%} of its points"
+
+
+DETAIL_HALF_PX = (90, 60)  # the crop around T*, image px
+DETAIL_ZOOM = 4
+
+
+def save_detail(page: Any, target: dict, path: Path) -> None:
+    """Both views' canvases around T*, enlarged (nearest pixel): what the page drew there,
+    for the docs (to ``path`` and, like the screenshots, to $UW3HIL_SCREENSHOT_DIR)."""
+    images = []
+    for side in SIDES:
+        data = js(page, "(s) => document.querySelector(s).toDataURL('image/png')", f"#view-{side}")
+        png = np.frombuffer(base64.b64decode(data.split(",", 1)[1]), np.uint8)
+        image = cv2.imdecode(png, cv2.IMREAD_COLOR)
+        u, v = np.round(target["overlay"][side]["object"]["origin"]).astype(int)
+        (hu, hv), (height, width) = DETAIL_HALF_PX, image.shape[:2]
+        u, v = min(max(u, hu), width - hu), min(max(v, hv), height - hv)
+        crop = image[v - hv : v + hv, u - hu : u + hu]
+        images.append(cv2.resize(crop, None, fx=DETAIL_ZOOM, fy=DETAIL_ZOOM, interpolation=0))
+    detail = np.hstack([images[0], np.zeros((images[0].shape[0], 8, 3), np.uint8), images[1]])
+    cv2.imwrite(str(path), detail)
+    if target_dir := os.environ.get(SCREENSHOT_DIR_ENV):
+        shutil.copyfile(path, Path(target_dir) / path.name)
+
+
+def polygon_samples(polygon: np.ndarray, origin: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """Points inside a convex polygon, clear of the axis segment origin-tip, image px."""
+    lo, hi = polygon.min(axis=0), polygon.max(axis=0)
+    grid = np.stack(np.meshgrid(*(np.arange(a, b) for a, b in zip(lo, hi, strict=True))), -1)
+    points = grid.reshape(-1, 2).astype(float)
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    cross = edges[:, 0] * (points[:, None, 1] - polygon[:, 1]) - edges[:, 1] * (
+        points[:, None, 0] - polygon[:, 0]
+    )
+    inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
+    along = np.clip((points - origin) @ (tip - origin) / np.sum((tip - origin) ** 2), 0, 1)
+    gap = np.linalg.norm(points - (origin + along[:, None] * (tip - origin)), axis=1)
+    return points[inside & (gap > AXIS_CLEARANCE_PX)]
+
+
+def test_the_ellipse_and_the_cones_are_drawn(operator_page, cameras, save_screenshot):
+    page = operator_page
+    target = tap_pose(page, cameras, WIDE)
+    assert target["uncertainty"] is not None
+    # No new video frames from here: what changes on the canvas is the overlay alone.
+    js(page, "() => window.uw3hil.ws.send(JSON.stringify({type: 'video', enabled: false}))")
+    page.wait_for_timeout(500)
+    shot = save_screenshot(page, "estimate-uncertainty")
+    save_detail(page, target, shot.with_name("estimate-uncertainty-detail.png"))
+    for side in SIDES:
+        overlay = target["overlay"][side]
+        ellipse = np.array(overlay["ellipse"])
+        orange = is_orange(canvas_patches(page, side, ellipse.tolist(), half=2))
+        assert orange.any(axis=(1, 2)).mean() >= DRAWN_FRACTION, f"{side}: no ellipse"
+        frame = overlay["object"]
+        samples = {
+            axis: polygon_samples(
+                np.array(overlay["cones"][axis]), np.array(frame["origin"]), np.array(frame[axis])
+            )
+            for axis in "xyz"
+        }
+        with_cones = {
+            a: canvas_patches(page, side, p.tolist()) for a, p in samples.items() if len(p)
+        }
+        js(
+            page,
+            "(s) => { window.uw3hil.target.overlay[s].cones = null; window.uw3hil.redraw(); }",
+            side,
+        )
+        page.wait_for_timeout(300)
+        for axis, before in with_cones.items():
+            after = canvas_patches(page, side, samples[axis].tolist())
+            changed = (np.abs(before.astype(int) - after.astype(int)) > CHANGED_LEVEL).any(axis=-1)
+            assert changed.mean() >= CONE_FRACTION, f"{side} {axis}: cone at {changed.mean():.0%}"
+        assert with_cones, f"{side}: no cone wide enough to sample"
+    js(page, "() => window.uw3hil.ws.send(JSON.stringify({type: 'video', enabled: true}))")
