@@ -1,4 +1,5 @@
-"""`uw3hil study estimation`: the Table 1 protocol runs and its figures behave."""
+"""`uw3hil study estimation`: the Table 1 protocol and the random cases run, and their
+figures behave."""
 
 from __future__ import annotations
 
@@ -7,13 +8,17 @@ import json
 import subprocess
 import sys
 
-from rig.study import AXES, METHODS, OBJECTS, run_study
+from rig.study import AXES, CHECKED, METHODS, OBJECTS, PAPER_RULE, VOTE, run_study
 
 
 def args(**overrides) -> argparse.Namespace:
     base = dict(
-        noise_px=2.0,
+        noise_px=[2.0],
         estimates=15,
+        random_poses=0,
+        random_rigs=0,
+        model_noise_px=None,
+        max_rotation_bound_deg=25.0,
         camera_position_error_mm=0.0,
         camera_angle_error_deg=0.0,
         seed=1,
@@ -23,8 +28,8 @@ def args(**overrides) -> argparse.Namespace:
 
 
 def test_noise_free_taps_give_errors_near_zero():
-    results = run_study(args(noise_px=0.0, estimates=2))
-    for method in METHODS:
+    results = run_study(args(noise_px=[0.0], estimates=2))["table1"]["0"]
+    for method in (PAPER_RULE, VOTE):
         for point in OBJECTS:
             row = results[method][point]
             assert row["refused"] == 0
@@ -32,31 +37,43 @@ def test_noise_free_taps_give_errors_near_zero():
 
 
 def test_more_tap_noise_gives_larger_errors():
-    small = run_study(args(noise_px=1.0))
-    large = run_study(args(noise_px=6.0))
-    method = "two-camera vote"
-    worse = sum(
-        large[method][p]["avg_abs"]["x_mm"] > small[method][p]["avg_abs"]["x_mm"] for p in OBJECTS
-    )
+    table = run_study(args(noise_px=[1.0, 6.0]))["table1"]
+    small, large = table["1"][VOTE], table["6"][VOTE]
+    worse = sum(large[p]["avg_abs"]["x_mm"] > small[p]["avg_abs"]["x_mm"] for p in OBJECTS)
     assert worse == len(OBJECTS)
+
+
+def test_random_cases_give_every_methods_figures():
+    results = run_study(args(noise_px=[2.0], random_poses=60, random_rigs=60))
+    for section in ("random_poses", "random_rigs"):
+        figures = results[section]["2"]
+        assert set(figures) == set(METHODS)
+        for f in figures.values():
+            assert f["cases"] == 60 and 0.0 <= f["refused_pct"] <= 100.0
+            assert f["flipped"] <= f["over_45_deg"]
+        # The checked rule refuses what the vote refuses, and more.
+        assert figures[CHECKED]["refused_pct"] >= figures[VOTE]["refused_pct"]
 
 
 def test_cli_prints_the_table_beside_the_papers_figures():
     out = subprocess.run(
-        [sys.executable, "-m", "rig", "study", "estimation"],
+        [sys.executable, "-m", "rig", "study", "estimation", "--random-poses", "50"],
         capture_output=True,
         text=True,
         check=True,
         timeout=60,
     ).stdout
     assert "Paper, Table 1" in out and "two-camera vote" in out and "paper (eq. 2)" in out
+    assert "vote + uncertainty" in out and "Random poses: 50 per noise level" in out
     data = json.loads(
         subprocess.run(
-            [sys.executable, "-m", "rig", "study", "estimation", "--json"],
+            [sys.executable, "-m", "rig", "study", "estimation", "--json", "--noise-px", "1", "2"],
             capture_output=True,
             text=True,
             check=True,
-            timeout=60,
+            timeout=120,
         ).stdout
     )
-    assert set(data) == set(METHODS) and set(data["paper (eq. 2)"]) == set(OBJECTS)
+    assert set(data) == {"table1", "random_poses"} and set(data["table1"]) == {"1", "2"}
+    assert set(data["table1"]["1"]) == set(METHODS)
+    assert set(data["table1"]["1"][PAPER_RULE]) == set(OBJECTS)
