@@ -172,3 +172,29 @@ def with_axis_in_epipolar_plane(scene: Scene, axis: int) -> Scene:
     n_x, n_y = (weak, other) if axis == 0 else (other, weak)
     rotation = np.column_stack([n_x, n_y, np.cross(n_x, n_y)])
     return Scene(scene.left, scene.right, scene.origin, rotation, scene.lengths_m)
+
+
+WORK_AREA_M = ((1.1, -0.45, -1.2), (1.8, 0.45, -0.55))  # where the rig's cameras look
+TAP_LENGTH_M = 0.2
+
+
+def random_rig_scene(rng: np.random.Generator, left: Camera, right: Camera) -> Scene:
+    """A uniformly random orientation at a random point of the work area the rig's
+    cameras look at, X and Y tapped 0.2 m along the axes; drawn again until every tapped
+    point lies in both images, in front of the cameras."""
+    while True:
+        origin = rng.uniform(*WORK_AREA_M)
+        rotation = Rotation.random(random_state=rng).as_matrix()
+        scene = Scene(left, right, origin, rotation, (TAP_LENGTH_M,) * 4)
+        if in_both_images(scene):
+            return scene
+
+
+def in_both_images(scene: Scene) -> bool:
+    for i, camera in enumerate((scene.left, scene.right)):
+        points = scene.points(i)
+        if np.any(camera.to_camera(points)[:, 2] < MIN_DEPTH_M):
+            return False
+        if not all(camera.in_image(tuple(p)) for p in camera.project(points)):
+            return False
+    return True
