@@ -45,11 +45,18 @@ def project(calibration: CameraCalibration, points: np.ndarray) -> np.ndarray:
     return pixels.reshape(-1, 2)
 
 
-def ideal_taps(cameras: Cameras, pose: np.ndarray, noise_px: float = 0.0, rng=None) -> dict:
-    """T, X, Y taps in both images as ``{"left": {"t": (u, v), ...}, "right": {...}}``."""
+def ideal_taps(
+    cameras: Cameras,
+    pose: np.ndarray,
+    noise_px: float = 0.0,
+    rng=None,
+    axis_length_m: float = TAP_AXIS_LENGTH_M,
+) -> dict:
+    """T, X, Y taps in both images as ``{"left": {"t": (u, v), ...}, "right": {...}}``, X
+    and Y ``axis_length_m`` along the object's axes."""
     origin = pose[:3, 3]
     points = np.array(
-        [origin, origin + TAP_AXIS_LENGTH_M * pose[:3, 0], origin + TAP_AXIS_LENGTH_M * pose[:3, 1]]
+        [origin, origin + axis_length_m * pose[:3, 0], origin + axis_length_m * pose[:3, 1]]
     )
     rng = rng or np.random.default_rng(0)
     taps = {}

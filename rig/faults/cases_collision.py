@@ -58,6 +58,9 @@ FOLDED_WRIST_DEG = (-8.6, 63.0, -7.8, -48.8, -50.1, 24.1)
 """Stretched out and pitched down, the wrist yawed back within 14 mm of the forearm; its
 TCP pose is the goal, which the IK reaches the same way from the boot posture, and the
 cameras see the object in front of it."""
+FOLDED_TAP_LENGTH_M = 0.4
+"""Its object is seen nearly end-on: with X and Y tapped 0.2 m along its axes the estimate
+is refused as too uncertain (Z within 43 deg, 95 %); 0.4 m along, it is accepted."""
 
 
 def jog_into_rov_frame(rig: FaultRig) -> Result:
@@ -141,19 +144,29 @@ def folded_wrist_goal(rig: FaultRig) -> Result:
     arm = {c.link for c in load_robot().collisions}
     goal = _kinematics().fk(np.radians(FOLDED_WRIST_DEG))
     return _refused(
-        rig, _object_pose_of_goal(goal), lambda b: set(b) <= arm, "two of the arm's own solids"
+        rig,
+        _object_pose_of_goal(goal),
+        lambda b: set(b) <= arm,
+        "two of the arm's own solids",
+        FOLDED_TAP_LENGTH_M,
     )
 
 
 def _refused(
-    rig: FaultRig, object_pose: np.ndarray, names: Callable[[list[str]], bool], what: str
+    rig: FaultRig,
+    object_pose: np.ndarray,
+    names: Callable[[list[str]], bool],
+    what: str,
+    tap_length_m: float | None = None,
 ) -> Result:
     """An assisted goal in front of ``object_pose`` (ideal taps of it, as the page sends
-    them): `POST /plan` must refuse it as a collision naming ``what``, before any motion."""
-    from ..scenes import ideal_taps  # OpenCV, only where it is needed
+    them, X and Y ``tap_length_m`` along its axes, else the usual 0.2 m): `POST /plan` must
+    refuse it as a collision naming ``what``, before any motion."""
+    from ..scenes import TAP_AXIS_LENGTH_M, ideal_taps  # OpenCV, only where it is needed
 
     api, truth = rig.api(), TruthRecorder(rig.harness)
-    taps = ideal_taps(load_section("cameras", Cameras), object_pose)
+    length = TAP_AXIS_LENGTH_M if tap_length_m is None else tap_length_m
+    taps = ideal_taps(load_section("cameras", Cameras), object_pose, axis_length_m=length)
     with truth:
         api.enable()
         api.ok("PUT", "/mode", {"mode": "assist"})
