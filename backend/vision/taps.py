@@ -19,12 +19,28 @@ class ImageTaps(NamedTuple):
     y: tuple[float, float]
 
 
+class AxisTaps(NamedTuple):
+    """Extra taps in one image beyond the three: more points on the X (approach) and on
+    the Y (normal) axis, (u, v) px each. Only the refinement (`refine`) uses them: each is
+    one more point-to-line residual."""
+
+    x: tuple[tuple[float, float], ...] = ()
+    y: tuple[tuple[float, float], ...] = ()
+
+
+NO_EXTRA = AxisTaps()
+
+
 @dataclass(frozen=True)
 class Taps:
-    """All six taps: ``left`` is the paper's camera 1, ``right`` camera 2."""
+    """All six taps: ``left`` is the paper's camera 1, ``right`` camera 2; ``left_extra``
+    and ``right_extra`` any further points tapped on the axes (`AxisTaps`, none by
+    default), which `estimate_pose` ignores and `refine.refine_pose` fits."""
 
     left: ImageTaps
     right: ImageTaps
+    left_extra: AxisTaps = NO_EXTRA
+    right_extra: AxisTaps = NO_EXTRA
 
 
 @dataclass(frozen=True)
@@ -117,6 +133,7 @@ class PoseUncertainty:
     plane_angles_rad: tuple[float, float] = (math.pi / 2, math.pi / 2)
     plane_angle_jacobian: np.ndarray = field(default_factory=lambda: np.zeros((2, 12)))
     plane_angle_sd_rad: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    tap_keys: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -285,16 +285,20 @@ def dominant_tap(u: PoseUncertainty, axis: int) -> tuple[str, str, float]:
     widest direction: (side, key, its share of that variance)."""
     others = [i for i in range(3) if i != axis]
     _, vectors = np.linalg.eigh(u.rotation_cov_rad2[np.ix_(others, others)])
-    return _dominant(vectors[:, -1] @ u.jacobian[[3 + i for i in others]])
+    return _dominant(vectors[:, -1] @ u.jacobian[[3 + i for i in others]], u.tap_keys)
 
 
-def _dominant(gradient: np.ndarray) -> tuple[str, str, float]:
-    """The tap whose two coordinates add most to the variance of a quantity with this
-    gradient (12,): (side, key, its share)."""
-    per_tap = (np.asarray(gradient) ** 2).reshape(6, 2).sum(axis=1)
-    k = int(np.argmax(per_tap))
-    side, key = TAPS[k]
-    return side, key, float(per_tap[k] / per_tap.sum())
+def _dominant(gradient: np.ndarray, keys: tuple = ()) -> tuple[str, str, float]:
+    """The tap whose coordinates add most to the variance of a quantity with this
+    gradient (12, or two per tap of ``keys``): (side, key, its share). Taps on the same
+    axis in the same view count together."""
+    keys = tuple(keys) or TAPS
+    per_pair = (np.asarray(gradient) ** 2).reshape(-1, 2).sum(axis=1)
+    per_tap = {key: 0.0 for key in TAPS}
+    for key, value in zip(keys, per_pair.tolist(), strict=True):
+        per_tap[key] += value
+    (side, key), value = max(per_tap.items(), key=lambda item: item[1])
+    return side, key, float(value / sum(per_tap.values()))
 
 
 def _undistorted(left: Camera, right: Camera, taps: Taps) -> tuple[list[list[float]], np.ndarray]:
