@@ -16,9 +16,11 @@ than 45 deg off and how many are flipped (more than 90 deg), and how often the 9
 of the estimate's uncertainty (`backend.vision.uncertainty`, with the noise level as its
 model) hold: T*'s ellipsoid, and each axis's cone.
 
-The methods: the paper's eq. 2 (camera 1's sign test), the two-camera vote, and the vote
+The methods: the paper's eq. 2 (camera 1's sign test), the two-camera vote, the vote
 with the uncertainty's refusals (`checked_estimate`: an axis's direction the noise could
-flip, an axis uncertain beyond ``max_rotation_bound_deg``).
+flip, an axis uncertain beyond ``max_rotation_bound_deg``), and the vote refined by least
+squares over all the taps (`refine.checked_refined`), judged and bounded by its own
+covariance ``(J^T J)^-1``.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from backend.vision import (
     estimate_pose,
     pose_uncertainty,
 )
+from backend.vision.refine import refine_pose
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
 from protocol.config import load_section
@@ -62,7 +65,8 @@ PAPER = {
     "orientation": ("2.3-11.3 / 1.9-8.3 / 0.5-0.9", "7.2-27.5 / 6.6-20.7 / 1.1-2.2"),
 }
 PAPER_RULE, VOTE, CHECKED = "paper (eq. 2)", "two-camera vote", "vote + uncertainty"
-METHODS = (PAPER_RULE, VOTE, CHECKED)
+REFINED = "refined + uncertainty"
+METHODS = (PAPER_RULE, VOTE, CHECKED, REFINED)
 # Where the random objects lie: the work area in front of and below the arm's base that
 # the rig's cameras look at (their look_at point is (1.4, 0, -0.9)).
 WORK_AREA_M = ((1.1, -0.45, -1.2), (1.8, 0.45, -0.55))
@@ -168,39 +172,48 @@ class Outcome:
 
 
 def outcomes(left: Camera, right: Camera, taps: Taps, pose: np.ndarray, model: EstimationConfig):
-    """Each method's `Outcome` on the same taps. The uncertainty is computed once: the
-    methods' estimates differ at most in their axes' signs, which leave it unchanged."""
+    """Each method's `Outcome` on the same taps. The plain estimate's uncertainty is
+    computed once: the methods' estimates differ at most in their axes' signs, which leave
+    it unchanged; the refined estimate carries its own."""
     estimates = {}
     for method, config in ((PAPER_RULE, replace(model, sign_rule="paper")), (VOTE, model)):
         with contextlib.suppress(DegenerateTaps):
-            estimates[method] = (estimate_pose(left, right, taps, config), config)
+            estimates[method] = estimate_pose(left, right, taps, config)
     if not estimates:
         return {method: Outcome(True) for method in METHODS}
-    _, config = estimates.get(VOTE, estimates.get(PAPER_RULE))
+    config = model if VOTE in estimates else replace(model, sign_rule="paper")
     uncertainty = pose_uncertainty(left, right, taps, config)
-    if VOTE in estimates and refusal(uncertainty, model) is None:
-        estimates[CHECKED] = estimates[VOTE]
+    judged = {method: uncertainty for method in estimates}
+    if VOTE in estimates:
+        if refusal(uncertainty, model) is None:
+            estimates[CHECKED], judged[CHECKED] = estimates[VOTE], uncertainty
+        refined = refine_pose(left, right, taps, model, initial=estimates[VOTE])
+        if refusal(refined.uncertainty, model) is None:
+            estimates[REFINED], judged[REFINED] = refined, refined.uncertainty
+    return {
+        method: outcome(estimates[method], judged[method], pose)
+        if method in estimates
+        else Outcome(True)
+        for method in METHODS
+    }
+
+
+def outcome(estimate, uncertainty, pose: np.ndarray) -> Outcome:
+    """An accepted estimate's errors, and whether its uncertainty's 95 % bounds hold."""
     judged = bool(np.all(np.isfinite(uncertainty.jacobian)))
     inverse = np.linalg.pinv(uncertainty.position_cov_m2) if judged else np.zeros((3, 3))
-    result = {}
-    for method in METHODS:
-        if method not in estimates:
-            result[method] = Outcome(True)
-            continue
-        estimate = estimates[method][0]
-        error_m = estimate.position - pose[:3, 3]
-        axis_errors = axis_angles(estimate.rotation, pose[:3, :3])
-        result[method] = Outcome(
-            False,
-            float(np.linalg.norm(error_m) * 1000),
-            float(np.degrees(Rotation.from_matrix(pose[:3, :3].T @ estimate.rotation).magnitude())),
-            judged and bool(error_m @ inverse @ error_m <= CHI2_3_95),
-            tuple(
-                judged and bool(e <= b)
-                for e, b in zip(axis_errors, uncertainty.axis_95_rad, strict=True)
-            ),
-        )
-    return result
+    error_m = estimate.position - pose[:3, 3]
+    axis_errors = axis_angles(estimate.rotation, pose[:3, :3])
+    return Outcome(
+        False,
+        float(np.linalg.norm(error_m) * 1000),
+        float(np.degrees(Rotation.from_matrix(pose[:3, :3].T @ estimate.rotation).magnitude())),
+        judged and bool(error_m @ inverse @ error_m <= CHI2_3_95),
+        tuple(
+            judged and bool(e <= b)
+            for e, b in zip(axis_errors, uncertainty.axis_95_rad, strict=True)
+        ),
+    )
 
 
 def axis_angles(estimated: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -335,7 +348,12 @@ def table1(args: argparse.Namespace, noise_px: float, rng: np.random.Generator) 
     left = believed(cameras.left, position_mm, angle_deg, rng)
     right = believed(cameras.right, position_mm, angle_deg, rng)
     model = model_config(noise_px, args)
-    configs = {PAPER_RULE: replace(model, sign_rule="paper"), VOTE: model, CHECKED: model}
+    configs = {
+        PAPER_RULE: replace(model, sign_rule="paper"),
+        VOTE: model,
+        CHECKED: model,
+        REFINED: model,
+    }
     results: dict = {}
     for name, pose in OBJECTS.items():
         samples = [ideal_taps(cameras, pose, noise_px, rng) for _ in range(args.estimates)]
@@ -347,6 +365,11 @@ def table1(args: argparse.Namespace, noise_px: float, rng: np.random.Generator) 
                     estimate = estimate_pose(left, right, taps, config)
                     if method == CHECKED:
                         problem = refusal(pose_uncertainty(left, right, taps, config), config)
+                        if problem is not None:
+                            raise problem
+                    if method == REFINED:
+                        estimate = refine_pose(left, right, taps, config, initial=estimate)
+                        problem = refusal(estimate.uncertainty, config)
                         if problem is not None:
                             raise problem
                 except DegenerateTaps:
@@ -385,22 +408,22 @@ def print_table1(results: dict, args: argparse.Namespace, noise: str) -> None:
         f"{noise} px, calibration error {args.camera_position_error_mm} mm / "
         f"{args.camera_angle_error_deg} deg (avg-abs / max-abs)"
     )
-    header = "method             point  " + "  ".join(f"{a:>13s}" for a in AXES) + "  refused"
+    header = "method                point  " + "  ".join(f"{a:>13s}" for a in AXES) + "  refused"
     print(header)
     for method, points in results.items():
         for point, row in points.items():
             cells = "  ".join(f"{row['avg_abs'][a]:6.1f}/{row['max_abs'][a]:6.1f}" for a in AXES)
-            print(f"{method:18s} {point:5s}  {cells}  {row['refused']:7d}")
+            print(f"{method:21s} {point:5s}  {cells}  {row['refused']:7d}")
 
 
 def print_random(title: str, results: dict) -> None:
     print(f"\n{title}")
     print(
-        "noise  method              refused   position mm     rotation deg   >45deg  flipped"
+        "noise  method                 refused   position mm     rotation deg   >45deg  flipped"
         "   95 % bound holds, %"
     )
     print(
-        "px                                   p50     p95      p50     p95                "
+        "px                                      p50     p95      p50     p95                "
         "    pos     X     Y     Z"
     )
 
@@ -411,7 +434,7 @@ def print_random(title: str, results: dict) -> None:
         for method, f in methods.items():
             axes = "".join(cell(v, 6) for v in f["covered_axes_pct"])
             print(
-                f"{noise:5s}  {method:18s} {cell(f['refused_pct'], 6, 2)} %"
+                f"{noise:5s}  {method:21s} {cell(f['refused_pct'], 6, 2)} %"
                 f"{cell(f['position_mm_p50'], 8)}{cell(f['position_mm_p95'], 8)}"
                 f"{cell(f['rotation_deg_p50'], 9, 2)}{cell(f['rotation_deg_p95'], 8, 2)}"
                 f"{f['over_45_deg']:8d}{f['flipped']:9d}  {cell(f['covered_position_pct'], 6)}"

@@ -1,5 +1,5 @@
-"""Timing of `estimate_pose` and of its uncertainty on the default cameras (a benchmark,
-never a test assertion)."""
+"""Timing of `estimate_pose`, of its uncertainty and of its refinement on the default
+cameras (a benchmark, never a test assertion)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from protocol.cameras import DEFAULT_CAMERAS
 
 from .camera import Camera
+from .refine import refine_pose
 from .touch import ImageTaps, Taps, estimate_pose
 from .uncertainty import pose_uncertainty
 
@@ -48,6 +49,12 @@ def bench_uncertainty(n: int = 500) -> float:
     """The median time of one `pose_uncertainty` call (what `checked_estimate` adds to the
     estimate) over ``n`` calls, microseconds."""
     return _median_us(lambda left, right, taps: pose_uncertainty(left, right, taps), n)
+
+
+def bench_refined(n: int = 300) -> float:
+    """The median time of one `refine_pose` call (the plain estimate, its least-squares
+    refinement and the refined covariance) over ``n`` calls, milliseconds."""
+    return _median_us(lambda left, right, taps: refine_pose(left, right, taps), n) / 1e3
 
 
 def _median_us(call, n: int) -> float:

@@ -8,7 +8,7 @@ import json
 import subprocess
 import sys
 
-from rig.study import AXES, CHECKED, METHODS, OBJECTS, PAPER_RULE, VOTE, run_study
+from rig.study import AXES, CHECKED, METHODS, OBJECTS, PAPER_RULE, REFINED, VOTE, run_study
 
 
 def args(**overrides) -> argparse.Namespace:
@@ -29,7 +29,7 @@ def args(**overrides) -> argparse.Namespace:
 
 def test_noise_free_taps_give_errors_near_zero():
     results = run_study(args(noise_px=[0.0], estimates=2))["table1"]["0"]
-    for method in (PAPER_RULE, VOTE):
+    for method in (PAPER_RULE, VOTE, REFINED):
         for point in OBJECTS:
             row = results[method][point]
             assert row["refused"] == 0
@@ -53,6 +53,7 @@ def test_random_cases_give_every_methods_figures():
             assert f["flipped"] <= f["over_45_deg"]
         # The checked rule refuses what the vote refuses, and more.
         assert figures[CHECKED]["refused_pct"] >= figures[VOTE]["refused_pct"]
+        assert figures[REFINED]["refused_pct"] >= figures[VOTE]["refused_pct"]
 
 
 def test_cli_prints_the_table_beside_the_papers_figures():
@@ -64,7 +65,8 @@ def test_cli_prints_the_table_beside_the_papers_figures():
         timeout=60,
     ).stdout
     assert "Paper, Table 1" in out and "two-camera vote" in out and "paper (eq. 2)" in out
-    assert "vote + uncertainty" in out and "Random poses: 50 per noise level" in out
+    assert "vote + uncertainty" in out and "refined + uncertainty" in out
+    assert "Random poses: 50 per noise level" in out
     data = json.loads(
         subprocess.run(
             [sys.executable, "-m", "rig", "study", "estimation", "--json", "--noise-px", "1", "2"],

@@ -46,3 +46,15 @@ def test_bench_uncertainty_times_the_uncertainty(monkeypatch):
     monkeypatch.setattr(bench, "pose_uncertainty", lambda *a: calls.append(1) or real(*a))
     assert bench.bench_uncertainty(n=3) == 1.0
     assert len(calls) == 3 + 3
+
+
+def test_bench_refined_times_the_refinement_in_ms(monkeypatch):
+    import backend.vision.bench as bench
+
+    ticks = iter(range(0, 10**9, 1000))
+    monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
+    calls = []
+    real = bench.refine_pose
+    monkeypatch.setattr(bench, "refine_pose", lambda *a: calls.append(1) or real(*a))
+    assert bench.bench_refined(n=3) == 1e-3
+    assert len(calls) == 3 + 3
