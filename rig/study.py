@@ -43,7 +43,7 @@ from backend.vision import (
     estimate_pose,
     pose_uncertainty,
 )
-from backend.vision.refine import refine_pose
+from backend.vision.refine import refine_pose, refined_refusal
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
 from protocol.config import load_section
@@ -188,7 +188,7 @@ def outcomes(left: Camera, right: Camera, taps: Taps, pose: np.ndarray, model: E
         if refusal(uncertainty, model) is None:
             estimates[CHECKED], judged[CHECKED] = estimates[VOTE], uncertainty
         refined = refine_pose(left, right, taps, model, initial=estimates[VOTE])
-        if refusal(refined.uncertainty, model) is None:
+        if refined_refusal(uncertainty, refined.uncertainty, model) is None:
             estimates[REFINED], judged[REFINED] = refined, refined.uncertainty
     return {
         method: outcome(estimates[method], judged[method], pose)
@@ -368,8 +368,9 @@ def table1(args: argparse.Namespace, noise_px: float, rng: np.random.Generator) 
                         if problem is not None:
                             raise problem
                     if method == REFINED:
+                        plain = pose_uncertainty(left, right, taps, config)
                         estimate = refine_pose(left, right, taps, config, initial=estimate)
-                        problem = refusal(estimate.uncertainty, config)
+                        problem = refined_refusal(plain, estimate.uncertainty, config)
                         if problem is not None:
                             raise problem
                 except DegenerateTaps:

@@ -38,7 +38,7 @@ from .errors import SIDES, DegenerateTaps
 from .sign import axis_margin_px
 from .taps import DEFAULT_CONFIG, EstimationConfig, PoseEstimate, PoseUncertainty, Taps
 from .touch import estimate_pose
-from .uncertainty import refusal, summarise
+from .uncertainty import _ambiguous_sign, _unsure_planes, pose_uncertainty, refusal, summarise
 
 JACOBIAN_STEP = 1e-7  # central-difference step for the covariance, m and rad
 
@@ -90,16 +90,29 @@ def refine_pose(
 def checked_refined(
     left: Camera, right: Camera, taps: Taps, config: EstimationConfig | None = None
 ) -> PoseEstimate:
-    """`refine_pose`, refused (`DegenerateTaps`) by the same rules as the plain estimate
-    (`uncertainty.refusal`) applied to the refined pose and its covariance: an axis's
-    direction the noise could flip, an axis bound wider than ``max_rotation_bound_deg``
-    (the plane-angle rule does not apply: the fit does not divide by the angle's sine)."""
+    """`refine_pose`, refused (`DegenerateTaps`) where `refined_refusal` says it cannot be
+    trusted."""
     config = DEFAULT_CONFIG if config is None else config
-    estimate = refine_pose(left, right, taps, config)
-    problem = refusal(estimate.uncertainty, config)
+    initial = estimate_pose(left, right, taps, config)
+    plain = pose_uncertainty(left, right, taps, config)
+    estimate = refine_pose(left, right, taps, config, initial=initial)
+    problem = refined_refusal(plain, estimate.uncertainty, config)
     if problem is not None:
         raise problem
     return estimate
+
+
+def refined_refusal(
+    plain: PoseUncertainty, refined: PoseUncertainty, config: EstimationConfig
+) -> DegenerateTaps | None:
+    """Why a refined estimate cannot be trusted, or None: the plain estimate's refusals
+    of its start (`uncertainty.refusal`: an axis's direction the noise could flip, an axis
+    from planes meeting at an unsure angle, where the start may lie far enough off for
+    the fit to settle in another minimum), then the refined covariance's own (an axis
+    bound wider than ``max_rotation_bound_deg``)."""
+    return (
+        _ambiguous_sign(plain, config) or _unsure_planes(plain, config) or refusal(refined, config)
+    )
 
 
 def residuals(views: list[_ViewTaps], position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
