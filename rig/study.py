@@ -44,6 +44,7 @@ from backend.vision import (
     pose_uncertainty,
 )
 from backend.vision.refine import refine_pose, refined_refusal
+from backend.vision.taps import AxisTaps
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
 from protocol.config import load_section
@@ -121,6 +122,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         help="std dev of the believed camera orientation error, deg",
+    )
+    p.add_argument(
+        "--extra-taps",
+        type=int,
+        default=0,
+        help="random cases: more taps per axis and view, evenly between T and X (Y), "
+        "which only the refined rule uses",
     )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -223,14 +231,31 @@ def axis_angles(estimated: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def noisy(pixels: np.ndarray, noise_px: float, rng: np.random.Generator) -> Taps:
-    """Taps from the exact pixels (2, 3, 2: left/right, T/X/Y, u/v) plus Gaussian noise."""
-    taps = pixels + rng.normal(0.0, noise_px, pixels.shape)
-    return Taps(*(ImageTaps(*(tuple(p) for p in side.tolist())) for side in taps))
+    """Taps from the exact pixels (2, 3 + 2k, 2: left/right, T/X/Y then k more on X and k
+    on Y, u/v) plus Gaussian noise."""
+    taps = (pixels + rng.normal(0.0, noise_px, pixels.shape)).tolist()
+    extra = (len(taps[0]) - 3) // 2
+    return Taps(
+        *(ImageTaps(*(tuple(p) for p in side[:3])) for side in taps),
+        *(
+            AxisTaps(tuple(map(tuple, side[3 : 3 + extra])), tuple(map(tuple, side[3 + extra :])))
+            for side in taps
+        ),
+    )
 
 
-def tapped_points(pose: np.ndarray) -> np.ndarray:
+def tapped_points(pose: np.ndarray, extra: int = 0) -> np.ndarray:
+    """T, X and Y (TAP_AXIS_LENGTH_M along the axes), then ``extra`` more points on X and
+    as many on Y, evenly between T and X (Y)."""
     origin = pose[:3, 3]
-    return np.array([origin, *(origin + TAP_AXIS_LENGTH_M * pose[:3, i] for i in (0, 1))])
+    lengths = TAP_AXIS_LENGTH_M * np.arange(1, extra + 1) / (extra + 1)
+    return np.array(
+        [
+            origin,
+            *(origin + TAP_AXIS_LENGTH_M * pose[:3, i] for i in (0, 1)),
+            *(origin + s * pose[:3, i] for i in (0, 1) for s in lengths),
+        ]
+    )
 
 
 def visible_pixels(cameras: tuple[Camera, Camera], points: np.ndarray) -> np.ndarray | None:
@@ -244,14 +269,14 @@ def visible_pixels(cameras: tuple[Camera, Camera], points: np.ndarray) -> np.nda
     return np.array(images)
 
 
-def random_pose_case(true: tuple[Camera, Camera], rng: np.random.Generator):
+def random_pose_case(true: tuple[Camera, Camera], rng: np.random.Generator, extra: int = 0):
     """A uniformly random orientation at a uniformly random point of the work area, drawn
     again until its taps lie in both images: (pose, exact pixels)."""
     for _ in range(DRAWS):
         pose = np.eye(4)
         pose[:3, :3] = Rotation.random(random_state=rng).as_matrix()
         pose[:3, 3] = rng.uniform(*WORK_AREA_M)
-        pixels = visible_pixels(true, tapped_points(pose))
+        pixels = visible_pixels(true, tapped_points(pose, extra))
         if pixels is not None:
             return pose, pixels
     raise RuntimeError("no random pose of the work area is seen by both cameras")
@@ -269,7 +294,7 @@ def random_camera(rng: np.random.Generator, position: np.ndarray, target: np.nda
     return Camera.from_arrays(K, dist, np.column_stack([x, np.cross(z, x), z]), position, 640, 480)
 
 
-def random_rig_case(rng: np.random.Generator):
+def random_rig_case(rng: np.random.Generator, extra: int = 0):
     """A random object seen by two random cameras 0.8-2.5 m from it and 10-100 deg apart
     as seen from it: (cameras, pose, exact pixels)."""
     for _ in range(DRAWS):
@@ -286,7 +311,7 @@ def random_rig_case(rng: np.random.Generator):
         pose = np.eye(4)
         pose[:3, :3] = Rotation.random(random_state=rng).as_matrix()
         pose[:3, 3] = origin
-        pixels = visible_pixels(cameras, tapped_points(pose))
+        pixels = visible_pixels(cameras, tapped_points(pose, extra))
         if pixels is not None:
             return cameras, pose, pixels
     raise RuntimeError("no random rig sees its object")
@@ -306,10 +331,10 @@ def random_study(kind: str, count: int, noise_px: float, args, rng) -> dict:
         )
     for _ in range(count):
         if kind == "rig":
-            pose, pixels = random_pose_case(true, rng)
+            pose, pixels = random_pose_case(true, rng, args.extra_taps)
             cameras = estimator
         else:
-            cameras, pose, pixels = random_rig_case(rng)
+            cameras, pose, pixels = random_rig_case(rng, args.extra_taps)
         taps = noisy(pixels, noise_px, rng)
         for method, outcome in outcomes(*cameras, taps, pose, model).items():
             rows[method].append(outcome)
@@ -444,6 +469,12 @@ def print_random(title: str, results: dict) -> None:
             noise = ""
 
 
+def extra_note(args: argparse.Namespace) -> str:
+    if not args.extra_taps:
+        return ""
+    return f"; {args.extra_taps} more taps per axis and view, used by the refined rule only"
+
+
 def print_study(results: dict, args: argparse.Namespace) -> None:
     for noise, table in results["table1"].items():
         print_table1(table, args, noise)
@@ -457,13 +488,14 @@ def print_study(results: dict, args: argparse.Namespace) -> None:
             f"Random poses: {args.random_poses} per noise level, uniformly random orientations "
             "at random points of the work area with all taps in both of the rig's images; "
             f"X and Y tapped {TAP_AXIS_LENGTH_M * 1000:.0f} mm from T; the uncertainty "
-            f"model's noise: {model}",
+            f"model's noise: {model}{extra_note(args)}",
             results["random_poses"],
         )
     if "random_rigs" in results:
         print_random(
             f"Random rigs: {args.random_rigs} per noise level, two random 640x480 cameras "
-            "0.8-2.5 m from a random object, 10-100 deg apart, with all taps in both images",
+            "0.8-2.5 m from a random object, 10-100 deg apart, with all taps in both images"
+            + extra_note(args),
             results["random_rigs"],
         )
 

@@ -8,6 +8,8 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+
 from rig.study import AXES, CHECKED, METHODS, OBJECTS, PAPER_RULE, REFINED, VOTE, run_study
 
 
@@ -23,6 +25,7 @@ def args(**overrides) -> argparse.Namespace:
         camera_angle_error_deg=0.0,
         seed=1,
         json=False,
+        extra_taps=0,
     )
     return argparse.Namespace(**(base | overrides))
 
@@ -79,3 +82,16 @@ def test_cli_prints_the_table_beside_the_papers_figures():
     assert set(data) == {"table1", "random_poses"} and set(data["table1"]) == {"1", "2"}
     assert set(data["table1"]["1"]) == set(METHODS)
     assert set(data["table1"]["1"][PAPER_RULE]) == set(OBJECTS)
+
+
+def test_extra_taps_reach_the_refined_rule_only():
+    from rig.study import noisy, tapped_points
+
+    pose = OBJECTS["P1"]
+    points = tapped_points(pose, extra=2)
+    assert points.shape == (7, 3)
+    np.testing.assert_allclose(points[3] - points[0], (points[1] - points[0]) / 3)
+    taps = noisy(np.zeros((2, 7, 2)), 0.0, np.random.default_rng(0))
+    assert len(taps.left_extra.x) == 2 and len(taps.right_extra.y) == 2
+    results = run_study(args(noise_px=[1.0], random_poses=20, extra_taps=1))
+    assert set(results["random_poses"]["1"]) == set(METHODS)
