@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-AHEAD_STEPS = 50
+AHEAD_STEPS = 20
 """A query of some pairs also queries those this many steps like the last from due: the
 link poses, most of a query's cost, are then computed once for them all."""
 NONE_DUE = np.empty(0, dtype=int)
@@ -70,14 +70,14 @@ class Clearances:
         self.left[pair] = max(distance_m - self.tolerance_m - DISTANCE_ERROR_M, 0.0)
         self._reviewed = self._touching_known = False
 
-    def lower_bound_m(self, pairs: np.ndarray) -> np.ndarray:
-        """At least how far apart these pairs are now, m (after `due`)."""
-        return self.left[pairs] + self.tolerance_m
+    def park(self, pairs: np.ndarray) -> None:
+        """Never due until forgotten (what they are does not matter meanwhile)."""
+        self.left[pairs] = np.inf
+        self._reviewed = self._touching_known = False
 
-    def due(self, step: list[float], within_m: np.ndarray | None = None) -> np.ndarray:
+    def due(self, step: list[float]) -> np.ndarray:
         """The pairs to query after the inputs moved by ``step`` (absolute, per input):
-        those with no clearance left, and those of ``within_m`` (per pair, m; -inf: none)
-        that may be nearer than it."""
+        those with no clearance left."""
         if not self._reviewed:
             self._review()
         hazard, moved, touching = self._hazard, self._moved, self._touching_inputs
@@ -88,12 +88,10 @@ class Clearances:
                 used += hazard[k] * s
                 pressed = pressed or k in touching
         self._used = used
-        if used < 1.0 and not pressed and within_m is None:
+        if used < 1.0 and not pressed:
             return NONE_DUE
         self._charge()
         due = self.left < 0.0
-        if within_m is not None:
-            due |= self.left + self.tolerance_m < within_m
         if due.any():  # the link poses will be needed: query those due soon with them
             due |= self.left < AHEAD_STEPS * (np.array(step) @ self._radii_by_input)
         return np.flatnonzero(due)

@@ -20,8 +20,10 @@ stays possible, so the arm can back out.
 Cheap, since the emulator runs within a CPU budget: a pair is queried only when the
 bound on how far its solids can have moved since its last query could have used up its
 clearance (`clearance.py`); a joint that moves both solids of a pair does not count for
-it (it moves them as one). A still arm costs nothing; pairs far apart are queried once in
-a long while, pairs near each other every step.
+it (it moves them as one). A pair a rule of the grasp state excuses is not measured while
+the rule holds, and again at once when it no longer does (whether the seized tool has
+left its bucket is measured ten times a second). A still arm costs nothing; pairs far
+apart are queried once in a long while, pairs near each other every step.
 """
 
 from __future__ import annotations
@@ -46,6 +48,9 @@ CONTACT_TOLERANCE_M = 1e-3
 GRADIENT_EPS_M_PER_RAD = 1e-6
 """A joint that changes a contact's distance more slowly than this does not press it
 (witness points carry rounding: a wrist rolling on its own axis must stay free)."""
+LEAVING_CHECK_EVERY = 10
+"""While the seized tool leaves its bucket, whether it has left is measured every this
+many steps (25 pairs; a tenth of a second more excused costs nothing)."""
 LEFT_BUCKET_M = 0.1
 """The seized tool has left its bucket once all of it is this far from all of the bucket:
 the scripted operator's joint-by-joint lift swings it some 7 cm off the bucket and back
@@ -126,13 +131,13 @@ class _Poses:
         if index in self._set:
             return transform
         solid = monitor.solids[index]
+        if solid.carrier == "scene":
+            return transform  # set once: the scene never moves
         if solid.carrier == "arm":
             pose = self.link_frames()[solid.link] @ solid.local
-        elif solid.carrier == "tool":
-            pose = self._tool_pose @ monitor.tool_local[solid.name]
         else:
-            pose = solid.local
-        transform.setTransform(np.ascontiguousarray(pose[:3, :3]), pose[:3, 3].copy())
+            pose = self._tool_pose @ monitor.tool_part_pose(solid.name)
+        _set_transform(transform, pose)
         self._set.add(index)
         return transform
 
@@ -148,8 +153,12 @@ class ContactMonitor:
         self.chain = ArmChain(robot)
         self.solids: list[Solid] = [*arm_solids(robot), *tool_solids(scene), *scene_solids(scene)]
         self.transforms = [coal.Transform3s() for _ in self.solids]
-        self.tool_local: dict[str, np.ndarray] = {}
-        self._tool_opening: float | None = None
+        for solid, transform in zip(self.solids, self.transforms, strict=True):
+            if solid.carrier == "scene":
+                _set_transform(transform, solid.local)
+        self._tool_local: dict[str, np.ndarray] = {}
+        self._tool_local_at: float | None = None
+        self._tool_opening = 1.0
         n_inputs = len(self.chain.inputs) + 1  # arm joints, finger travel, the tool opening
         self._arm_n = len(self.chain.arm)
         self._radii = np.zeros((len(self.solids), n_inputs))
@@ -172,13 +181,14 @@ class ContactMonitor:
         self._a, self._b = self.pairs.a, self.pairs.b
         self._clear = Clearances(len(self.pairs), n_inputs, tolerance_m)
         self._clear.set_radii(self._relative_radii())
-        self._leaving_within = np.where(self.pairs.tool_bucket, LEFT_BUCKET_M, -np.inf)
+        self._excusing: dict[tuple[Grips, bool], np.ndarray] = {}
         self._request, self._result = coal.DistanceRequest(), coal.DistanceResult()
         self._tool_key: tuple | None = None
         self._tool_pose = np.eye(4)
         self._held = False
         self._leaving = False
         """Seized, and not yet clear of its bucket by `LEFT_BUCKET_M` since."""
+        self._updates = 0
         self._contacts: dict[int, Contact] = {}
         self.forget()
 
@@ -190,10 +200,18 @@ class ContactMonitor:
 
     @property
     def touching(self) -> frozenset[tuple[str, str]]:
-        """Every checked pair within the tolerance now, intended or not (for tests)."""
+        """Every judged pair within the tolerance now, contact or intended; not those a
+        rule of the grasp state excuses, which are not measured meanwhile (for tests)."""
         names = [s.name for s in self.solids]
-        touching = np.flatnonzero(self._touching).tolist()
+        touching = np.flatnonzero(self._touching & ~self._ruled).tolist()
         return frozenset((names[self._a[p]], names[self._b[p]]) for p in touching)
+
+    @property
+    def excused_now(self) -> frozenset[tuple[str, str]]:
+        """The pairs a rule of the grasp state excuses now, unmeasured (for tests)."""
+        names = [s.name for s in self.solids]
+        ruled = np.flatnonzero(self._ruled).tolist()
+        return frozenset((names[self._a[p]], names[self._b[p]]) for p in ruled)
 
     @property
     def pair_names(self) -> list[tuple[str, str]]:
@@ -253,9 +271,12 @@ class ContactMonitor:
         n = len(self.pairs)
         self._clear.forget()
         self._touching = np.zeros(n, dtype=bool)
+        self._ruled = np.zeros(n, dtype=bool)
+        """Excused by a rule of the grasp state now: not measured meanwhile (whatever
+        their distance, they are intended), taken as touching."""
         self._excused = np.zeros(n, dtype=bool)
-        """Touching and excused by a grasp (or by the tool's resting): intended until the
-        two part, whatever happens to the grasp meanwhile."""
+        """Ruled, or touching since they were: intended until the two part, whatever
+        happens to the grasp meanwhile."""
         self._counted = np.zeros(n, dtype=bool)
         """Contacts: a contact stays one until the two part, unless a grasp excuses it."""
         self._witness: dict[int, _Witness] = {}
@@ -285,16 +306,21 @@ class ContactMonitor:
         if key == last:
             return [], []  # nothing moved, nothing changed
         self._follow_tool(tool_pose, tool_in_tcp, tool_opening)
+        ruled = self._rule(grips)
         step = [0.0] * len(inputs) if last is None else _step(inputs, last[0])
-        due = self._clear.due(step, self._leaving_within if self._leaving else None)
-        if not due.size and last is not None and grips == last[2]:
+        due = self._clear.due(step)
+        self._updates += 1
+        checking = self._leaving and self._updates % LEAVING_CHECK_EVERY == 0
+        if not due.size and not checking and last is not None and grips == last[2]:
             return [], []  # whatever moved stayed clear of everything
         poses = _Poses(self, inputs, tool_pose)
         self._query(due, poses)
-        if self._leaving:  # out once all of it is clear of all of the bucket
-            clear = self._clear.lower_bound_m(np.flatnonzero(self.pairs.tool_bucket))
-            self._leaving = bool((clear < LEFT_BUCKET_M).any())
-        counted = self._judge(grips)
+        if checking and self._clear_of_bucket(poses):
+            self._leaving = False
+            was = self._ruled
+            ruled = self._rule(grips)
+            self._query(np.flatnonzero(was & ~ruled), poses)  # judged again from now
+        counted = self._judge(ruled)
         before = self._contacts
         axes = self.chain.joint_axes(poses.link_frames()) if counted else None
         self._contacts = {p: self._contact(p, axes) for p in counted}
@@ -304,12 +330,10 @@ class ContactMonitor:
         return began, ended
 
     def _follow_tool(self, pose: np.ndarray, tool_in_tcp: np.ndarray | None, opening: float):
-        """The tool's solids where it is: the fingers at its opening; held, they ride the
-        TCP (their sweep radii then the TCP's), resting, they stay. A new resting pose or a
-        change of hold makes every tool pair's remembered distance worthless."""
-        if opening != self._tool_opening:
-            self.tool_local = tool_local_poses(self.scene, opening)
-            self._tool_opening = opening
+        """The tool's solids where it is: the fingers at its opening (`tool_part_pose`);
+        held, they ride the TCP (their sweep radii then the TCP's), resting, they stay. A
+        new resting pose or a change of hold makes every tool pair's distance worthless."""
+        self._tool_opening = opening
         held = tool_in_tcp is not None
         key = (held, tool_in_tcp.tobytes() if held else pose.tobytes())
         if key == self._tool_key:
@@ -329,7 +353,15 @@ class ContactMonitor:
                 self._radii[k, :-1] = 0.0
                 self._moves[k] = False
         self._clear.set_radii(self._relative_radii())
-        self._clear.forget(self.pairs.with_tool)
+        self._clear.forget(self.pairs.with_tool & ~self._ruled)  # the ruled stay unmeasured
+
+    def tool_part_pose(self, name: str) -> np.ndarray:
+        """A tool part's pose in the tool frame at the tool's opening now: worked out only
+        when a query needs it (the opening changes every step the tool moves)."""
+        if self._tool_local_at != self._tool_opening:
+            self._tool_local = tool_local_poses(self.scene, self._tool_opening)
+            self._tool_local_at = self._tool_opening
+        return self._tool_local[name]
 
     def _relative_radii(self) -> np.ndarray:
         """Per pair and input, how fast the pair's distance can change: a joint that moves
@@ -342,18 +374,9 @@ class ContactMonitor:
 
     def _query(self, due: np.ndarray, poses: _Poses) -> None:
         """The exact signed distance of every due pair, and what is left of its clearance."""
-        request, result = self._request, self._result
+        result = self._result
         for p in due.tolist():
-            a, b = int(self._a[p]), int(self._b[p])
-            result.clear()
-            distance = coal.distance(
-                self.solids[a].shape,
-                poses.transform(a),
-                self.solids[b].shape,
-                poses.transform(b),
-                request,
-                result,
-            )
+            distance = self._distance(p, poses)
             self._clear.measured(p, distance)
             touching = distance <= self.tolerance_m
             self._touching[p] = touching
@@ -367,12 +390,48 @@ class ContactMonitor:
             else:
                 self._witness.pop(p, None)
 
-    def _judge(self, grips: Grips) -> list[int]:
+    def _distance(self, pair: int, poses: _Poses) -> float:
+        """Coal's signed distance of a pair now, m (its witnesses left in ``_result``)."""
+        a, b = int(self._a[pair]), int(self._b[pair])
+        self._result.clear()
+        return coal.distance(
+            self.solids[a].shape,
+            poses.transform(a),
+            self.solids[b].shape,
+            poses.transform(b),
+            self._request,
+            self._result,
+        )
+
+    def _rule(self, grips: Grips) -> np.ndarray:
+        """The pairs the grasp state excuses now (`Pairs.excused`): those it newly
+        excuses are not measured until it no longer does; those it no longer excuses are
+        measured again at once."""
+        key = (grips, self._leaving)
+        ruled = self._excusing.get(key)
+        if ruled is None:
+            ruled = self._excusing[key] = self.pairs.excused(grips, self._leaving)
+        if ruled is not self._ruled:
+            parked, released = ruled & ~self._ruled, self._ruled & ~ruled
+            if parked.any():
+                self._clear.park(parked)
+            if released.any():
+                self._clear.forget(released)
+            self._ruled = ruled
+        return ruled
+
+    def _clear_of_bucket(self, poses: _Poses) -> bool:
+        """Whether every part of the seized tool is `LEFT_BUCKET_M` from every part of the
+        bucket (those pairs are not measured while it leaves: the rule excuses them)."""
+        for p in np.flatnonzero(self.pairs.tool_bucket).tolist():
+            if self._distance(p, poses) < LEFT_BUCKET_M:
+                return False
+        return True
+
+    def _judge(self, ruled: np.ndarray) -> list[int]:
         """Sort the touching pairs into intended and contacts; returns the contacts'."""
-        touching = self._touching
-        excused = self.pairs.excused(grips, self._leaving)
-        self._excused = touching & (excused | self._excused)
-        self._counted = touching & ~self._excused
+        self._excused = ruled | (self._touching & self._excused)
+        self._counted = self._touching & ~self._excused
         return np.flatnonzero(self._counted).tolist()
 
     def _contact(self, pair: int, axes: tuple[np.ndarray, np.ndarray] | None) -> Contact:
@@ -413,6 +472,10 @@ class ContactMonitor:
                     self._upper[i] = angles[i]
                 else:
                     self._lower[i] = angles[i]
+
+
+def _set_transform(transform: coal.Transform3s, pose: np.ndarray) -> None:
+    transform.setTransform(np.ascontiguousarray(pose[:3, :3]), pose[:3, 3].copy())
 
 
 def _step(inputs: list[float], before: list[float]) -> list[float]:

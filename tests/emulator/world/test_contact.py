@@ -17,7 +17,7 @@ from emulator.gripper import Actuator
 from emulator.world import geometry as geo
 from emulator.world import tasks
 from emulator.world.clearance import DISTANCE_ERROR_M
-from emulator.world.contact import CONTACT_TOLERANCE_M, ContactMonitor, Grips
+from emulator.world.contact import CONTACT_TOLERANCE_M, ContactMonitor, Grips, _Poses
 from emulator.world.meshes import scene_primitives
 from emulator.world.solids import ArmChain, shape_of
 from emulator.world.world import World
@@ -77,11 +77,17 @@ class Posture:
         self.tool_pose = frames["tcp"] @ self.tool_in_tcp if held else geo.initial_tool_pose(scene)
         self.frames = frames
 
-    def update(self, monitor: ContactMonitor) -> None:
+    def touching(self, monitor: ContactMonitor) -> frozenset[tuple[str, str]]:
+        """What the monitor measures touching here, every pair measured (the grasp rules
+        spare some pairs the measuring; here the geometry is on trial, not the rules)."""
         monitor.forget()
+        inputs = [*self.q.tolist(), self.jaw_m, self.opening]
         monitor.update(
-            self.q.tolist(), self.jaw_m, self.tool_pose, self.tool_in_tcp, self.opening, Grips()
+            inputs[:6], self.jaw_m, self.tool_pose, self.tool_in_tcp, self.opening, Grips()
         )
+        monitor._query(np.arange(len(monitor.pairs)), _Poses(monitor, inputs, self.tool_pose))
+        names = monitor.pair_names
+        return frozenset(names[p] for p in np.flatnonzero(monitor._touching).tolist())
 
 
 def test_verdicts_agree_with_the_sampled_surfaces(scene, robot, monitor):
@@ -96,14 +102,13 @@ def test_verdicts_agree_with_the_sampled_surfaces(scene, robot, monitor):
     near = 0
     for k in range(POSTURES):
         posture = Posture(scene, robot, rng, held=k % 2 == 0)
-        posture.update(monitor)
+        touching = posture.touching(monitor)
         drawn = {
             p.name: p
             for p in scene_primitives(
                 scene, robot, posture.frames, posture.tool_pose, posture.opening
             )
         }
-        touching = monitor.touching
         moving: dict[str, Sampled] = {}
 
         def sampled(name: str, cache: dict, drawn=drawn) -> Sampled | geo.Primitive:
@@ -195,7 +200,8 @@ def test_skipping_far_pairs_misses_nothing(scene, robot):
         tool_in_tcp = canonical if held else None
         tool_pose = tcp(q, jaw_m) @ canonical if held else resting
         stepped.update(q.tolist(), jaw_m, tool_pose, tool_in_tcp, opening, Grips(held))
-        assert stepped.touching == reference.touching(q, jaw_m, tool_pose, opening)
+        judged = reference.touching(q, jaw_m, tool_pose, opening) - stepped.excused_now
+        assert stepped.touching == judged
         seen |= stepped.touching
         changes += stepped.touching != before
         before = stepped.touching
@@ -297,10 +303,13 @@ def test_neighbouring_links_and_fixed_solids_are_never_checked(monitor):
 Q_SEED = np.radians([0.0, 20.0, -60.0, 40.0, 0.0, 0.0])
 
 
-def test_the_resting_tool_on_its_bucket_floor_is_touching_but_no_contact(scene, robot):
+def test_the_resting_tool_on_its_bucket_floor_is_no_contact(scene, robot):
+    """It stands on its fingertips (touching, EveryPair finds), excused: nothing moves it."""
     m = ContactMonitor(scene, robot)
-    began, _ = m.update(Q_SEED, 0.0, geo.initial_tool_pose(scene), None, 1.0, Grips())
-    assert {("tool_finger_a", "bucket_floor"), ("tool_finger_b", "bucket_floor")} <= m.touching
+    resting = geo.initial_tool_pose(scene)
+    began, _ = m.update(Q_SEED.tolist(), 0.0, resting, None, 1.0, Grips())
+    assert EveryPair(scene, robot, m).touching(Q_SEED, 0.0, resting, 1.0) >= RESTING_TOUCHES
+    assert m.excused_now >= RESTING_TOUCHES
     assert began == [] and m.contacts == []
 
 
@@ -329,7 +338,7 @@ def test_fingers_on_the_handle_are_a_contact_unless_closing_on_it_or_holding_it(
     tcp = geo.LinkPose(robot, "tcp")(q, jaw_m)
     held = np.linalg.inv(tcp) @ resting
     began, _ = m2.update(q, jaw_m, resting, held, 1.0, Grips(tool_held=True, jaw_on_tool=True))
-    assert began == [] and m2.touching  # touching the handle, intended
+    assert began == [] and bodies <= m2.excused_now
 
 
 def m_free(m: ContactMonitor) -> tuple[list[float], list[float]]:
@@ -339,7 +348,7 @@ def m_free(m: ContactMonitor) -> tuple[list[float], list[float]]:
 
 def test_intended_touching_stays_intended_until_the_two_part(scene, robot):
     """Fingers opening off a released handle still touch the tool's body for a moment:
-    not a contact. The tool lifted off its bucket floor: not one either."""
+    not a contact; once apart, closing on the body again is one."""
     q, _ = _at_handle(scene, robot, 0.015)
     resting = geo.initial_tool_pose(scene)
     m = ContactMonitor(scene, robot)
@@ -347,7 +356,7 @@ def test_intended_touching_stays_intended_until_the_two_part(scene, robot):
     tcp = geo.LinkPose(robot, "tcp")(q, 0.015)
     tool_in_tcp = np.linalg.inv(tcp) @ resting
     m.update(q, 0.015, resting, tool_in_tcp, 1.0, held)
-    assert ("jaw_left_finger", "tool_body") in m.touching
+    assert ("jaw_left_finger", "tool_body") in m.excused_now  # not even measured
     began, _ = m.update(q, 0.016, resting, None, 1.0, Grips())  # released, opening
     assert began == [] and ("jaw_left_finger", "tool_body") in m.touching
     for jaw_m in np.linspace(0.016, 0.04, 10):
@@ -383,8 +392,6 @@ class _ArmDriver:
         self.solver = WdlsSolver(ArmKinematics.from_urdf())
         self.jaw = Actuator(0.0, JAW_MAX_M, JAW_SPEED_M_S)
         self.tool = Actuator(1.0, 1.0, 1.0 / TOOL_STROKE_S)
-        self.touched: set[tuple[str, str]] = set()
-        """Every pair seen touching, intended or not."""
 
     def step(self, jaw: ValveCommand = STOP, tool: ValveCommand = STOP) -> None:
         world = self.world
@@ -397,7 +404,6 @@ class _ArmDriver:
         openings = (self.jaw.opening, self.tool.opening)
         q = self.q.tolist()
         world.step_arm(self.time_s, q, openings[0], jaw == CLOSE, openings[1], tool == CLOSE)
-        self.touched |= world._contact.touching
 
     def hold(self, seconds: float, **valves) -> None:
         for _ in range(round(seconds / WORLD_PERIOD_S)):
@@ -430,6 +436,14 @@ def test_the_task_done_by_joint_angles_touches_nothing_it_should_not(scene, robo
     postures = OperatorPostures()  # the scripted operator's, from the shipped rig.toml
     world = World(scene, robot)
     arm = _ArmDriver(world)
+    reference = EveryPair(scene, robot, world._contact)
+
+    def touching_kinds() -> set[tuple[str, str]]:
+        """What touches now, by EveryPair, as (solid, what the other belongs to)."""
+        now = reference.touching(arm.q, arm.jaw.opening / 2, world.tool_pose, arm.tool.opening)
+        return {(a, b.split("_")[0]) for a, b in now}
+
+    assert ("tool_finger_a", "bucket") in touching_kinds()  # standing on the floor
     grasp = tasks.handle_grasp_pose(scene)
     arm.joints_to(np.radians(postures.ready_posture_deg), 4.0)
     arm.hold(2.0, jaw=OPEN)
@@ -437,6 +451,7 @@ def test_the_task_done_by_joint_angles_touches_nothing_it_should_not(scene, robo
     arm.line_to(grasp)
     arm.hold(1.5, jaw=CLOSE)
     assert world.seized
+    assert ("jaw_left_finger", "tool") in touching_kinds()  # the jaw on the handle's end
     arm.line_to(_backed_off(grasp, LIFT_M))
     arm.joints_to(np.radians(postures.carry_posture_deg), 4.0)
     cable = tasks.cable_grip_tcp_pose(scene, 2, tool_in_tcp=world.tool_in_tcp)
@@ -444,12 +459,6 @@ def test_the_task_done_by_joint_angles_touches_nothing_it_should_not(scene, robo
     arm.line_to(cable)
     arm.hold(2.5, tool=CLOSE)
     assert world.cable_gripped
+    assert ("tool_finger_a", "cable") in touching_kinds()
     truth = world.truth()
     assert truth["contacts_begun"] == 0, [e for e in truth["events"] if "contact" in e["kind"]]
-    touched = {(a, b.split("_")[0]) for a, b in arm.touched}
-    for pair in [
-        ("jaw_left_finger", "tool"),  # the jaw on the tool's handle end
-        ("tool_finger_a", "bucket"),  # the tool's fingertips on the bucket's floor
-        ("tool_finger_a", "cable"),
-    ]:
-        assert pair in touched, sorted(touched)
