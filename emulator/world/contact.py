@@ -232,7 +232,10 @@ class ContactMonitor:
         arm = np.array([s.carrier == "arm" for s in self.solids])
         moving = arm | (self._tool & self._held)
         pairs = np.flatnonzero((moving[self._a] | moving[self._b]) & ~self._excused)
-        return Frozen(tuple(self._last[0]), self._tool_pose.copy(), dict(self.tool_local), pairs)
+        tool_local = {
+            s.name: self.tool_part_pose(s.name) for s in self.solids if s.carrier == "tool"
+        }
+        return Frozen(tuple(self._last[0]), self._tool_pose.copy(), tool_local, pairs)
 
     def nearest(self, frozen: Frozen, count: int) -> list[Nearness]:
         """The ``count`` nearest of ``frozen``'s pairs, every one queried exactly (a few
