@@ -895,8 +895,10 @@ def test_a_slow_client_gets_recent_frames_not_a_backlog(api: Api, source: Camera
     produced = sum(resumed[n] - before[n] for n in CAMERAS)
     frame_bytes = min(len(j) for j in source.large)
     buffers = kernel_buffer_limit() + 2 * SLOW_CLIENT_RCVBUF + UVICORN_HIGH_WATER_BYTES
-    # What the buffers hold, the client's queue, and per camera the slot and one in flight.
-    bound = buffers // frame_bytes + 1 + SLOW_CLIENT_MAX_QUEUE + 2 * len(CAMERAS)
+    # What the buffers hold, the client's queue, and per camera three: one on its way
+    # from the camera to the hub (produced, so counted, before the pause ended), the
+    # slot's, and one in flight to the client.
+    bound = buffers // frame_bytes + 1 + SLOW_CLIENT_MAX_QUEUE + 3 * len(CAMERAS)
     assert produced > 2 * bound, "the pause was too short to tell a queue from buffers"
     assert sum(stale.values()) <= bound, (
         f"{sum(stale.values())} stale frames after the pause (of {produced} produced): "
