@@ -8,9 +8,9 @@ whole command (its direction kept) linearly from 1 at the slowdown distance down
 0 at the stop distance, judged at the looked-ahead distance, so that a faster approach
 is slowed sooner; the nearest such pair decides. The scale keeps a floor, the creep,
 until the looked-ahead distance reaches the stop, where it is 0: the approach ends, at
-rest, instead of slowing ever more without end. Pairs of two arm solids have distances of their
-own (some sit a few centimetres apart by design). The assisted path needs no guard: the
-pre-motion check has kept the whole of it clear (docs/collision.md).
+rest, instead of slowing ever more without end. Pairs of two arm solids have distances
+of their own (some sit a few centimetres apart by design). The assisted path needs no
+guard: the pre-motion check has kept the whole of it clear (docs/collision.md).
 """
 
 from __future__ import annotations
