@@ -24,7 +24,7 @@ pytestmark = [
 ]
 
 STILL_RAD = 1e-3  # 0.06 deg: a stopped arm's truth moves by exactly zero; this is slack
-SUITE_TIMEOUT_S = 1200  # the quick subset takes ~3 min on two idle cores; CI may be busy
+SUITE_TIMEOUT_S = 1200  # the quick subset takes ~1 min on two idle cores; CI may be busy
 NO_ARM_AFTER = {"emulator-crash"}  # the arm went with the killed emulator process
 
 
