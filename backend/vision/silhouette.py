@@ -20,8 +20,8 @@ Conditioning: the axis's direction is as good as the two axis planes are apart
 (``plane_angle_deg``); an axis lying almost in the plane through both cameras and the
 object (e.g. along the stereo baseline) is poorly fixed, as it is for taps (`touch`). The
 default scene's handle, resting in its bucket, is such an axis: its planes meet at 8 deg,
-and on the rendered frames each view's plane comes out 0.1-2.5 deg off the truth, the axis
-1.4-20 deg (tests/backend/vision/test_silhouette.py). From exact silhouette lines the axis
+and on the rendered frames each view's plane comes out up to 2.5 deg off the truth, the axis
+5-20 deg (tests/backend/vision/test_silhouette.py). From exact silhouette lines the axis
 is exact (to 1e-9).
 """
 
@@ -98,7 +98,7 @@ def silhouette(
     """The silhouette of the cylinder near ``pixel`` in ``image`` (BGR or grey, uint8), or
     None when no strong edge is within ``radius_px`` or it has no partner."""
     window = _Window(image, pixel, radius_px + max_width_px + SEARCH_MARGIN_PX)
-    for near in _edges_near(window, pixel, radius_px)[:3]:
+    for near in _edges_near(window, pixel, radius_px, wanted=3)[:3]:
         far = _partner(window, near, pixel, max_width_px)
         if far is None:
             continue

@@ -21,8 +21,9 @@ An edge is strong when its contrast, the step across it 2-4 px either side, is a
 handle's step against the bucket (14-26 on the default scene's frames) and far below the
 cable's against the seabed. The snapped point is the foot of the perpendicular from the tap
 on the refined line (within its extent, lengthened by `EXTEND_PX`). On the rendered frames
-of the default scene the snapped points lie within 1.3 px of the handle's true silhouette
-lines (most within 0.5 px; tests/backend/vision/test_snap.py).
+of the default scene the snapped points lie within 1.2 px of the handle's true silhouette
+lines (half within 0.2 px on the NumPy renderer's, 0.6 px on GL's;
+tests/backend/vision/test_snap.py); a snap takes about 7 ms.
 
 A corner (`snap_corner`) is a `cv2.goodFeaturesToTrack` point refined by
 `cv2.cornerSubPix`, kept when the structure tensor's smaller eigenvalue there is at least
@@ -54,7 +55,8 @@ CONTRAST_NEAR_PX, CONTRAST_FAR_PX = 2.0, 4.0  # the sides' grey levels, averaged
 OUTLIER_PX = 0.5  # edge points farther from the fitted line, and 3 MADs, are dropped
 MIN_EDGE_POINTS = 6
 SEARCH_MARGIN_PX = 24.0  # the detection window reaches this far past the radius
-MAX_CANDIDATES = 6  # segments refined per snap, nearest first
+MAX_CANDIDATES = 6  # segments refined per snap, nearest first, at most
+LSD_SLACK_PX = 2.0  # LSD's segments lie within this of the refined edge
 EXTEND_PX = 6.0  # an edge continues this far past its last edge point (a snow flake's gap)
 
 MIN_CORNER_EIGEN = 0.015  # cv2.cornerMinEigenVal (block 5, Sobel 3) of a corner, at least
@@ -139,9 +141,11 @@ class _Window:
         if crop.ndim == 2:
             crop = crop[:, :, None]
         self.channels = [np.ascontiguousarray(crop[:, :, k]) for k in range(crop.shape[2])]
-        self.gray = (
-            cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.shape[2] == 3 else self.channels[0]
-        )
+        colour = crop.shape[2] == 3 and crop.size > 0
+        self.gray = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if colour else self.channels[0]
+        if crop.size == 0:  # the tap far outside the image
+            self.smooth = crop.astype(np.float32)
+            return
         smooth = cv2.GaussianBlur(crop.astype(np.float32), (0, 0), SMOOTH_SIGMA_PX)
         self.smooth = smooth.reshape(crop.shape)
 
@@ -309,18 +313,35 @@ def _fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]
     return centre, direction, inliers, rms
 
 
-def _edges_near(window: _Window, pixel: tuple[float, float], radius_px: float) -> list[EdgeLine]:
-    """Refined edges whose segment passes within ``radius_px`` of ``pixel``, nearest first."""
+def _edges_near(
+    window: _Window, pixel: tuple[float, float], radius_px: float, wanted: int = 1
+) -> list[EdgeLine]:
+    """Refined edges whose segment passes within ``radius_px`` of ``pixel``, nearest first:
+    the ``wanted`` nearest at least (segments are refined nearest first, until ``wanted``
+    edges are nearer than the next segment can be, `LSD_SLACK_PX` allowed for LSD)."""
     segments = _segments(window)
     distances = [_segment_distance(pixel, s) for s in segments]
-    order = [i for i in np.argsort(distances) if distances[i] <= radius_px + 2.0]
-    edges = []
+    order = [i for i in np.argsort(distances) if distances[i] <= radius_px + LSD_SLACK_PX]
+    edges: list[tuple[float, EdgeLine]] = []
     for i in order[:MAX_CANDIDATES]:
+        nearer = [d for d, _ in edges if d < distances[i] - LSD_SLACK_PX]
+        if len(nearer) >= wanted:
+            break
         edge = refine_edge(window, segments[i, :2], segments[i, 2:])
-        if edge is not None and edge.nearest(pixel)[1] <= radius_px:
-            edges.append(edge)
-    edges.sort(key=lambda e: e.nearest(pixel)[1])
-    return edges
+        if edge is None:
+            continue
+        distance = edge.nearest(pixel)[1]
+        if distance <= radius_px and all(_other(edge, e) for _, e in edges):
+            edges.append((distance, edge))
+    edges.sort(key=lambda pair: pair[0])
+    return [edge for _, edge in edges]
+
+
+def _other(a: EdgeLine, b: EdgeLine) -> bool:
+    """Whether two refined edges differ (LSD finds an edge once per colour channel)."""
+    parallel = abs(float(a.direction @ b.direction)) > math.cos(math.radians(2.0))
+    mid = (np.array(a.start) + a.end) / 2
+    return not (parallel and abs(b.signed_distance(tuple(mid))) < 0.5)
 
 
 def nearest_edge(

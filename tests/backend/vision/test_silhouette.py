@@ -12,7 +12,7 @@ from backend.vision.snap import EdgeLine
 
 from . import rendered
 
-AXIS_IMAGE_TOL_PX = 1.0  # the axis's image, its ends, to the true axis's image (measured 0.6)
+AXIS_IMAGE_TOL_PX = 1.0  # the axis's image, its ends, to the true axis's image (measured 0.65)
 WIDTH_TOL_PX = 2.0  # the silhouette's width to the true one (measured 1.5)
 AXIS_TOL_DEG = 1.0  # issue 14: the snapped axis within 1 deg of the truth
 PLANE_TOL_DEG = 3.0  # each view's axis plane to the true one (measured: at most 2.5)
@@ -42,7 +42,7 @@ def test_the_silhouettes_give_the_image_of_the_handles_axis(backend):
     strict=True,
     reason="the handle in its bucket lies 8 deg from the plane through both cameras (its two "
     "axis planes meet at 8 deg) and spans some 30 px: each view's axis plane comes out "
-    "0.1-2.5 deg off, the axis 1.4-20 deg; 1 deg needs a better-conditioned view of a "
+    "up to 2.5 deg off, the axis 5-20 deg; 1 deg needs a better-conditioned view of a "
     "longer cylinder",
 )
 def test_the_handles_axis_from_its_silhouettes_is_within_a_degree(backend):

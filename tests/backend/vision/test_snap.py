@@ -11,7 +11,7 @@ from backend.vision.snap import DEFAULT_RADIUS_PX, snap, snap_corner, snap_edge
 
 from . import rendered
 
-SNAP_TOL_PX = 1.5  # a snapped point to the true silhouette line (measured: at most 1.3)
+SNAP_TOL_PX = 1.5  # a snapped point to the true silhouette line (measured: at most 1.2)
 CORNER_TOL_PX = 0.5  # a snapped corner to the drawn one
 INSIDE_PX = 2.0  # taps this far inside the bar from each silhouette line
 ALONG = range(8, 21, 2)  # of the 29 samples end to end: the middle of the bar
