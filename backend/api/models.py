@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from protocol.messages import N_JOINTS
 
 from ..control.supervisor import Mode
+from ..vision.snap import DEFAULT_RADIUS_PX
 
 # Strict scalars: pydantic's lax mode would take "0.1" or true for a velocity and 1 or
 # "yes" for a flag; a caller that sends those has made a mistake worth hearing about.
@@ -29,6 +30,7 @@ Valve = Literal["stop", "open", "close"]
 CameraName = Literal["left", "right"]
 
 MAX_PIXEL = 100_000.0  # far outside any camera, small enough to stay finite in the math
+MAX_SNAP_RADIUS_PX = 48.0  # a snap looks this far from the tap at most
 
 
 class Request(BaseModel):
@@ -55,6 +57,17 @@ class TapsIn(Request):
 class EpipolarIn(Request):
     camera: CameraName = Field(description="the view the pixel is in")
     pixel: Pixel = Field(description="[u, v] px in that view's raw image")
+
+
+class SnapIn(Request):
+    camera: CameraName = Field(description="the view the tap is in")
+    pixel: Pixel = Field(description="the tap, [u, v] px in that view's raw image")
+    radius_px: Annotated[float, Field(strict=True, gt=0.0, le=MAX_SNAP_RADIUS_PX)] = Field(
+        DEFAULT_RADIUS_PX, description="snap to structure at most this far from the tap, px"
+    )
+    kind: Literal["auto", "edge", "corner"] = Field(
+        "auto", description="auto: a corner within half the radius, else the nearest edge"
+    )
 
 
 class GoIn(Request):
@@ -217,6 +230,18 @@ class PreviewOut(BaseModel):
 class EpipolarOut(BaseModel):
     camera: CameraName = Field(description="the view the curve is drawn in")
     points: list[PixelOut] = Field(description="the curve, px, inside that image")
+
+
+class SnapOut(BaseModel):
+    camera: CameraName = Field(description="the view snapped in")
+    sequence: int = Field(description="the camera frame snapped on (its X-Sequence)")
+    snapped: PixelOut | None = Field(description="the snapped point, px; null: nothing near")
+    line: list[PixelOut] | None = Field(
+        description="an edge's two end points, px (null for a corner or nothing)"
+    )
+    kind: Literal["edge", "corner"] | None
+    strength: float | None = Field(description="the edge's or corner's contrast, grey levels")
+    distance_px: float | None = Field(description="from the tap to the snapped point, px")
 
 
 class ControlOut(BaseModel):

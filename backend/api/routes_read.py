@@ -12,7 +12,16 @@ from fastapi import APIRouter, Query, Response
 from ..errors import NotReady
 from . import serialize
 from .deps import StationDep, permission
-from .models import PROBLEMS, ControlOut, EpipolarIn, EpipolarOut, TargetOut, problem_response
+from .models import (
+    PROBLEMS,
+    ControlOut,
+    EpipolarIn,
+    EpipolarOut,
+    SnapIn,
+    SnapOut,
+    TargetOut,
+    problem_response,
+)
 from .security import Permission
 from .serialize import events_out
 from .state_models import AuditEntryOut, EventOut, StateOut
@@ -77,6 +86,15 @@ def frame(camera: Literal["left", "right"], station: StationDep) -> Response:
 @router.post("/vision/epipolar", summary="The other view's epipolar curve of a pixel")
 def epipolar(body: EpipolarIn, station: StationDep) -> EpipolarOut:
     return EpipolarOut(**station.epipolar(body.camera, body.pixel))
+
+
+@router.post(
+    "/vision/snap",
+    summary="A tap snapped to the nearest strong edge or corner of the view's newest frame",
+    responses={409: problem_response("not_ready: no frame from that camera yet")},
+)
+def snap(body: SnapIn, station: StationDep) -> SnapOut:
+    return SnapOut(**station.snap(body.camera, body.pixel, body.radius_px, body.kind))
 
 
 @router.get(

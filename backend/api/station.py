@@ -13,6 +13,9 @@ import time
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, TypeVar
 
+import cv2
+import numpy as np
+
 from protocol.errors import ConfigError
 from protocol.messages import ValveCommand
 
@@ -32,6 +35,7 @@ from ..errors import (
     Unauthorized,
 )
 from ..vision import Camera, ImageTaps, PoseEstimate, Taps
+from ..vision.snap import snap as snap_to_image
 from . import serialize
 from .audit import AuditLog
 from .control_lock import ControlLock
@@ -285,6 +289,27 @@ class Station:
         other = 1 - index
         points = epipolar_curve(self.cameras[index], self.cameras[other], pixel)
         return {"camera": serialize.SIDES[other], "points": points}
+
+    def snap(self, camera: str, pixel: tuple[float, float], radius_px: float, kind: str) -> dict:
+        """A tap snapped onto the newest frame of ``camera`` (`backend.vision.snap`)."""
+        stream = self.backend.streams.get(camera)
+        latest = stream.latest() if stream is not None else None
+        if latest is None:
+            raise NotReady(f"no frame from camera {camera} yet: nothing to snap to")
+        image = cv2.imdecode(np.frombuffer(latest.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            raise NotReady(f"the newest frame from camera {camera} cannot be decoded")
+        found = snap_to_image(image, pixel, radius_px, kind)
+        answer = {"camera": camera, "sequence": latest.sequence}
+        if found is None:
+            return answer | dict.fromkeys(("snapped", "line", "kind", "strength", "distance_px"))
+        return answer | {
+            "snapped": list(found.point),
+            "line": None if found.line is None else [list(p) for p in found.line],
+            "kind": found.kind,
+            "strength": round(found.strength, 1),
+            "distance_px": round(found.distance_px, 3),
+        }
 
     def cameras_out(self) -> dict:
         calibrations = self.backend.cameras

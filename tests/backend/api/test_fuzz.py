@@ -253,6 +253,7 @@ def test_the_openapi_describes_every_endpoint_of_docs_api(api: Api) -> None:
     documented = {
         ("get", "/health"), ("get", "/state"), ("get", "/events"), ("get", "/cameras"),
         ("get", "/cameras/{camera}/frame.jpg"), ("post", "/vision/epipolar"),
+        ("post", "/vision/snap"),
         ("post", "/targets"), ("get", "/targets/current"), ("delete", "/targets/current"),
         ("post", "/plan"), ("post", "/go"), ("post", "/stop"), ("post", "/estop"),
         ("post", "/enable"), ("put", "/mode"), ("put", "/tool-possession"),

@@ -23,9 +23,11 @@ from scipy.spatial.transform import Rotation
 
 from backend.api.state_models import AuditEntryOut, EventOut, StateOut
 from backend.control.supervisor import Activity
+from backend.vision.stream import StreamFrame
 from protocol.messages import ControllerState
 from rig.scenes import DEFAULT_OBJECT, project
 
+from ..vision import rendered
 from .conftest import (
     MOVED_RAD,
     MOVING_SPEED_RAD_S,
@@ -49,6 +51,7 @@ POSITION_TOLERANCE_M = 1e-3  # the estimate of DEFAULT_OBJECT from ideal taps
 ROTATION_TOLERANCE_DEG = 0.1
 PIXEL_TOLERANCE_PX = 0.5  # overlays against OpenCV's projection of the same point
 EPIPOLAR_TOLERANCE_PX = 1.0  # the true point's distance from its epipolar curve
+SNAP_TOLERANCE_PX = 1.5  # a snapped point to the true edge (as tests/backend/vision/test_snap.py)
 TCP_TOLERANCE_M = 1e-3  # a preview's first sample against the TCP at rest
 GOAL_TOLERANCE_M = 3e-3  # the arm at the end of a motion (goal tolerance 2 mm + estimate)
 OFFSET_M = 0.150  # T_O of eq. 5 in protocol/rig.toml
@@ -247,6 +250,7 @@ ENDPOINTS: list[tuple[str, str, dict | None]] = [
     ("GET", "/cameras", None),
     ("GET", "/cameras/left/frame.jpg", None),
     ("POST", "/vision/epipolar", {"camera": "left", "pixel": [320.0, 240.0]}),
+    ("POST", "/vision/snap", {"camera": "left", "pixel": [320.0, 240.0]}),
     ("POST", "/targets", {}),
     ("GET", "/targets/current", None),
     ("DELETE", "/targets/current", None),
@@ -350,6 +354,14 @@ BAD_INPUT = [
         {"json": {"camera": "middle", "pixel": [1.0, 2.0]}}, "422 invalid", "camera"),
     bad("epipolar-nan", "POST /vision/epipolar", raw(b'{"camera": "left", "pixel": [NaN, 2]}'),
         "422 invalid", "pixel"),
+    bad("snap-radius-zero", "POST /vision/snap",
+        {"json": {"camera": "left", "pixel": [1.0, 2.0], "radius_px": 0}}, "422 invalid",
+        "radius_px"),
+    bad("snap-radius-huge", "POST /vision/snap",
+        {"json": {"camera": "left", "pixel": [1.0, 2.0], "radius_px": 500.0}}, "422 invalid",
+        "radius_px"),
+    bad("snap-kind", "POST /vision/snap",
+        {"json": {"camera": "left", "pixel": [1.0, 2.0], "kind": "blob"}}, "422 invalid", "kind"),
     bad("release-to-a-number", "POST /control/release", {"json": {"to": 5}}, "422 invalid",
         "to"),
     bad("audit-limit-zero", "GET /audit", {"params": {"limit": 0}}, "422 invalid", "limit"),
@@ -803,6 +815,52 @@ def test_the_epipolar_curve_passes_through_the_true_point(
         )
         pixel = project(calibration, point[None, :])[0]
         assert distance_to_polyline(pixel, np.array(answer["points"])) < EPIPOLAR_TOLERANCE_PX
+
+
+class StillStream:
+    """A camera stream holding one frame (the backend reads ``latest()``, the hub
+    ``listeners``, the status figures ``status``)."""
+
+    def __init__(self, camera: str, jpeg: bytes) -> None:
+        self.frame = StreamFrame(camera, jpeg, 7, time.time(), time.time())
+        self.status = "live"
+        self.listeners: list = []
+
+    def latest(self) -> StreamFrame:
+        return self.frame
+
+
+def test_a_tap_snaps_onto_the_newest_frame(api: Api, monkeypatch) -> None:
+    """The default scene rendered (`tests/backend/vision/rendered`) as the left camera's
+    newest frame; the oracle is the handle's silhouette line projected by OpenCV."""
+    snap_request = {"camera": "left", "pixel": [320.0, 240.0]}
+    assert_problem(api.post("/vision/snap", "viewer", json=snap_request), 409, "not_ready")
+    image = rendered.frames("numpy")["left"]
+    ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, rendered.JPEG_QUALITY])
+    assert ok
+    monkeypatch.setitem(api.rig.backend.streams, "left", StillStream("left", jpeg.tobytes()))
+    axis, line, _ = rendered.handle_lines("left")
+    towards = (axis[14] - line[14]) / np.linalg.norm(axis[14] - line[14])
+    tap = line[14] + 2.0 * towards
+    answer = api.ok(
+        "POST", "/vision/snap", "viewer", json={"camera": "left", "pixel": tap.tolist()}
+    )
+    assert answer["kind"] == "edge" and answer["sequence"] == 7 and len(answer["line"]) == 2
+    assert rendered.distance_to_polyline(answer["snapped"], line) < SNAP_TOLERANCE_PX
+    assert answer["distance_px"] == pytest.approx(2.0, abs=SNAP_TOLERANCE_PX)
+    water = api.ok("POST", "/vision/snap", "viewer", json={"camera": "left", "pixel": [40.0, 40.0]})
+    assert water == {
+        "camera": "left",
+        "sequence": 7,
+        "snapped": None,
+        "line": None,
+        "kind": None,
+        "strength": None,
+        "distance_px": None,
+    }
+    # on the handle's axis, its silhouette lines 3.2 px away: nothing within 2 px
+    narrow = {"camera": "left", "pixel": axis[14].tolist(), "radius_px": 2.0}
+    assert api.ok("POST", "/vision/snap", "viewer", json=narrow)["snapped"] is None
 
 
 def test_tool_possession_changes_the_offset_of_the_current_target(api: Api) -> None:
