@@ -61,6 +61,12 @@ def ideal_taps(cameras: Cameras, pose: np.ndarray, noise_px: float = 0.0, rng=No
     return taps
 
 
+def taps_json(raw: dict) -> dict:
+    """The ``{"left": {"t": (u, v), ...}, ...}`` form of `ideal_taps` as the API's
+    `POST /targets` body."""
+    return {side: {k: list(p) for k, p in points.items()} for side, points in raw.items()}
+
+
 def as_taps(raw: dict) -> Taps:
     """The ``{"left": {"t": (u, v), ...}, ...}`` form of `ideal_taps` as estimator input."""
     return Taps(*(ImageTaps(*(raw[side][k] for k in "txy")) for side in ("left", "right")))

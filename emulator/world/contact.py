@@ -28,7 +28,7 @@ apart are queried once in a long while, pairs near each other every step.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,10 +112,22 @@ class _Witness:
 
 
 class _Poses:
-    """The solids' coal transforms for one update, each set once, when a query needs it."""
+    """The solids' coal transforms for one update, each set once, when a query needs it:
+    the monitor's own, or (for a query outside the world's lock) ``transforms`` of the
+    caller's, with the scene's shared (they never change) and the tool's part poses from
+    ``tool_part``."""
 
-    def __init__(self, monitor: ContactMonitor, inputs: list[float], tool_pose: np.ndarray):
+    def __init__(
+        self,
+        monitor: ContactMonitor,
+        inputs: list[float],
+        tool_pose: np.ndarray,
+        transforms: list[coal.Transform3s] | None = None,
+        tool_part: Callable[[str], np.ndarray] | None = None,
+    ):
         self._monitor, self._inputs, self._tool_pose = monitor, inputs, tool_pose
+        self._transforms = monitor.transforms if transforms is None else transforms
+        self._tool_part = monitor.tool_part_pose if tool_part is None else tool_part
         self.frames: dict[str, np.ndarray] | None = None
         self._set: set[int] = set()
 
@@ -126,17 +138,16 @@ class _Poses:
         return self.frames
 
     def transform(self, index: int) -> coal.Transform3s:
-        monitor = self._monitor
-        transform = monitor.transforms[index]
+        transform = self._transforms[index]
         if index in self._set:
             return transform
-        solid = monitor.solids[index]
+        solid = self._monitor.solids[index]
         if solid.carrier == "scene":
             return transform  # set once: the scene never moves
         if solid.carrier == "arm":
             pose = self.link_frames()[solid.link] @ solid.local
         else:
-            pose = self._tool_pose @ monitor.tool_part_pose(solid.name)
+            pose = self._tool_pose @ self._tool_part(solid.name)
         _set_transform(transform, pose)
         self._set.add(index)
         return transform
@@ -169,6 +180,7 @@ class ContactMonitor:
                 self._radii[k, :-1] = radii
                 self._moves[k] = self.chain.moved_by(solid.link)
         self._tool = np.array([s.carrier == "tool" for s in self.solids])
+        self._arm = np.array([s.carrier == "arm" for s in self.solids])
         gap = np.array([s.name.startswith(TOOL_FINGER_PREFIX) for s in self.solids])
         # A tool finger moves by half the gap's change: the stroke times the opening's.
         jaws = scene.tool.jaws
@@ -229,8 +241,7 @@ class ContactMonitor:
         """The state `nearest` measures (None before the first update)."""
         if self._last is None:
             return None
-        arm = np.array([s.carrier == "arm" for s in self.solids])
-        moving = arm | (self._tool & self._held)
+        moving = self._arm | (self._tool & self._held)
         pairs = np.flatnonzero((moving[self._a] | moving[self._b]) & ~self._excused)
         tool_local = {
             s.name: self.tool_part_pose(s.name) for s in self.solids if s.carrier == "tool"
@@ -240,17 +251,13 @@ class ContactMonitor:
     def nearest(self, frozen: Frozen, count: int) -> list[Nearness]:
         """The ``count`` nearest of ``frozen``'s pairs, every one queried exactly (a few
         milliseconds: for the harness, never the loop's step)."""
-        n = len(frozen.inputs) - 2
-        frames = self.chain.frames(frozen.inputs[:n], frozen.inputs[n])
-        transforms = []
-        for solid in self.solids:
-            if solid.carrier == "arm":
-                pose = frames[solid.link] @ solid.local
-            elif solid.carrier == "tool":
-                pose = frozen.tool_pose @ frozen.tool_local[solid.name]
-            else:
-                pose = solid.local
-            transforms.append(coal.Transform3s(np.ascontiguousarray(pose[:3, :3]), pose[:3, 3]))
+        transforms = [
+            shared if solid.carrier == "scene" else coal.Transform3s()
+            for solid, shared in zip(self.solids, self.transforms, strict=True)
+        ]
+        poses = _Poses(
+            self, list(frozen.inputs), frozen.tool_pose, transforms, frozen.tool_local.__getitem__
+        )
         request, result = coal.DistanceRequest(), coal.DistanceResult()
         found = []
         for p in frozen.pairs.tolist():
@@ -258,9 +265,9 @@ class ContactMonitor:
             result.clear()
             distance = coal.distance(
                 self.solids[a].shape,
-                transforms[a],
+                poses.transform(a),
                 self.solids[b].shape,
-                transforms[b],
+                poses.transform(b),
                 request,
                 result,
             )

@@ -181,15 +181,14 @@ def encoder_failure(rig: FaultRig) -> Result:
 
 def stuck_joint(rig: FaultRig) -> Result:
     """An assisted motion with its fastest joint stuck: the tracking-error abort."""
-    from ..scenes import DEFAULT_OBJECT, ideal_taps  # OpenCV, only where it is needed
+    from ..scenes import DEFAULT_OBJECT, ideal_taps, taps_json  # OpenCV, only where needed
 
     api, truth = rig.api(), TruthRecorder(rig.harness)
     taps = ideal_taps(load_section("cameras", Cameras), DEFAULT_OBJECT)
     with truth:
         api.enable()
         api.ok("PUT", "/mode", {"mode": "assist"})
-        body = {side: {k: list(p) for k, p in t.items()} for side, t in taps.items()}
-        api.ok("POST", "/targets", body)
+        api.ok("POST", "/targets", taps_json(taps))
         plan = api.ok("POST", "/plan", {})
         api.ok("POST", "/go", {"plan_id": plan["plan_id"]})
         moving = truth.wait(lambda s: max(map(abs, s.v)) > 0.02, 10.0)

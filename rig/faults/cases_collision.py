@@ -150,14 +150,14 @@ def _refused(
 ) -> Result:
     """An assisted goal in front of ``object_pose`` (ideal taps of it, as the page sends
     them): `POST /plan` must refuse it as a collision naming ``what``, before any motion."""
-    from ..scenes import ideal_taps  # OpenCV, only where it is needed
+    from ..scenes import ideal_taps, taps_json  # OpenCV, only where it is needed
 
     api, truth = rig.api(), TruthRecorder(rig.harness)
     taps = ideal_taps(load_section("cameras", Cameras), object_pose)
     with truth:
         api.enable()
         api.ok("PUT", "/mode", {"mode": "assist"})
-        api.ok("POST", "/targets", {s: {k: list(p) for k, p in t.items()} for s, t in taps.items()})
+        api.ok("POST", "/targets", taps_json(taps))
         asked = time.monotonic()
         response = api.call("POST", "/plan", {})
         answered = time.monotonic()

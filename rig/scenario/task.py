@@ -36,7 +36,7 @@ from emulator.world.tasks import cable_grip_tcp_pose, handle_grasp_pose
 from protocol.bearer import bus_authorization
 from protocol.cameras import Cameras
 
-from ..scenes import ideal_taps
+from ..scenes import ideal_taps, taps_json
 from .model import OperatorPostures, Scenario
 from .operator import MAX_RECOVERIES, ApiError, Operator, OperatorError
 
@@ -243,7 +243,7 @@ class Task:
             off += [k for k, (u, v) in points.items() if not (0 <= v + 0.5 < height)]
             if off:
                 raise OperatorError(f"taps {', '.join(off).upper()} are off the {side} image")
-        return {side: {k: list(p) for k, p in points.items()} for side, points in taps.items()}
+        return taps_json(taps)
 
     def _assisted_motion(self, what: str) -> dict:
         """Plan to the current target (the preview), go, and wait until the arm holds the

@@ -47,15 +47,24 @@ def drive(case: Case, sign: float = 1.0) -> MotionCommand:
     return MotionCommand(tuple(velocities))
 
 
-def depth_of_the_finger(node, solid: str) -> float:
-    """How deep the drawn finger reaches into the drawn solid, by its samples, m."""
+def drawn_solids(node) -> dict:
+    """The solids as the world draws them now, by their drawn names."""
     world, scene = node.world, node.config.scene
     frames = geo.arm_link_frames(world.robot, node.plant.q, node.jaw.opening / 2)
-    drawn = {
+    return {
         p.name: p
         for p in scene_primitives(scene, world.robot, frames, world.tool_pose, node.tool.opening)
     }
-    finger = Sampled.of(next(p for n, p in drawn.items() if FINGER in n), SPACING_M)
+
+
+def sampled_finger(drawn: dict, finger: str = FINGER) -> Sampled:
+    return Sampled.of(next(p for n, p in drawn.items() if finger in n), SPACING_M)
+
+
+def depth_of_the_finger(node, solid: str) -> float:
+    """How deep the drawn finger reaches into the drawn solid, by its samples, m."""
+    drawn = drawn_solids(node)
+    finger = sampled_finger(drawn)
     if drawn[solid].shape == "plane":
         return max(0.0, float(drawn[solid].pose[2, 3] - finger.points[:, 2].min()))
     return Sampled.of(drawn[solid], SPACING_M).depth_inside(finger.points)

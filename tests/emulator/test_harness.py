@@ -10,11 +10,16 @@ import pytest
 from scipy.spatial import cKDTree
 
 from emulator.harness import HarnessServer
-from emulator.world import geometry as geo
 from emulator.world.contact import CONTACT_TOLERANCE_M
-from emulator.world.meshes import scene_primitives
 
-from .test_contact_stops import FINGER, ONTO_THE_ROV, SPACING_M, drive
+from .test_contact_stops import (
+    FINGER,
+    ONTO_THE_ROV,
+    SPACING_M,
+    drawn_solids,
+    drive,
+    sampled_finger,
+)
 from .world.surfaces import Sampled
 
 TOKEN = "harness-token-0123456789"
@@ -107,14 +112,8 @@ def test_truth_counts_the_contacts_and_a_reset_clears_them(make_harness):
 def sampled_distance_m(node, finger: str, solid: str) -> float:
     """The drawn finger's and the drawn solid's nearest surface samples, apart (m): an
     upper bound on their distance, within the two spacings of it."""
-    world, scene = node.world, node.config.scene
-    frames = geo.arm_link_frames(world.robot, node.plant.q, node.jaw.opening / 2)
-    drawn = {
-        p.name: p
-        for p in scene_primitives(scene, world.robot, frames, world.tool_pose, node.tool.opening)
-    }
-    a = Sampled.of(next(p for n, p in drawn.items() if finger in n), SPACING_M)
-    b = Sampled.of(drawn[solid], SPACING_M)
+    drawn = drawn_solids(node)
+    a, b = sampled_finger(drawn, finger), Sampled.of(drawn[solid], SPACING_M)
     return float(cKDTree(b.points).query(a.points)[0].min())
 
 

@@ -42,6 +42,16 @@ def at_gap(gap_m: float) -> np.ndarray:
     return np.array([WALL_M - gap_m, 0, 0, 0, 0, 0])
 
 
+def scaled_at(gap_m: float, scale: float) -> ClearanceGuard:
+    """A guard that has just scaled a 0.1 rad/s approach at ``gap_m``, checked to have
+    scaled it by ``scale``, its direction kept."""
+    g = guard()
+    out = g.limit(at_gap(gap_m), velocity(0.1))
+    assert g.scale == pytest.approx(scale, abs=1e-12)
+    np.testing.assert_allclose(out, velocity(0.1) * scale, atol=1e-12)
+    return g
+
+
 def test_far_from_the_wall_the_command_is_untouched() -> None:
     g = guard()
     out = g.limit(np.zeros(6), velocity(0.2))
@@ -56,10 +66,7 @@ def test_far_from_the_wall_the_command_is_untouched() -> None:
 def test_toward_the_wall_the_command_scales_linearly_with_the_gap_ahead(
     gap_m: float, scale: float
 ) -> None:
-    g = guard()
-    out = g.limit(at_gap(gap_m), velocity(0.1))
-    assert g.scale == pytest.approx(scale, abs=1e-12)
-    np.testing.assert_allclose(out, velocity(0.1) * scale, atol=1e-12)  # direction kept
+    g = scaled_at(gap_m, scale)
     if scale < 1.0:
         assert g.limited_by.other == "wall"
 
@@ -72,10 +79,7 @@ def test_toward_the_wall_the_command_scales_linearly_with_the_gap_ahead(
 def test_near_the_stop_the_approach_creeps_until_it_reaches_it_and_then_stops(
     gap_m: float, scale: float
 ) -> None:
-    g = guard()
-    out = g.limit(at_gap(gap_m), velocity(0.1))
-    assert g.scale == pytest.approx(scale, abs=1e-12)
-    np.testing.assert_allclose(out, velocity(0.1) * scale, atol=1e-12)
+    scaled_at(gap_m, scale)
 
 
 def test_a_nearer_pair_that_does_not_change_does_not_hide_the_wall() -> None:
