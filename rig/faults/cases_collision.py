@@ -162,7 +162,7 @@ def _refused(
     """An assisted goal in front of ``object_pose`` (ideal taps of it, as the page sends
     them, X and Y ``tap_length_m`` along its axes, else the usual 0.2 m): `POST /plan` must
     refuse it as a collision naming ``what``, before any motion."""
-    from ..scenes import TAP_AXIS_LENGTH_M, ideal_taps  # OpenCV, only where it is needed
+    from ..scenes import TAP_AXIS_LENGTH_M, ideal_taps, taps_json  # OpenCV, only where needed
 
     api, truth = rig.api(), TruthRecorder(rig.harness)
     length = TAP_AXIS_LENGTH_M if tap_length_m is None else tap_length_m
@@ -170,7 +170,7 @@ def _refused(
     with truth:
         api.enable()
         api.ok("PUT", "/mode", {"mode": "assist"})
-        api.ok("POST", "/targets", {s: {k: list(p) for k, p in t.items()} for s, t in taps.items()})
+        api.ok("POST", "/targets", taps_json(taps))
         asked = time.monotonic()
         response = api.call("POST", "/plan", {})
         answered = time.monotonic()
