@@ -20,6 +20,8 @@ export const COLORS = {
   // for this one exactly).
   ellipse: "#ff9a1f",
   redo: "#ffb020", // a tap the backend asks to place again: the page's warning colour
+  // A snap suggestion: white, apart from every marker's colour (the tests look for it).
+  snap: "#ffffff",
   outline: "rgba(0, 0, 0, 0.85)",
 };
 const CONE_FILL_ALPHA = 0.3;
@@ -112,6 +114,27 @@ export function cone(ctx, points, unit, color) {
   ctx.strokeStyle = color;
   ctx.lineWidth = 1.5 * unit;
   ctx.stroke();
+  ctx.restore();
+}
+
+// A snap suggestion while a point is placed: the edge it lies on (thin, dashed) and a ring on
+// the snapped point with a dot at its centre, where the point goes on release.
+export function snapSuggestion(ctx, snap, unit) {
+  if (!isPoint(snap?.snapped)) return;
+  if (Array.isArray(snap.line)) polyline(ctx, snap.line, unit, { color: COLORS.snap, width: 1.5, dash: [4, 3] });
+  const [u, v] = snap.snapped;
+  ctx.save();
+  for (const [color, width] of [[COLORS.outline, 5], [COLORS.snap, 2.5]]) {
+    ctx.beginPath();
+    ctx.arc(u, v, 6 * unit, 0, 2 * Math.PI);
+    ctx.strokeStyle = color;
+    ctx.lineWidth = width * unit;
+    ctx.stroke();
+  }
+  ctx.beginPath();
+  ctx.arc(u, v, 1.5 * unit, 0, 2 * Math.PI);
+  ctx.fillStyle = COLORS.snap;
+  ctx.fill();
   ctx.restore();
 }
 

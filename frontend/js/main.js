@@ -8,6 +8,7 @@ import { DEFAULT_MAX_AGE_MS, LatestDecoder, parseFrame } from "./frames.js";
 import { View } from "./views.js";
 import { Loupe } from "./loupe.js";
 import { Taps } from "./taps.js";
+import { Snapper } from "./snap.js";
 import { Assist } from "./assist.js";
 import { Controls } from "./controls.js";
 import { Jog } from "./jog.js";
@@ -25,7 +26,14 @@ buildJointRows();
 
 const rest = createRest({ getToken, onUnauthorized });
 const assist = new Assist(rest, views);
-const taps = new Taps(views, new Loupe($("loupe")), {
+// A snap suggestion came or went: the view draws it, the step line says where T goes.
+const snapper = new Snapper(rest, {
+  onChanged: (camera) => {
+    views[camera].invalidate();
+    taps.update();
+  },
+});
+const taps = new Taps(views, new Loupe($("loupe")), snapper, {
   onPlaced: (camera, key) => assist.tapPlaced(camera, key),
   onMoving: (camera, key, pos) => assist.tapsMoving(camera, key, pos),
   onCleared: () => assist.tapsCleared(),

@@ -48,6 +48,8 @@ export const app = {
   epipolar: { left: null, right: null }, // guide drawn IN that view (from the other's T)
   drag: null, // {camera, key, pos} while a marker is being placed or dragged
   redo: [], // [{camera, tap}]: the taps a refused estimate asks to place again
+  snap: null, // the snap suggestion for the point being placed (POST /vision/snap + asked)
+  snapped: null, // {camera, key, raw, at}: the last point placed on a snap, until changed
 };
 window.uw3hil = app;
 

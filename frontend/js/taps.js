@@ -18,9 +18,10 @@ const WHAT = {
 };
 
 export class Taps {
-  constructor(views, loupe, { onPlaced, onMoving, onCleared }) {
+  constructor(views, loupe, snapper, { onPlaced, onMoving, onCleared }) {
     this.views = views; // {left: View, right: View}
     this.loupe = loupe;
+    this.snapper = snapper;
     this.onPlaced = onPlaced; // (camera, key) after a point is placed or moved
     this.onMoving = onMoving; // (camera, key, [u, v]) while a point is moved
     this.onCleared = onCleared;
@@ -29,6 +30,8 @@ export class Taps {
     this.notice = "";
     for (const camera of CAMERAS) this.listen(views[camera]);
     document.getElementById("btn-clear-taps").addEventListener("click", () => this.clear());
+    this.unsnapButton = document.getElementById("btn-unsnap");
+    this.unsnapButton.addEventListener("click", () => this.unsnap());
     this.update();
   }
 
@@ -118,6 +121,7 @@ export class Taps {
     const anchor = g.view.imageToClient(pos[0], pos[1]);
     // The loupe centres on the point being placed, offset from where the finger is.
     this.loupe.show(g.view, pos[0], pos[1], anchor.x, anchor.y, COLORS[g.key]);
+    this.snapper.track(g.view.name, pos);
     g.view.invalidate();
     this.update();
   }
@@ -143,11 +147,16 @@ export class Taps {
     if (!g || g.view !== view || g.pointerId !== ev.pointerId) return;
     if (commit && ev.type === "pointerup") this.track(ev); // the release point is the point
     this.gesture = null;
-    const pos = app.drag?.pos;
+    const raw = app.drag?.pos;
+    // Released on the suggestion shown: the point goes to the snapped one.
+    const snapped = raw ? this.snapper.take(view.name, raw) : null;
+    const pos = snapped ?? raw;
     app.drag = null;
     this.loupe.hide();
+    app.snapped = null;
     if (commit && pos) {
       app.taps[view.name][g.key] = [pos[0], pos[1]];
+      if (snapped) app.snapped = { camera: view.name, key: g.key, raw: [raw[0], raw[1]], at: pos };
     } else if (g.original) {
       app.taps[view.name][g.key] = g.original; // a cancelled drag puts the marker back
     }
@@ -157,8 +166,24 @@ export class Taps {
     emit("taps");
   }
 
+  // "Keep my tap": the last snapped point back where the finger released it.
+  unsnap() {
+    const s = app.snapped;
+    if (!s || this.gesture) return;
+    app.snapped = null;
+    const p = app.taps[s.camera][s.key];
+    if (!p || p[0] !== s.at[0] || p[1] !== s.at[1]) return this.update(); // moved since
+    app.taps[s.camera][s.key] = s.raw;
+    this.views[s.camera].invalidate();
+    this.update();
+    this.onPlaced(s.camera, s.key);
+    emit("taps");
+  }
+
   clear() {
+    app.snapped = null;
     if (this.gesture) {
+      this.snapper.drop();
       this.loupe.hide();
       this.gesture = null;
       app.drag = null;
@@ -181,9 +206,10 @@ export class Taps {
     if (g) {
       const letter = pointLetter(g.key);
       const near = g.candidate ? ` (slide to move ${pointLetter(g.candidate.key)} instead)` : "";
+      const onto = app.snap?.camera === g.view.name ? ` on the ${app.snap.kind} (ring)` : "";
       text = g.original
-        ? `${label(g.view.name)} view: moving ${letter} — release to put it here.`
-        : `${label(g.view.name)} view: release to place ${letter} — ${WHAT[g.key]}${near}.`;
+        ? `${label(g.view.name)} view: moving ${letter} — release to put it here${onto}.`
+        : `${label(g.view.name)} view: release to place ${letter}${onto} — ${WHAT[g.key]}${near}.`;
     } else if (this.notice) {
       text = this.notice;
     } else if (step) {
@@ -192,6 +218,11 @@ export class Taps {
     } else {
       text = "All six points placed. Drag a marker to adjust it, or Clear taps to start again.";
     }
+    const s = app.snapped;
+    if (s && !g) {
+      const d = Math.hypot(s.at[0] - s.raw[0], s.at[1] - s.raw[1]);
+      text = `${pointLetter(s.key)} snapped ${d.toFixed(1)} px (Keep my tap undoes it). ${text}`;
+    }
     setText(stepEl, text);
     stepEl.dataset.camera = g?.view.name ?? step?.camera ?? "";
     stepEl.dataset.point = g?.key ?? step?.key ?? "";
@@ -199,6 +230,7 @@ export class Taps {
       const list = POINTS.map((k) => `${pointLetter(k)} ${app.taps[camera][k] ? "✓" : "·"}`).join("  ");
       setText(document.getElementById(`taps-${camera}`), list);
     }
+    this.unsnapButton.hidden = !app.snapped || Boolean(g);
     const any = CAMERAS.some((c) => POINTS.some((k) => app.taps[c][k]));
     document.getElementById("btn-clear-taps").disabled = !any && !app.target;
   }

@@ -8,7 +8,8 @@
 import { app, POINTS, recordGlass, recordHops } from "./store.js";
 import { DEFAULT_MAX_AGE_MS, frameAgeMs } from "./frames.js";
 import {
-  closedLine, COLORS, cone, frameAxes, marker, placeholder, polyline, redoRing, warningLine,
+  closedLine, COLORS, cone, frameAxes, marker, placeholder, polyline, redoRing, snapSuggestion,
+  warningLine,
 } from "./draw.js";
 
 const LETTERS = { t: "T", x: "X", y: "Y" };
@@ -188,6 +189,7 @@ export class View {
     }
     const refused = app.refused;
     if (!path && refused?.path?.[this.name]) drawRefused(ctx, refused, refused.path[this.name], unit);
+    if (drag && app.snap?.camera === this.name) snapSuggestion(ctx, app.snap, unit);
     if (drag && showDrag) marker(ctx, drag.pos, LETTERS[drag.key], COLORS[drag.key], unit, { lifted: true });
   }
 

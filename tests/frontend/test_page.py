@@ -213,12 +213,23 @@ def canvas_size(page: Any, side: str) -> tuple[int, int]:
     )
 
 
+def set_snap(page: Any, on: bool) -> None:
+    """Snapping on or off (the page's toggle). The taps of exact projections turn it off:
+    a tap is only snapped when the suggestion comes before the release, which a click may
+    or may not leave time for."""
+    button = page.locator("#btn-snap")
+    if (button.get_attribute("aria-pressed") == "true") != on:
+        button.click()
+    assert button.get_attribute("aria-pressed") == str(on).lower()
+
+
 def tap_pose(page: Any, cameras: Any, pose: np.ndarray) -> dict:
     """Takes control (the target is the holder's to set), clears the taps, taps the
     projections (OpenCV) of ``pose``'s T, X and Y on both views in that order with real
     mouse clicks, checks that every marker landed exactly where it was tapped and returns
     the page's target."""
     take_control(page)
+    set_snap(page, False)
     expected = ideal_taps(cameras, pose)
     if page.locator("#btn-clear-taps").is_enabled():  # disabled with nothing to clear
         page.locator("#btn-clear-taps").click()

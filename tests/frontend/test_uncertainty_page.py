@@ -18,18 +18,22 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pytest
 
 from rig.scenes import ideal_taps
 from rig.study import OBJECTS
+from tests.backend.vision.rendered import distance_to_polyline, handle_lines
 
 from .conftest import SCREENSHOT_DIR_ENV
 from .test_page import (
     SIDES,
+    TAP_PLACEMENT_PX,
     UI_TIMEOUT_S,
     canvas_patches,
     image_to_client,
     js,
     pytestmark,  # noqa: F401  (the same marks and skip: a browser, processes)
+    set_snap,
     state,
     take_control,
     tap_pose,
@@ -68,9 +72,7 @@ def image_px_per_css_px(page: Any, side: str) -> float:
     )
 
 
-def tap_pixels(page: Any, taps: dict) -> None:
-    """Clears the taps and taps these pixels, T, X, Y on each view, with the mouse."""
-    take_control(page)
+def clear_taps(page: Any) -> None:
     if page.locator("#btn-clear-taps").is_enabled():
         page.locator("#btn-clear-taps").click()
     wait_until(
@@ -79,9 +81,87 @@ def tap_pixels(page: Any, taps: dict) -> None:
         "the taps cleared",
         page=page,
     )
+
+
+def tap_pixels(page: Any, taps: dict) -> None:
+    """Clears the taps and taps these pixels, T, X, Y on each view, with the mouse."""
+    take_control(page)
+    set_snap(page, False)
+    clear_taps(page)
     for side in SIDES:
         for key in "txy":
             page.mouse.click(*image_to_client(page, side, taps[side][key]))
+
+
+# -- snapping ------------------------------------------------------------------------------
+SNAP_SIDE = "right"  # the arm at rest hides part of the handle from the left camera
+INSIDE_PX = 2.0  # the press, this far inside the handle from its silhouette line
+SNAP_TOL_PX = 1.5  # the snapped point to the silhouette line (OpenCV's projection)
+SNAP_RING_CSS = 6  # draw.js snapSuggestion's ring radius
+WHITE_LEVEL = 225
+
+
+def press_inside_the_handle(page: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Mouse down 2 px inside the handle from its first silhouette line, in the middle of
+    the bar: the line (projected by OpenCV from the scene's geometry) and the press (px)."""
+    axis, line, _ = handle_lines(SNAP_SIDE)
+    i = len(line) // 2
+    inward = (axis[i] - line[i]) / np.linalg.norm(axis[i] - line[i])
+    press = line[i] + INSIDE_PX * inward
+    page.mouse.move(*image_to_client(page, SNAP_SIDE, tuple(press)))
+    page.mouse.down()
+    return line, press
+
+
+def test_a_tap_snaps_to_the_handle_s_edge_shown_first_and_the_operator_can_refuse_it(
+    operator_page, save_screenshot
+):
+    page = operator_page
+    take_control(page)
+    set_snap(page, True)
+    clear_taps(page)
+    line, press = press_inside_the_handle(page)
+    suggestion = wait_until(
+        lambda: js(page, "() => window.uw3hil.snap"), UI_TIMEOUT_S, "a snap suggestion", page
+    )
+    snapped = np.array(suggestion["snapped"])
+    assert suggestion["camera"] == SNAP_SIDE and suggestion["kind"] == "edge", suggestion
+    assert distance_to_polyline(snapped, line) < SNAP_TOL_PX, (snapped, press)
+    assert "on the edge (ring)" in page.locator("#tap-step").inner_text()
+    # Shown before it is taken: the white ring around the snapped point on the view.
+    page.wait_for_timeout(300)
+    radius = SNAP_RING_CSS * image_px_per_css_px(page, SNAP_SIDE)
+    angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = snapped + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    patches = canvas_patches(page, SNAP_SIDE, ring.tolist(), half=1)
+    white = (patches >= WHITE_LEVEL).all(axis=-1).any(axis=(1, 2)).mean()
+    assert white >= DRAWN_FRACTION, f"the snap ring at only {white:.0%} of its points"
+    assert js(page, f"() => window.uw3hil.taps.{SNAP_SIDE}.t") is None  # not placed yet
+    save_screenshot(page, "snap-suggestion")  # the loupe shows the ring too
+
+    page.mouse.up()
+    placed = js(page, f"() => window.uw3hil.taps.{SNAP_SIDE}.t")
+    assert placed == pytest.approx(snapped.tolist(), abs=1e-9)
+    assert page.locator("#btn-unsnap").is_visible()
+    assert "T snapped" in page.locator("#tap-step").inner_text()
+
+    # Refused afterwards: Keep my tap puts T back where the mouse was released.
+    page.locator("#btn-unsnap").click()
+    raw = js(page, f"() => window.uw3hil.taps.{SNAP_SIDE}.t")
+    assert np.abs(np.subtract(raw, press)).max() < TAP_PLACEMENT_PX, (raw, press)
+    assert distance_to_polyline(raw, line) > INSIDE_PX - TAP_PLACEMENT_PX
+    assert page.locator("#btn-unsnap").is_hidden()
+
+    # Refused before: with snapping off nothing is suggested and the tap is the press.
+    set_snap(page, False)
+    clear_taps(page)
+    press_inside_the_handle(page)
+    page.wait_for_timeout(500)
+    assert js(page, "() => window.uw3hil.snap") is None
+    page.mouse.up()
+    raw = js(page, f"() => window.uw3hil.taps.{SNAP_SIDE}.t")
+    assert np.abs(np.subtract(raw, press)).max() < TAP_PLACEMENT_PX, (raw, press)
+    clear_taps(page)
 
 
 def test_an_x_flipped_in_one_view_is_refused_and_both_x_are_ringed(operator_page, cameras):
