@@ -33,7 +33,7 @@ from .control.supervisor import Activity, Mode, Supervisor
 from .errors import NotReady, PathCollision, WrongMode
 from .ik import WdlsSolver
 from .kinematics import ArmKinematics
-from .vision import Camera, EstimationConfig, PoseEstimate, Taps, checked_estimate
+from .vision import Camera, EstimationConfig, PoseEstimate, Taps, checked_pose
 from .vision.stream import CameraStream
 
 ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
@@ -317,7 +317,7 @@ class Backend:
         """The pose from six taps with its uncertainty; refused when that is too large."""
         if self._cameras is None:
             raise NotReady("no camera calibration configured")
-        return checked_estimate(*self._cameras, taps, estimation_config(self.config))
+        return checked_pose(*self._cameras, taps, estimation_config(self.config))
 
     def target(self, estimate: PoseEstimate, holding_tool: bool | None = None) -> Target:
         holding = self.supervisor.holding_tool if holding_tool is None else holding_tool

@@ -77,6 +77,11 @@ class EstimationSettings(Section):
         le=180.0,
         description="an estimate whose axis is uncertain to more than this (95 %) is refused",
     )
+    refine: bool = Field(
+        True,
+        description="refine the estimate over all the taps by least squares (false: the "
+        "paper's estimate, eqs. 1-4, with its uncertainty)",
+    )
 
 
 class StreamsConfig(Section):

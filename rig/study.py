@@ -19,8 +19,9 @@ model) hold: T*'s ellipsoid, and each axis's cone.
 The methods: the paper's eq. 2 (camera 1's sign test), the two-camera vote, the vote
 with the uncertainty's refusals (`checked_estimate`: an axis's direction the noise could
 flip, an axis uncertain beyond ``max_rotation_bound_deg``), and the vote refined by least
-squares over all the taps (`refine.checked_refined`), judged and bounded by its own
-covariance ``(J^T J)^-1``.
+squares over all the taps (`checked.checked_refined`: from more than one start where the
+plain estimate is unsure, refused where two fits explain the taps equally well), judged and
+bounded by its own covariance ``(J^T J)^-1``.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from backend.vision import (
     estimate_pose,
     pose_uncertainty,
 )
-from backend.vision.refine import refine_pose, refined_refusal
+from backend.vision.checked import checked_refined
 from backend.vision.taps import AxisTaps
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
@@ -195,8 +196,8 @@ def outcomes(left: Camera, right: Camera, taps: Taps, pose: np.ndarray, model: E
     if VOTE in estimates:
         if refusal(uncertainty, model) is None:
             estimates[CHECKED], judged[CHECKED] = estimates[VOTE], uncertainty
-        refined = refine_pose(left, right, taps, model, initial=estimates[VOTE])
-        if refined_refusal(uncertainty, refined.uncertainty, model) is None:
+        with contextlib.suppress(DegenerateTaps):
+            refined = checked_refined(left, right, taps, model, estimates[VOTE], uncertainty)
             estimates[REFINED], judged[REFINED] = refined, refined.uncertainty
     return {
         method: outcome(estimates[method], judged[method], pose)
@@ -393,11 +394,7 @@ def table1(args: argparse.Namespace, noise_px: float, rng: np.random.Generator) 
                         if problem is not None:
                             raise problem
                     if method == REFINED:
-                        plain = pose_uncertainty(left, right, taps, config)
-                        estimate = refine_pose(left, right, taps, config, initial=estimate)
-                        problem = refined_refusal(plain, estimate.uncertainty, config)
-                        if problem is not None:
-                            raise problem
+                        estimate = checked_refined(left, right, taps, config, initial=estimate)
                 except DegenerateTaps:
                     refused += 1
                     continue

@@ -49,7 +49,7 @@ from ..control.supervisor import Event, EventKind, Mode
 from ..errors import BusFault, NotReady
 from ..ik import WdlsSolver
 from ..kinematics import ArmKinematics
-from ..vision import Camera, PoseEstimate, Taps, checked_estimate
+from ..vision import Camera, PoseEstimate, Taps, checked_pose
 from .messages import LoopGone, PlanInfo, Snapshot, raise_error, unpack_state
 from .server import hang_up
 from .station_bus import StationBus
@@ -275,7 +275,7 @@ class LoopClient:
     def estimate(self, taps: Taps) -> PoseEstimate:
         if self._cameras is None:
             raise NotReady("no camera calibration configured")
-        return checked_estimate(*self._cameras, taps, estimation_config(self.config))
+        return checked_pose(*self._cameras, taps, estimation_config(self.config))
 
     def target(self, estimate: PoseEstimate, holding_tool: bool | None = None) -> Target:
         holding = self.view().supervisor.holding_tool if holding_tool is None else holding_tool

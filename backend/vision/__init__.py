@@ -1,6 +1,7 @@
 """Camera model and touch-based 6-DOF pose estimation (paper Sec. 3.2, eqs. 1-6)."""
 
 from .camera import Camera
+from .checked import checked_pose
 from .errors import DegenerateTaps
 from .goal import goal_pose, offset_length
 from .taps import EstimationConfig, ImageTaps, PoseEstimate, PoseUncertainty, Taps
@@ -16,6 +17,7 @@ __all__ = [
     "PoseUncertainty",
     "Taps",
     "checked_estimate",
+    "checked_pose",
     "estimate_pose",
     "goal_pose",
     "offset_length",

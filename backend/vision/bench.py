@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from protocol.cameras import DEFAULT_CAMERAS
 
 from .camera import Camera
-from .refine import refine_pose
+from .checked import checked_refined
 from .touch import ImageTaps, Taps, estimate_pose
 from .uncertainty import pose_uncertainty
 
@@ -52,9 +52,10 @@ def bench_uncertainty(n: int = 500) -> float:
 
 
 def bench_refined(n: int = 300) -> float:
-    """The median time of one `refine_pose` call (the plain estimate, its least-squares
-    refinement and the refined covariance) over ``n`` calls, milliseconds."""
-    return _median_us(lambda left, right, taps: refine_pose(left, right, taps), n) / 1e3
+    """The median time of one `checked_refined` call, the backend's estimate (the plain
+    estimate and its uncertainty, the least-squares refinement with its covariance, and
+    the checks) over ``n`` calls, milliseconds."""
+    return _median_us(lambda left, right, taps: checked_refined(left, right, taps), n) / 1e3
 
 
 def _median_us(call, n: int) -> float:

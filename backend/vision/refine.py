@@ -20,7 +20,9 @@ position (3, m) and a rotation vector increment (3, rad, object frame: ``R = R0
 exp([d]x)``) from the plain estimate, whose axes' signs it keeps (the line residuals do
 not see them). At the solution the estimate's covariance is ``(J^T J)^-1``, J the
 Jacobian of the weighted residuals: the least-squares counterpart of the plain
-estimate's first-order propagation (`uncertainty`), and its minimum-variance one.
+estimate's first-order propagation (`uncertainty`), and its minimum-variance one; widened
+by the fit's chi-square per degree of freedom where that exceeds one (the taps scatter
+more than the model says: the a posteriori variance factor).
 """
 
 from __future__ import annotations
@@ -32,15 +34,17 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from .camera import Camera
 from .errors import SIDES, DegenerateTaps
 from .sign import axis_margin_px
 from .taps import DEFAULT_CONFIG, EstimationConfig, PoseEstimate, PoseUncertainty, Taps
 from .touch import estimate_pose
-from .uncertainty import _ambiguous_sign, _unsure_planes, pose_uncertainty, refusal, summarise
+from .uncertainty import summarise
 
 JACOBIAN_STEP = 1e-7  # central-difference step for the covariance, m and rad
+FIT_STEP = 1e-8  # forward-difference step of the fit's Jacobian, m and rad
 
 
 class _ViewTaps(NamedTuple):
@@ -68,83 +72,87 @@ def refine_pose(
     stand), computed when not given. The result keeps the plain estimate's quality
     figures (ray gap, plane angles, kept axis) and carries a `PoseUncertainty` whose
     Jacobian maps the taps (px, two columns each: the six in their order, then the
-    extra ones) to the pose. Not checked against the refusal rules: `checked_refined`.
+    extra ones) to the pose. Not checked against the refusal rules: `checked.checked_refined`.
     """
     config = DEFAULT_CONFIG if config is None else config
     initial = estimate_pose(left, right, taps, config) if initial is None else initial
-    views = _view_taps(left, right, taps)
+    return fit(view_taps(left, right, taps), initial, config)[0]
+
+
+def fit(
+    views: list[_ViewTaps], initial: PoseEstimate, config: EstimationConfig
+) -> tuple[PoseEstimate, float]:
+    """`refine_pose` from the views' taps (`view_taps`) and a start: the refined estimate
+    and its chi-square (the sum of the squared residuals in units of sigma)."""
     rotation0 = initial.rotation
 
     def fun(params: np.ndarray) -> np.ndarray:
-        return residuals(views, params[:3], _rotated(rotation0, params[3:]))
+        return batch_residuals(views, *_poses(rotation0, params[None]))[0]
+
+    def jac(params: np.ndarray) -> np.ndarray:
+        # Forward differences, the six steps and the point in one batch: a residual costs
+        # mostly NumPy's per-call overhead, so seven poses cost about what one does.
+        stepped = params + np.vstack([np.zeros(6), FIT_STEP * np.eye(6)])
+        r = batch_residuals(views, *_poses(rotation0, stepped))
+        return ((r[1:] - r[0]) / FIT_STEP).T
 
     start = np.concatenate([initial.position, np.zeros(3)])
-    solution = least_squares(fun, start, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    solution = least_squares(fun, start, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
     position = solution.x[:3]
     rotation = _rotated(rotation0, solution.x[3:])
-    weighted = jacobian(views, position, rotation) / config.tap_sigma_px
-    uncertainty = _uncertainty(views, weighted, position, rotation, initial, config)
-    return replace(initial, position=position, rotation=rotation, uncertainty=uncertainty)
-
-
-def checked_refined(
-    left: Camera, right: Camera, taps: Taps, config: EstimationConfig | None = None
-) -> PoseEstimate:
-    """`refine_pose`, refused (`DegenerateTaps`) where `refined_refusal` says it cannot be
-    trusted."""
-    config = DEFAULT_CONFIG if config is None else config
-    initial = estimate_pose(left, right, taps, config)
-    plain = pose_uncertainty(left, right, taps, config)
-    estimate = refine_pose(left, right, taps, config, initial=initial)
-    problem = refined_refusal(plain, estimate.uncertainty, config)
-    if problem is not None:
-        raise problem
-    return estimate
-
-
-def refined_refusal(
-    plain: PoseUncertainty, refined: PoseUncertainty, config: EstimationConfig
-) -> DegenerateTaps | None:
-    """Why a refined estimate cannot be trusted, or None: the plain estimate's refusals
-    of its start (`uncertainty.refusal`: an axis's direction the noise could flip, an axis
-    from planes meeting at an unsure angle, where the start may lie far enough off for
-    the fit to settle in another minimum), then the refined covariance's own (an axis
-    bound wider than ``max_rotation_bound_deg``)."""
-    return (
-        _ambiguous_sign(plain, config) or _unsure_planes(plain, config) or refusal(refined, config)
+    chi2 = float(2.0 * solution.cost) / config.tap_sigma_px**2
+    # The a posteriori variance factor: taps scattered more than the model says (chi-square
+    # above its degrees of freedom) widen the covariance by as much, never narrow it.
+    dof = solution.fun.size - 6
+    sigma = (
+        config.tap_sigma_px * math.sqrt(max(1.0, chi2 / dof)) if dof > 0 else config.tap_sigma_px
     )
+    weighted = jacobian(views, position, rotation) / sigma
+    uncertainty = _uncertainty(views, weighted, position, rotation, initial, sigma)
+    refined = replace(initial, position=position, rotation=rotation, uncertainty=uncertainty)
+    return refined, chi2
 
 
 def residuals(views: list[_ViewTaps], position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """The residuals, px of the raw image: per view T's 2-D error, then each axis tap's
     signed distance to its axis's image."""
+    return batch_residuals(views, position[None], rotation[None])[0]
+
+
+def batch_residuals(
+    views: list[_ViewTaps], positions: np.ndarray, rotations: np.ndarray
+) -> np.ndarray:
+    """`residuals` of B poses at once: positions (B, 3), rotations (B, 3, 3) -> (B, n)."""
     out = []
     for view in views:
         camera = view.camera
-        q = camera.R.T @ (position - camera.centre)  # the origin in the camera frame
-        out.append(view.t_weight @ (q[:2] / q[2] - view.t))
+        q = (positions - camera.centre) @ camera.R  # the origin in the camera frame (B, 3)
+        out.append((q[:, :2] / q[:, 2:] - view.t) @ view.t_weight.T)
         # The plane through the camera centre and an axis's 3-D line: its normal m gives
         # the line's image m . [x, y, 1] = 0 on the undistorted plane.
-        m = _cross(q, camera.R.T @ rotation[:, :2])[view.line_axes]  # (k, 3)
+        axes = np.einsum("ji,bjk->bik", camera.R, rotations[:, :, :2])[:, :, view.line_axes]
+        m = _cross(q[:, :, None], axes)  # (B, 3, k)
         scale = np.hypot(m[:, 0], m[:, 1])
         g = m[:, :2] / scale[:, None]
-        distance = np.einsum("ij,ij->i", g, view.line_taps) + m[:, 2] / scale
+        distance = np.einsum("bik,ki->bk", g, view.line_taps) + m[:, 2] / scale
         # In px: the tap's noise across the line is sigma |A^T g|, A = d(normalised)/d(px).
-        across = np.einsum("ijk,ij->ik", view.line_weights, g)
-        out.append(distance / np.hypot(across[:, 0], across[:, 1]))
-    return np.concatenate(out)
+        across = np.einsum("kjl,bjk->bkl", view.line_weights, g)
+        out.append(distance / np.hypot(across[..., 0], across[..., 1]))
+    return np.concatenate(out, axis=1)
 
 
 def jacobian(views: list[_ViewTaps], position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """d(residuals)/d[position, rotation increment] at the pose, by central differences."""
-    columns = []
-    for k in range(6):
-        step = np.zeros(6)
-        step[k] = JACOBIAN_STEP
-        plus = residuals(views, position + step[:3], _rotated(rotation, step[3:]))
-        minus = residuals(views, position - step[:3], _rotated(rotation, -step[3:]))
-        columns.append((plus - minus) / (2 * JACOBIAN_STEP))
-    return np.column_stack(columns)
+    steps = JACOBIAN_STEP * np.vstack([np.eye(6), -np.eye(6)])
+    offsets, rotations = _poses(rotation, steps)
+    r = batch_residuals(views, position + offsets, rotations)
+    return ((r[:6] - r[6:]) / (2 * JACOBIAN_STEP)).T
+
+
+def _poses(rotation0: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (B, 3) and rotations (B, 3, 3) of parameter rows [position, increment]."""
+    turns = Rotation.from_rotvec(params[:, 3:]).as_matrix()
+    return params[:, :3], rotation0 @ turns
 
 
 def _uncertainty(
@@ -153,7 +161,7 @@ def _uncertainty(
     position: np.ndarray,
     rotation: np.ndarray,
     initial: PoseEstimate,
-    config: EstimationConfig,
+    sigma: float,
 ) -> PoseUncertainty:
     """The pose's uncertainty from the weighted Jacobian: ``G = (J^T J)^-1 J^T W / sigma``
     maps the taps (px) to the pose, W the residuals' unit gradients in the taps, so that
@@ -169,7 +177,6 @@ def _uncertainty(
             across = weight.T @ m
             to_taps[row, column : column + 2] = across / np.linalg.norm(across)
             row, column = row + 1, column + 2
-    sigma = config.tap_sigma_px
     try:
         normal_inverse = np.linalg.inv(weighted.T @ weighted)
     except np.linalg.LinAlgError:
@@ -205,11 +212,16 @@ def _sign_margins(views: list[_ViewTaps], position: np.ndarray, rotation: np.nda
     return tuple(margins), tuple(evidence)
 
 
-def _cross(q: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """q x n for each column of n (3, k), as rows (k, 3); np.cross costs more here."""
-    return np.array(
-        [q[1] * n[2] - q[2] * n[1], q[2] * n[0] - q[0] * n[2], q[0] * n[1] - q[1] * n[0]]
-    ).T
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b along axis 1 (np.cross costs several times more on arrays this small)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
 
 
 def _rotated(rotation: np.ndarray, increment: np.ndarray) -> np.ndarray:
@@ -217,7 +229,7 @@ def _rotated(rotation: np.ndarray, increment: np.ndarray) -> np.ndarray:
     return rotation @ cv2.Rodrigues(np.asarray(increment, dtype=float))[0]
 
 
-def _view_taps(left: Camera, right: Camera, taps: Taps) -> list[_ViewTaps]:
+def view_taps(left: Camera, right: Camera, taps: Taps) -> list[_ViewTaps]:
     """Each view's taps undistorted (as the estimator does), with their lens Jacobians."""
     views = []
     for side, camera, image, extra in zip(

@@ -60,7 +60,8 @@ class EstimationConfig:
     (or Y) from T along the axis must reach in a view that votes, for the axis's direction
     to count as decided; ``min_plane_angle_sigma``, how many standard deviations of its
     noise the angle between an axis's two planes must be; ``max_rotation_bound_deg``, the
-    largest 95 % bound of an axis's direction error accepted.
+    largest 95 % bound of an axis's direction error accepted. ``refine``: the backend's
+    estimate is the least-squares refinement over all the taps (`checked.checked_pose`).
     """
 
     max_ray_gap_m: float = 0.05
@@ -75,6 +76,7 @@ class EstimationConfig:
     min_sign_margin_sigma: float = 3.0
     min_plane_angle_sigma: float = 3.0
     max_rotation_bound_deg: float = 25.0
+    refine: bool = True
 
     def __post_init__(self) -> None:
         if self.sign_rule not in SIGN_RULES:

@@ -54,7 +54,7 @@ def test_bench_refined_times_the_refinement_in_ms(monkeypatch):
     ticks = iter(range(0, 10**9, 1000))
     monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
     calls = []
-    real = bench.refine_pose
-    monkeypatch.setattr(bench, "refine_pose", lambda *a: calls.append(1) or real(*a))
+    real = bench.checked_refined
+    monkeypatch.setattr(bench, "checked_refined", lambda *a: calls.append(1) or real(*a))
     assert bench.bench_refined(n=3) == 1e-3
     assert len(calls) == 3 + 3

@@ -12,20 +12,24 @@ the mark: they run with the suite, and ``-m "not slow"`` leaves them out while w
 something else.
 
 On the rig's own cameras the first order falls short (the axes' bounds hold in about 93 %
-of the accepted cases at 1 px, 87 % at 2 px, 83 % at 3 px; T*'s in 95 %; see
-docs/assistance.md): its cameras are 2.5 m from the work area with a 1 m baseline, the
-estimates are tens of degrees off, and the Jacobian taken at the noisy taps understates the
-error where the noise made the geometry look better than it is. Those three cases are
-expected to fail (strictly: a fix must show here).
+of the accepted cases at 1 px, 87 % at 2 px, 83 % at 3 px; T*'s in 95 %): its cameras are
+2.5 m from the work area with a 1 m baseline, the estimates are tens of degrees off, and
+the Jacobian taken at the noisy taps understates the error where the noise made the
+geometry look better than it is. `uw3hil study estimation --random-poses` reports it
+(docs/assistance.md); it is not repeated here.
+
+The cases are shared between the machine's cores (each case's noise is drawn from its own
+seed, so the result does not depend on how they are split).
 """
 
 import numpy as np
 import pytest
 
-from backend.vision import DegenerateTaps, EstimationConfig, ImageTaps, Taps, checked_estimate
+from backend.vision import DegenerateTaps, EstimationConfig, Taps, checked_estimate
 from backend.vision.uncertainty import CHI2_3_95
 
-from .scenes import axis_errors_deg, in_both_images, random_rig_scene, random_scene
+from .montecarlo import outcomes
+from .scenes import Scene, axis_errors_deg
 
 CASES = 10_000
 COVERAGE, TOLERANCE = 0.95, 0.02
@@ -35,57 +39,46 @@ WIDE_DEG = 45.0
 # look sure). This keeps it from growing.
 MAX_WIDE = 10
 MIN_ACCEPTED = 500  # fewer accepted cases would prove little about the coverage
-SHORT_ON_THE_RIG = pytest.mark.xfail(
-    strict=True, reason="first order at the noisy taps: the rig's bounds fall short (93-82 %)"
-)
 
 
-def scenes(kind: str, rng: np.random.Generator, left, right):
-    for _ in range(CASES):
-        if kind == "rig":
-            yield random_rig_scene(rng, left, right)
-            continue
-        while not in_both_images(scene := random_scene(rng)):
-            pass
-        yield scene
+def held(estimate, scene: Scene) -> tuple:
+    """Whether T*'s 95 % ellipsoid and each axis's 95 % bound hold the true error, and the
+    worst axis's error (deg)."""
+    u = estimate.uncertainty
+    error = estimate.position - scene.origin
+    angles = axis_errors_deg(estimate.rotation, scene.rotation)
+    position = error @ np.linalg.solve(u.position_cov_m2, error) <= CHI2_3_95
+    return (bool(position), *(angles <= np.degrees(u.axis_95_rad)).tolist(), float(angles.max()))
+
+
+def judged(scene: Scene, taps: Taps, sigma: float) -> tuple | None:
+    try:
+        estimate = checked_estimate(
+            scene.left, scene.right, taps, EstimationConfig(tap_sigma_px=sigma)
+        )
+    except DegenerateTaps:
+        return None
+    return held(estimate, scene)
+
+
+def summary(cases: list) -> tuple[np.ndarray, int, str]:
+    """The share of accepted cases each bound held in (T*, X, Y, Z), how many were more
+    than WIDE_DEG off, and a report."""
+    accepted = np.array([c for c in cases if c is not None], dtype=float)
+    assert len(accepted) >= MIN_ACCEPTED, f"only {len(accepted)} of {len(cases)} accepted"
+    shares = accepted[:, :4].mean(axis=0)
+    wide = int(np.sum(accepted[:, 4] > WIDE_DEG))
+    report = (
+        f"{len(accepted)} of {len(cases)} accepted; held: T* X Y Z {np.round(shares, 3)}; "
+        f"{wide} more than {WIDE_DEG:g} deg off"
+    )
+    return shares, wide, report
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("kind", "sigma"),
-    [
-        pytest.param("rig", 1.0, marks=SHORT_ON_THE_RIG),
-        pytest.param("rig", 2.0, marks=SHORT_ON_THE_RIG),
-        pytest.param("rig", 3.0, marks=SHORT_ON_THE_RIG),
-        ("random rigs", 1.0),
-        ("random rigs", 2.0),
-        ("random rigs", 3.0),
-    ],
-)
-def test_the_95_percent_bounds_hold_in_95_percent_of_accepted_cases(left, right, kind, sigma):
-    rng = np.random.default_rng([2026, int(sigma), len(kind)])
-    config = EstimationConfig(tap_sigma_px=sigma)
-    position, axes, worst = [], [], []
-    for scene in scenes(kind, rng, left, right):
-        exact = scene.taps()
-        noisy = np.array([exact.left, exact.right]) + rng.normal(0.0, sigma, (2, 3, 2))
-        taps = Taps(*(ImageTaps(*(tuple(p) for p in image.tolist())) for image in noisy))
-        try:
-            estimate = checked_estimate(scene.left, scene.right, taps, config)
-        except DegenerateTaps:
-            continue
-        u = estimate.uncertainty
-        error = estimate.position - scene.origin
-        position.append(error @ np.linalg.solve(u.position_cov_m2, error) <= CHI2_3_95)
-        angles = axis_errors_deg(estimate.rotation, scene.rotation)
-        axes.append(angles <= np.degrees(u.axis_95_rad))
-        worst.append(angles.max())
-    assert len(position) >= MIN_ACCEPTED, f"only {len(position)} of {CASES} accepted"
-    held = [np.mean(position), *np.mean(axes, axis=0)]
-    report = f"{len(position)} accepted; held: T* {held[0]:.3f}, X Y Z " + " ".join(
-        f"{h:.3f}" for h in held[1:]
-    )
-    wide = int(np.sum(np.array(worst) > WIDE_DEG))
-    print(f"{kind}, {sigma:g} px: {report}; {wide} more than {WIDE_DEG:g} deg off")
-    assert all(abs(h - COVERAGE) <= TOLERANCE for h in held), report
-    assert wide <= MAX_WIDE, f"{wide} accepted estimates more than {WIDE_DEG:g} deg off; {report}"
+@pytest.mark.parametrize("sigma", [1.0, 2.0, 3.0])
+def test_the_95_percent_bounds_hold_in_95_percent_of_accepted_cases(sigma):
+    shares, wide, report = summary(outcomes(judged, CASES, sigma, seed=2026 + int(sigma)))
+    print(f"random rigs, {sigma:g} px: {report}")
+    assert np.all(np.abs(shares - COVERAGE) <= TOLERANCE), report
+    assert wide <= MAX_WIDE, report

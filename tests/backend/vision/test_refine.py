@@ -8,7 +8,8 @@ from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
 from backend.vision import DegenerateTaps, EstimationConfig, Taps, estimate_pose
-from backend.vision.refine import _view_taps, checked_refined, refine_pose, residuals
+from backend.vision.checked import checked_refined
+from backend.vision.refine import refine_pose, residuals, view_taps
 from backend.vision.taps import AxisTaps
 
 from .scenes import random_scene, well_conditioned
@@ -61,7 +62,7 @@ def test_ideal_taps_give_the_truth_exactly_from_a_biased_start(left, right):
         refined = refine_pose(scene.left, scene.right, taps, initial=start)
         assert np.linalg.norm(refined.position - scene.origin) < EXACT_M
         assert rotation_error(refined, scene.rotation) < EXACT_RAD
-        views = _view_taps(scene.left, scene.right, taps)
+        views = view_taps(scene.left, scene.right, taps)
         assert np.abs(residuals(views, refined.position, refined.rotation)).max() < 1e-6
 
 
