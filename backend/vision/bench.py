@@ -13,6 +13,7 @@ from protocol.cameras import DEFAULT_CAMERAS
 
 from .camera import Camera
 from .checked import checked_refined
+from .refine import refine_pose
 from .touch import ImageTaps, Taps, estimate_pose
 from .uncertainty import pose_uncertainty
 
@@ -52,9 +53,16 @@ def bench_uncertainty(n: int = 500) -> float:
 
 
 def bench_refined(n: int = 300) -> float:
-    """The median time of one `checked_refined` call, the backend's estimate (the plain
-    estimate and its uncertainty, the least-squares refinement with its covariance, and
-    the checks) over ``n`` calls, milliseconds."""
+    """The median time of one `refine_pose` call (the plain estimate, its least-squares
+    refinement and the refined covariance) over ``n`` calls, milliseconds."""
+    return _median_us(lambda left, right, taps: refine_pose(left, right, taps), n) / 1e3
+
+
+def bench_checked(n: int = 50) -> float:
+    """The median time of one `checked_refined` call, the backend's whole estimate (the
+    plain estimate and its uncertainty, the fits from every start it needs, the checks)
+    over ``n`` calls, milliseconds. The bench target is one the plain estimate is unsure
+    of, so the further starts run."""
     return _median_us(lambda left, right, taps: checked_refined(left, right, taps), n) / 1e3
 
 

@@ -15,7 +15,7 @@ from backend.config import BackendConfig
 from backend.control.supervisor import Activity, Mode
 from backend.ik.bench import bench_solve, bench_step
 from backend.kinematics import axis_angle_error
-from backend.vision.bench import bench_estimate, bench_refined, bench_uncertainty
+from backend.vision.bench import bench_checked, bench_estimate, bench_refined, bench_uncertainty
 from protocol.bus import open_bus
 from protocol.cameras import Cameras
 from protocol.config import load_section
@@ -39,6 +39,7 @@ def numeric_figures() -> dict:
         "estimate_us_p50": round(bench_estimate(), 1),
         "estimate_uncertainty_us_p50": round(bench_uncertainty(), 1),
         "estimate_refined_ms_p50": round(bench_refined(), 2),
+        "estimate_checked_ms_p50": round(bench_checked(), 2),
     }
 
 

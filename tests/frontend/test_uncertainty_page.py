@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,11 +21,12 @@ import cv2
 import numpy as np
 import pytest
 
+from rig.processes import Rig, running_sim
 from rig.scenes import ideal_taps
 from rig.study import OBJECTS
 from tests.backend.vision.rendered import distance_to_polyline, handle_lines
 
-from .conftest import SCREENSHOT_DIR_ENV
+from .conftest import PAGE_TEST_SETTINGS, SCREENSHOT_DIR_ENV
 from .test_page import (
     SIDES,
     TAP_PLACEMENT_PX,
@@ -47,9 +49,20 @@ DRAWN_FRACTION = 0.8  # of the sampled points that show what is drawn there
 CONE_FRACTION = 0.6  # of a cone's points: markers, labels and other axes cover some of it
 CHANGED_LEVEL = 12  # a channel changing more than this: something was drawn there
 AXIS_CLEARANCE_PX = 4.0  # cone samples this far from the axis line (drawn over the cone)
-# The second of the study's Table 1 points: its axes' bounds are near 20 deg at 1.5 px, so
-# the cones are wide enough to see and to sample.
+MIN_CONE_SAMPLES = 20  # a cone narrower than this (a sliver along its axis) is not judged
+# The second of the study's Table 1 points: its axes' bounds under the plain estimate are
+# near 20 deg at 1.5 px, so the cones are wide enough to see and to sample (the refined
+# estimate's, the backend's default, are a few degrees: slivers under the axis lines).
 WIDE = OBJECTS["P2"]
+# This module's rig estimates the plain way: what is tested is how the page draws the
+# bounds it is sent and the refusals it is told of, whichever estimate they come from.
+PLAIN_ESTIMATE = {**PAGE_TEST_SETTINGS, "UW3HIL_BACKEND__ESTIMATION__REFINE": "false"}
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory, tokens: dict) -> Iterator[Rig]:
+    with running_sim(tmp_path_factory.mktemp("sim"), tokens, settings=PLAIN_ESTIMATE) as rig:
+        yield rig
 
 
 def is_colour(rgb: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
@@ -257,7 +270,9 @@ def test_the_ellipse_and_the_cones_are_drawn(operator_page, cameras, save_screen
             for axis in "xyz"
         }
         with_cones = {
-            a: canvas_patches(page, side, p.tolist()) for a, p in samples.items() if len(p)
+            a: canvas_patches(page, side, p.tolist())
+            for a, p in samples.items()
+            if len(p) >= MIN_CONE_SAMPLES
         }
         js(
             page,

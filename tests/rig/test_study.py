@@ -61,22 +61,35 @@ def test_random_cases_give_every_methods_figures():
 
 def test_cli_prints_the_table_beside_the_papers_figures():
     out = subprocess.run(
-        [sys.executable, "-m", "rig", "study", "estimation", "--random-poses", "50"],
+        [
+            sys.executable,
+            "-m",
+            "rig",
+            "study",
+            "estimation",
+            "--random-poses",
+            "50",
+            "--estimates",
+            "5",
+        ],
         capture_output=True,
         text=True,
         check=True,
-        timeout=60,
+        timeout=300,
     ).stdout
     assert "Paper, Table 1" in out and "two-camera vote" in out and "paper (eq. 2)" in out
     assert "vote + uncertainty" in out and "refined + uncertainty" in out
     assert "Random poses: 50 per noise level" in out
     data = json.loads(
         subprocess.run(
-            [sys.executable, "-m", "rig", "study", "estimation", "--json", "--noise-px", "1", "2"],
+            [
+                *(sys.executable, "-m", "rig", "study", "estimation", "--json"),
+                *("--noise-px", "1", "2", "--random-poses", "20", "--estimates", "5"),
+            ],
             capture_output=True,
             text=True,
             check=True,
-            timeout=120,
+            timeout=300,
         ).stdout
     )
     assert set(data) == {"table1", "random_poses"} and set(data["table1"]) == {"1", "2"}

@@ -54,7 +54,19 @@ def test_bench_refined_times_the_refinement_in_ms(monkeypatch):
     ticks = iter(range(0, 10**9, 1000))
     monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
     calls = []
+    real = bench.refine_pose
+    monkeypatch.setattr(bench, "refine_pose", lambda *a: calls.append(1) or real(*a))
+    assert bench.bench_refined(n=3) == 1e-3
+    assert len(calls) == 3 + 3
+
+
+def test_bench_checked_times_the_backends_estimate_in_ms(monkeypatch):
+    import backend.vision.bench as bench
+
+    ticks = iter(range(0, 10**9, 1000))
+    monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
+    calls = []
     real = bench.checked_refined
     monkeypatch.setattr(bench, "checked_refined", lambda *a: calls.append(1) or real(*a))
-    assert bench.bench_refined(n=3) == 1e-3
+    assert bench.bench_checked(n=3) == 1e-3
     assert len(calls) == 3 + 3
