@@ -44,7 +44,7 @@ from backend.vision import (
     estimate_pose,
     pose_uncertainty,
 )
-from backend.vision.checked import checked_refined
+from backend.vision.checked import axis_angles, checked_refined
 from backend.vision.taps import AxisTaps
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
@@ -223,12 +223,6 @@ def outcome(estimate, uncertainty, pose: np.ndarray) -> Outcome:
             for e, b in zip(axis_errors, uncertainty.axis_95_rad, strict=True)
         ),
     )
-
-
-def axis_angles(estimated: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """The angle between each estimated axis (column) and the true one, rad."""
-    cross = np.linalg.norm(np.cross(estimated.T, truth.T), axis=1)
-    return np.arctan2(cross, np.sum(estimated * truth, axis=0))
 
 
 def noisy(pixels: np.ndarray, noise_px: float, rng: np.random.Generator) -> Taps:

@@ -79,7 +79,9 @@ def test_toward_the_wall_the_command_scales_linearly_with_the_gap_ahead(
 def test_near_the_stop_the_approach_creeps_until_it_reaches_it_and_then_stops(
     gap_m: float, scale: float
 ) -> None:
-    scaled_at(gap_m, scale)
+    g = scaled_at(gap_m, scale)
+    looked_ahead_m = gap_m - 0.1 * LOOKAHEAD_S  # the 0.1 m/s approach, a look-ahead on
+    assert (g.scale > 0.0) == (looked_ahead_m > STOP_M), g.scale
 
 
 def test_a_nearer_pair_that_does_not_change_does_not_hide_the_wall() -> None:

@@ -9,8 +9,9 @@ import functools
 import cv2
 import numpy as np
 
-from protocol.cameras import CameraCalibration, Cameras
+from protocol.cameras import Cameras
 from protocol.config import load_section
+from rig.scenes import project
 
 # The arm slewed 60 deg aside: in the boot posture it hides the handle from the left camera.
 ARM_ASIDE_DEG = (-60.0, 20.0, -60.0, 40.0, 0.0, 0.0)
@@ -65,20 +66,6 @@ def handle() -> tuple[np.ndarray, np.ndarray, float, float]:
     scene = load_section("emulator", EmulatorConfig).scene
     centre, axis = geo.handle_axis(scene.tool, geo.initial_tool_pose(scene))
     return centre, axis, scene.tool.handle.radius_m, scene.tool.handle.length_m
-
-
-def project(calibration: CameraCalibration, points: np.ndarray) -> np.ndarray:
-    """cv2.projectPoints of base-frame points (N, 3) m -> pixels (N, 2)."""
-    R, t = calibration.R_base_camera(), calibration.t_base_camera()
-    rvec, _ = cv2.Rodrigues(R.T)
-    uv, _ = cv2.projectPoints(
-        np.asarray(points, float).reshape(-1, 1, 3),
-        rvec,
-        -R.T @ t,
-        calibration.K(),
-        calibration.dist(),
-    )
-    return uv.reshape(-1, 2)
 
 
 def handle_lines(side: str, samples: int = 29) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,6 +1,7 @@
 """The estimation benchmark runs on valid taps (timing figures are never asserted)."""
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from backend.vision import estimate_pose
@@ -36,37 +37,21 @@ def test_bench_estimate_times_every_call_it_makes(monkeypatch):
     assert len(calls) == 7 + 7  # the warm-up, then the timed ones
 
 
-def test_bench_uncertainty_times_the_uncertainty(monkeypatch):
+@pytest.mark.parametrize(
+    ("timer", "timed", "per_tick"),
+    [
+        ("bench_uncertainty", "pose_uncertainty", 1.0),  # µs
+        ("bench_refined", "refine_pose", 1e-3),  # ms
+        ("bench_checked", "checked_refined", 1e-3),  # ms
+    ],
+)
+def test_each_vision_bench_times_its_own_call(monkeypatch, timer, timed, per_tick):
     import backend.vision.bench as bench
 
     ticks = iter(range(0, 10**9, 1000))
     monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
     calls = []
-    real = bench.pose_uncertainty
-    monkeypatch.setattr(bench, "pose_uncertainty", lambda *a: calls.append(1) or real(*a))
-    assert bench.bench_uncertainty(n=3) == 1.0
-    assert len(calls) == 3 + 3
-
-
-def test_bench_refined_times_the_refinement_in_ms(monkeypatch):
-    import backend.vision.bench as bench
-
-    ticks = iter(range(0, 10**9, 1000))
-    monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
-    calls = []
-    real = bench.refine_pose
-    monkeypatch.setattr(bench, "refine_pose", lambda *a: calls.append(1) or real(*a))
-    assert bench.bench_refined(n=3) == 1e-3
-    assert len(calls) == 3 + 3
-
-
-def test_bench_checked_times_the_backends_estimate_in_ms(monkeypatch):
-    import backend.vision.bench as bench
-
-    ticks = iter(range(0, 10**9, 1000))
-    monkeypatch.setattr(bench.time, "perf_counter_ns", lambda: next(ticks))
-    calls = []
-    real = bench.checked_refined
-    monkeypatch.setattr(bench, "checked_refined", lambda *a: calls.append(1) or real(*a))
-    assert bench.bench_checked(n=3) == 1e-3
+    real = getattr(bench, timed)
+    monkeypatch.setattr(bench, timed, lambda *a: calls.append(1) or real(*a))
+    assert getattr(bench, timer)(n=3) == per_tick
     assert len(calls) == 3 + 3

@@ -4,13 +4,14 @@ geometry (OpenCV's projection of a known frame), and Monte Carlo over random rig
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from backend.vision import DegenerateTaps, EstimationConfig, Taps, checked_estimate
+from backend.vision import DegenerateTaps, EstimationConfig, checked_estimate
 from backend.vision.checked import (
     SAME_FIT_CHI2,
     _check_unique,
@@ -24,7 +25,7 @@ from backend.vision.uncertainty import pose_uncertainty, refusal
 
 from .montecarlo import outcomes
 from .scenes import Scene, axis_errors_deg, random_scene, well_conditioned
-from .test_coverage import held, judged, summary
+from .test_coverage import judged, judged_by, summary
 from .test_uncertainty import as_taps, side_on_scene, taps_array
 
 EXACT_M = 1e-9
@@ -179,20 +180,10 @@ def test_the_backend_estimate_is_the_refined_one_unless_turned_off(left, right):
     assert not np.allclose(refined.position, plain.position)
 
 
-def refined(scene: Scene, taps: Taps, sigma: float) -> tuple | None:
-    try:
-        estimate = checked_refined(
-            scene.left, scene.right, taps, EstimationConfig(tap_sigma_px=sigma)
-        )
-    except DegenerateTaps:
-        return None
-    return held(estimate, scene)
-
-
 @pytest.mark.slow
 def test_on_random_rigs_it_refuses_less_than_the_plain_rule_and_its_bounds_hold():
     plain = outcomes(judged, CASES, NOISE_PX, seed=14)
-    cases = outcomes(refined, CASES, NOISE_PX, seed=14)
+    cases = outcomes(functools.partial(judged_by, checked_refined), CASES, NOISE_PX, seed=14)
     shares, wide, report = summary(cases)
     refused = cases.count(None)
     print(f"refined, {NOISE_PX:g} px: {report}; the plain rule refused {plain.count(None)}")

@@ -22,6 +22,8 @@ The cases are shared between the machine's cores (each case's noise is drawn fro
 seed, so the result does not depend on how they are split).
 """
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -51,14 +53,16 @@ def held(estimate, scene: Scene) -> tuple:
     return (bool(position), *(angles <= np.degrees(u.axis_95_rad)).tolist(), float(angles.max()))
 
 
-def judged(scene: Scene, taps: Taps, sigma: float) -> tuple | None:
+def judged_by(rule, scene: Scene, taps: Taps, sigma: float) -> tuple | None:
+    """`held` for ``rule``'s estimate (a checked estimator), None where it refuses."""
     try:
-        estimate = checked_estimate(
-            scene.left, scene.right, taps, EstimationConfig(tap_sigma_px=sigma)
-        )
+        estimate = rule(scene.left, scene.right, taps, EstimationConfig(tap_sigma_px=sigma))
     except DegenerateTaps:
         return None
     return held(estimate, scene)
+
+
+judged = functools.partial(judged_by, checked_estimate)  # the plain rule, for the workers
 
 
 def summary(cases: list) -> tuple[np.ndarray, int, str]:
