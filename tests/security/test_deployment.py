@@ -6,10 +6,13 @@ and dependencies that install only by hash."""
 from __future__ import annotations
 
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
 import yaml
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
 
 DOCKER = Path(__file__).resolve().parents[2] / "docker"
 COMPOSE_FILES = ["compose.yaml", "compose.vcan.yaml"]
@@ -60,3 +63,14 @@ def test_the_lock_pins_every_constraint_with_a_hash() -> None:
     for entry in re.split(r"\n(?=[A-Za-z0-9_.-]+==)", lock.split("\n", 5)[-1]):
         if PIN.match(entry):
             assert re.search(r"--hash=sha256:[0-9a-f]{64}", entry), entry.splitlines()[0]
+
+
+def test_the_lock_names_every_runtime_dependency() -> None:
+    """The image installs with --no-deps: a dependency of pyproject.toml that the lock
+    leaves out is missing in the image (coal once was: the backend did not start)."""
+    pyproject = tomllib.loads((DOCKER.parent / "pyproject.toml").read_text())
+    wanted = {canonicalize_name(Requirement(r).name) for r in pyproject["project"]["dependencies"]}
+    constraints = {
+        canonicalize_name(n) for n, _ in PIN.findall((DOCKER / "constraints.txt").read_text())
+    }
+    assert wanted <= constraints, sorted(wanted - constraints)
