@@ -2,9 +2,12 @@
 # server; host networking, because CAN interfaces live in the host's network namespace.
 # On the host first:  sudo modprobe vcan && sudo ip link add dev vcan0 type vcan \
 #                     && sudo ip link set up vcan0
-#   docker compose -f docker/compose.vcan.yaml up
+#   docker compose -f docker/compose.vcan.yaml up   (or podman-compose, docs/deployment.md)
+# The image, the ports and the secrets' folder can be changed from the environment as in
+# compose.yaml (UW3HIL_IMAGE, UW3HIL_API_PORT, UW3HIL_VIDEO_PORT, UW3HIL_HARNESS_PORT,
+# UW3HIL_SECRETS).
 x-rig: &rig
-  image: uw3-hil:0.1.0
+  image: ${UW3HIL_IMAGE:-uw3-hil:0.1.0}
   network_mode: host
   restart: unless-stopped
   # Least privilege: no capabilities, no privilege gain, a read-only root; state only on
@@ -25,11 +28,13 @@ services:
     build: { context: .., dockerfile: docker/Dockerfile }
     command: ["emulator", "--interface", "socketcan", "--channel", "vcan0"]
     # No bus server here; the token guards the camera streams and the test harness.
-    environment: &bus-token
+    environment:
       UW3HIL_BUS_TOKEN_FILE: /run/secrets/uw3hil_bus_token
+      UW3HIL_EMULATOR__VIDEO__PORT: ${UW3HIL_VIDEO_PORT:-8090}
+      UW3HIL_EMULATOR__HARNESS__PORT: ${UW3HIL_HARNESS_PORT:-8091}
     secrets: [uw3hil_bus_token]
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8090/cameras', timeout=3)"]
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:${UW3HIL_VIDEO_PORT:-8090}/cameras', timeout=3)"]
       interval: 15s
       timeout: 5s
       start_period: 30s
@@ -41,12 +46,15 @@ services:
     environment:
       UW3HIL_BACKEND__API__TOKENS_FILE: '"/run/secrets/uw3hil_tokens"'
       UW3HIL_BUS_TOKEN_FILE: /run/secrets/uw3hil_bus_token
+      UW3HIL_BACKEND__API__PORT: ${UW3HIL_API_PORT:-8080}
+      UW3HIL_BACKEND__STREAMS__LEFT: '"http://127.0.0.1:${UW3HIL_VIDEO_PORT:-8090}/cameras/left.mjpg"'
+      UW3HIL_BACKEND__STREAMS__RIGHT: '"http://127.0.0.1:${UW3HIL_VIDEO_PORT:-8090}/cameras/right.mjpg"'
     secrets: [uw3hil_tokens, uw3hil_bus_token]
     volumes: ["uw3hil-data:/var/lib/uw3hil"]
     healthcheck:
       # 503 (unhealthy) while the CAN link or the control loop is down, not only when
       # the server does not answer.
-      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8080/api/v1/health', timeout=3)"]
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:${UW3HIL_API_PORT:-8080}/api/v1/health', timeout=3)"]
       interval: 10s
       timeout: 5s
       start_period: 20s
@@ -54,9 +62,9 @@ services:
 # Readable by the image's user, uid 10001 (chown 10001, mode 0400): see docker/README.md.
 secrets:
   uw3hil_tokens:
-    file: ./secrets/tokens.toml
+    file: ${UW3HIL_SECRETS:-./secrets}/tokens.toml
   uw3hil_bus_token:
-    file: ./secrets/bus-token
+    file: ${UW3HIL_SECRETS:-./secrets}/bus-token
 
 volumes:
   uw3hil-data:
