@@ -51,6 +51,9 @@ services:
       UW3HIL_BACKEND__STREAMS__RIGHT: '"http://127.0.0.1:${UW3HIL_VIDEO_PORT:-8090}/cameras/right.mjpg"'
     secrets: [uw3hil_tokens, uw3hil_bus_token]
     volumes: ["uw3hil-data:/var/lib/uw3hil"]
+    # Two processes to end (the station, then the loop, which stops the arm): on a loaded
+    # machine that took more than the default 10 s, and the engine then kills them.
+    stop_grace_period: 30s
     healthcheck:
       # 503 (unhealthy) while the CAN link or the control loop is down, not only when
       # the server does not answer.
