@@ -65,6 +65,9 @@ class TrialOut(BaseModel):
     displacing_s: float | None
     total_s: float | None
     ended_at: float | None
+    utc_offset: str | None = Field(
+        description="the offset from UTC the times were given in (+HH:MM), null if none"
+    )
     notes: str
     step: str | None = Field(description="the step a running trial is in, else null")
 

@@ -11,6 +11,7 @@ refuses a missing or wrong field by name: a study's figures are only as good as 
 from __future__ import annotations
 
 import math
+import re
 import sqlite3
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -24,13 +25,17 @@ STATUSES = ("running", "complete", "aborted")
 STEPS = ("approaching", "seizing", "displacing")
 STEP_FIELDS = tuple(f"{step}_s" for step in STEPS)
 REQUIRED = ("operator", "set_index", "mode", "source", "started_at", "status")
-FIELDS = ("id", *REQUIRED[:5], *STEP_FIELDS, "status", "ended_at", "notes")
+FIELDS = ("id", *REQUIRED[:5], *STEP_FIELDS, "status", "ended_at", "utc_offset", "notes")
 
 MAX_OPERATOR_CHARS = 64
 MAX_NOTES_CHARS = 2000
 MAX_SET_INDEX = 10_000
 MAX_STEP_S = 86_400.0  # a step longer than a day is a typo, not a trial
 END_TOLERANCE_S = 1e-6  # ended_at may round a hair below started_at + the steps
+TOTAL_TOLERANCE = 1e-6  # total_s from a caller: relative, for what float sums round off
+# The offset from UTC of the clock the trial was timed by, as ISO 8601 writes it; the
+# times themselves are always epoch seconds, this only keeps where they were taken.
+UTC_OFFSET = re.compile(r"[+-](0\d|1[0-4]):[0-5]\d")
 
 _SCHEMA = """CREATE TABLE IF NOT EXISTS trials (
     id INTEGER PRIMARY KEY, operator TEXT NOT NULL,
@@ -39,13 +44,13 @@ _SCHEMA = """CREATE TABLE IF NOT EXISTS trials (
     source TEXT NOT NULL CHECK (source IN ('page', 'runner', 'import')),
     started_at REAL NOT NULL, approaching_s REAL, seizing_s REAL, displacing_s REAL,
     status TEXT NOT NULL CHECK (status IN ('running', 'complete', 'aborted')),
-    ended_at REAL, notes TEXT NOT NULL DEFAULT '',
+    ended_at REAL, utc_offset TEXT, notes TEXT NOT NULL DEFAULT '',
     UNIQUE (operator, set_index, mode, started_at))"""
 _COLUMNS = ", ".join(FIELDS)
 _WRITTEN = FIELDS[1:]  # every column but the id SQLite assigns
 _INSERT = f"INSERT INTO trials ({', '.join(_WRITTEN)}) VALUES ({', '.join('?' * len(_WRITTEN))})"
 _UPDATE = f"UPDATE trials SET {', '.join(f'{n}=?' for n in _WRITTEN)} WHERE id=?"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: utc_offset
 
 
 class TrialError(ValueError):
@@ -58,7 +63,8 @@ class TrialError(ValueError):
 
 @dataclass(frozen=True)
 class Trial:
-    """One run of the task. Times in s; `started_at`, `ended_at` epoch s (UTC)."""
+    """One run of the task. Times in s; `started_at`, `ended_at` epoch s (UTC);
+    `utc_offset` the zone they were given in ("+01:00"), None where none was given."""
 
     operator: str
     set_index: int
@@ -70,6 +76,7 @@ class Trial:
     seizing_s: float | None = None
     displacing_s: float | None = None
     ended_at: float | None = None
+    utc_offset: str | None = None
     notes: str = ""
     id: int | None = None
 
@@ -108,7 +115,7 @@ def validate_trial(record: Mapping[str, Any], where: str = "trial") -> Trial:
     trial = Trial(**values)
     _check_consistent(trial, where)
     if record.get("total_s") is not None:
-        _check_total(trial, record["total_s"], where)
+        check_total(trial, record["total_s"], where)
     return trial
 
 
@@ -129,6 +136,10 @@ def _check(name: str, value: Any, where: str) -> Any:
         return value
     if name == "notes":
         return _notes(value, wrong)
+    if name == "utc_offset":
+        if value is not None and (not isinstance(value, str) or not UTC_OFFSET.fullmatch(value)):
+            raise wrong("must be an offset from UTC as ISO 8601 writes it, +HH:MM or -HH:MM")
+        return value
     return _seconds(name, value, wrong)  # started_at, ended_at (epoch s), the steps (s)
 
 
@@ -203,12 +214,16 @@ def _check_consistent(trial: Trial, where: str) -> None:
             )
 
 
-def _check_total(trial: Trial, total: Any, where: str) -> None:
-    # An exported file carries total_s; it has to agree with the steps it sums.
+def check_total(trial: Trial, total: Any, where: str, tolerance_s: float | None = None) -> None:
+    """A given total_s has to agree with the steps it sums: within ``tolerance_s`` (a file
+    of rounded cells knows its own), else within what float sums round off."""
     total = _check("total_s", total, where)
-    if trial.total_s is None or abs(total - trial.total_s) > 1e-6 * max(1.0, total):
+    allowed = TOTAL_TOLERANCE * max(1.0, total) if tolerance_s is None else tolerance_s
+    if trial.total_s is None or abs(total - trial.total_s) > allowed:
+        steps = "no sum: not every step is given" if trial.total_s is None else trial.total_s
+        within = "" if tolerance_s is None else f", to within {tolerance_s:.3g} s"
         raise TrialError(
-            f"{where}: field 'total_s' ({total}) is not the sum of the steps ({trial.total_s})",
+            f"{where}: field 'total_s' ({total}) is not the sum of the steps ({steps}{within})",
             "total_s",
         )
 
@@ -231,6 +246,7 @@ class TrialStore:
             self._db.execute("PRAGMA synchronous=NORMAL")
             with self._db:
                 self._db.execute(_SCHEMA)
+                _upgrade(self._db)
                 self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         except sqlite3.Error as exc:
             self._db.close()
@@ -317,3 +333,10 @@ class TrialStore:
     def _validated(trial: Trial | Mapping[str, Any], where: str) -> Trial:
         record = asdict(trial) if isinstance(trial, Trial) else trial
         return validate_trial(record, where)
+
+
+def _upgrade(db: sqlite3.Connection) -> None:
+    """A file of an earlier schema gains the columns added since; its rows keep their data."""
+    columns = {row[1] for row in db.execute("PRAGMA table_info(trials)")}
+    if "utc_offset" not in columns:  # schema 1
+        db.execute("ALTER TABLE trials ADD COLUMN utc_offset TEXT")

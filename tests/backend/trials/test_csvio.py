@@ -86,7 +86,7 @@ def test_every_bad_row_is_listed_and_nothing_is_stored(store):
         ("operator,set_index,mode,status\n", "row 1: column 'started_at' is missing"),
         ("operator,operator,set_index,mode,started_at,status\n", "more than once"),
         (f"{HEADER}\nann,1,conventional\n", "row 2: 3 cells, the header has 8"),
-        (f"{HEADER},total_s\nann,1,conventional,1,1,1,1,complete,4\n", "row 2: field 'total_s'"),
+        (f"{HEADER},total_s\nann,1,conventional,1,1,1,1,complete,5.5\n", "row 2: field 'total_s'"),
         (f"{HEADER},source\nann,1,conventional,1,1,1,1,complete,web\n", "row 2: field 'source'"),
     ],
 )
