@@ -3,8 +3,11 @@ talk to the controller with nothing but the DBC.
 
 It keeps an alive counter per message, checks every received frame through an
 `E2EReceiver`, and keeps the newest decoded value of every controller frame with its
-receive time. It owns no thread: call `poll` to take in what has arrived. It owns its
-bus: `close` (or leaving a ``with`` block) shuts it down, once.
+receive time. Error frames (SocketCAN's, or the bus server's) are never data: they go to
+`bus_health`, the CAN controller's error state (protocol/can_errors.py).
+
+It owns no thread: call `poll` to take in what has arrived. It owns its bus: `close` (or
+leaving a ``with`` block) shuts it down, once.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from typing import Any
 
 import can
 
+from .can_errors import BusHealth
 from .codec import Codec, Frame
 from .e2e import COUNTER_MODULO, E2EReceiver, Verdict, is_classic_data
 from .messages import (
@@ -100,6 +104,7 @@ class UW3Client:
         self.latest: dict[str, Frame] = {}
         self.received_at: dict[str, float] = {}
         self.listeners: list[Callable[[Frame, float], None]] = []
+        self.bus_health = BusHealth()
         self.closed = False
 
     def close(self) -> None:
@@ -121,7 +126,9 @@ class UW3Client:
         msg = self.bus.recv(timeout)
         while msg is not None:
             now = self.clock()
-            if not is_classic_data(msg):  # never the controller's: counted, not read
+            if msg.is_error_frame:  # the bus's state, never a frame of the protocol
+                self.bus_health.on_error_frame(msg)
+            elif not is_classic_data(msg):  # never the controller's: counted, not read
                 self.receiver.refuse(Verdict.UNKNOWN_ID)
             elif self.receiver.check(msg.arbitration_id, msg.data, now).accepted:
                 frame = self.codec.decode(msg)

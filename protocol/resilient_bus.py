@@ -8,6 +8,11 @@ check are what make that safe, exactly as for any other loss). Nothing is replay
 the link comes back, and nothing resumes: the controller has stopped on its watchdog and
 the backend has latched stale feedback, both cleared only by the operator's Enable.
 
+A send the interface refuses because nothing can leave the node (SocketCAN's ENOBUFS
+while the controller is bus-off, ENETDOWN while the interface is down) is not a broken
+link: reopening the socket would not help, so it is raised as it came, for the caller to
+read as the bus's state (protocol/can_errors.py).
+
 The log says it once when the link goes, then every `STILL_DOWN_LOG_S` while it stays
 down, and once when it is back: a few lines, not one per cycle.
 """
@@ -20,6 +25,8 @@ import time
 from collections.abc import Callable
 
 import can
+
+from .can_errors import send_refusal
 
 log = logging.getLogger("uw3hil.bus")
 
@@ -77,8 +84,17 @@ class ResilientBus(can.BusABC):
         try:
             bus.send(msg, timeout)
         except Exception as exc:
+            if send_refusal(exc) is not None:
+                raise  # the link is there; the bus takes nothing (bus-off, down)
             self._lost(bus, exc)
             raise BusDown(f"the CAN link ({self._name}) broke: {exc}") from exc
+
+    @property
+    def state(self) -> can.BusState:
+        """The connected interface's ``state`` (ACTIVE while the link is down: that is
+        told apart as `BusDown`)."""
+        bus = self._bus
+        return can.BusState.ACTIVE if bus is None else bus.state
 
     def shutdown(self) -> None:
         with self._lock:

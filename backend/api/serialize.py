@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from protocol.can_errors import ErrorState
+
 from ..assist import Plan, Target
 from ..control.supervisor import Activity
 from ..vision import Camera, PoseEstimate, PoseUncertainty
@@ -17,6 +19,7 @@ from .overlays import cone_outline, ellipsoid_outline, frame_pixels, project_poi
 
 if TYPE_CHECKING:
     from ..app import Backend
+    from ..control.hardware import ArmState
 
 SIDES = ("left", "right")
 PREVIEW_STEP_S = 0.1
@@ -165,20 +168,46 @@ def gripper_out(backend: Backend) -> dict | None:
 
 
 def link_out(backend: Backend) -> dict:
+    """The CAN link: fresh feedback or not, and the CAN controller's error state (its
+    state word and the error frames seen); BUS-OFF is a link that is down."""
     status, _ = backend.loop_health()
     if status != "running":
         return {
             "status": "down",
             "feedback_age_ms": None,
             "detail": f"the control loop is {status}",
+            **bus_out(None),
         }
     state = backend.state
+    bus = bus_out(state)
+    if state is not None and state.bus.state == ErrorState.BUS_OFF:
+        age = state.feedback_age_s
+        return {
+            "status": "down",
+            "feedback_age_ms": finite(max(0.0, age) * 1000, 1),
+            "detail": f"CAN bus-off: {state.bus.detail or 'the interface refuses to send'}",
+            **bus,
+        }
     if state is None or not math.isfinite(state.feedback_age_s):
-        return {"status": "down", "feedback_age_ms": None, "detail": "no feedback yet"}
+        return {"status": "down", "feedback_age_ms": None, "detail": "no feedback yet", **bus}
     return {
         "status": "ok" if state.valid else "stale",
         "feedback_age_ms": finite(max(0.0, state.feedback_age_s) * 1000, 1),
         "detail": None if state.fault is None else state.fault.text,
+        **bus,
+    }
+
+
+def bus_out(state: ArmState | None) -> dict:
+    """The error state's fields of the link (unknown without a running loop)."""
+    if state is None:
+        return {"bus_state": None, "error_frames": None, "tx_errors": None, "rx_errors": None}
+    bus = state.bus
+    return {
+        "bus_state": bus.state.value,
+        "error_frames": bus.error_frames,
+        "tx_errors": bus.tx_errors,
+        "rx_errors": bus.rx_errors,
     }
 
 

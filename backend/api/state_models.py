@@ -9,6 +9,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from protocol.can_errors import ErrorState
+
 from ..control.faults import FaultCode
 from ..control.supervisor import Activity, Mode
 from .models import ControlOut, PoseOut
@@ -67,9 +69,16 @@ class ResultOut(Out):
 
 
 class LinkOut(Out):
-    status: Literal["ok", "stale", "down"]
+    status: Literal["ok", "stale", "down"] = Field(description="down also while BUS-OFF")
     feedback_age_ms: float | None
     detail: str | None
+    bus_state: Literal[tuple(s.value for s in ErrorState)] | None = Field(  # type: ignore[valid-type]
+        description="the CAN controller's error state (ERROR-ACTIVE, ERROR-WARNING,"
+        " ERROR-PASSIVE, BUS-OFF); null without a running control loop"
+    )
+    error_frames: int | None = Field(description="CAN error frames received since start")
+    tx_errors: int | None = Field(description="the transmit error counter, where reported")
+    rx_errors: int | None = Field(description="the receive error counter, where reported")
 
 
 class LoopOut(Out):

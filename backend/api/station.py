@@ -357,6 +357,28 @@ def plan_id(preview: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:PLAN_ID_CHARS]
 
 
+BUS_FAULTS = ("bus_off", "bus_error_passive")
+
+
+def bus_hint(state: dict) -> str | None:
+    """While the CAN bus is off, or after it failed: what the operator can do about it."""
+    bus = state["link"].get("bus_state")
+    if bus == "BUS-OFF":
+        return (
+            "the CAN bus is off (BUS-OFF): no command reaches the arm's controller, whose"
+            " watchdog stops the arm; check the cable, termination and bit rate; Enable is"
+            " refused until the bus is back"
+        )
+    if state.get("fault_code") not in BUS_FAULTS:
+        return None
+    if bus == "ERROR-PASSIVE":
+        return (
+            "the CAN bus is still ERROR-PASSIVE (frames pass, errors are frequent): find"
+            " the cause; Enable / reset resumes on it"
+        )
+    return f"the CAN bus is back ({bus}): press Enable / reset to resume"
+
+
 def hint(state: dict) -> str | None:
     """What the operator should do next, when something stands in the way."""
     controller = state["controller"]
@@ -365,6 +387,8 @@ def hint(state: dict) -> str | None:
             "the control loop is not running: the controller's watchdog stops the arm; restart"
             " the backend, then press Enable / reset"
         )
+    if (bus := bus_hint(state)) is not None:
+        return bus
     if state["link"]["status"] == "down" or controller is None:
         return "no feedback from the arm's controller: check the CAN link and the controller"
     if controller.get("fault_code") == "COMMAND_SEQUENCE":

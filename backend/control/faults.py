@@ -23,6 +23,10 @@ class FaultCode(enum.Enum):
     """A defect in the control cycle; the loop went on, the arm holds."""
     LOOP_GONE = "loop_gone"
     """The control loop process is not running (seen by the station)."""
+    BUS_OFF = "bus_off"
+    """The CAN controller went bus-off: nothing this node sends reaches the bus."""
+    BUS_ERROR_PASSIVE = "bus_error_passive"
+    """The CAN controller went error-passive: its error counters passed 127."""
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,17 @@ and alive-counter checks count as feedback, so a sender repeating a stale frame 
 exactly like a silent one. Joint feedback older (by receive time) than its DBC cycle
 time plus ``feedback_jitter_budget_s`` is a fault. The continuous wrist roll, wrapped to [-pi, pi)
 on the wire, is unwrapped here.
+
+The CAN controller's error state (ERROR-ACTIVE ... BUS-OFF, protocol/can_errors.py) is
+read at every cycle from the error frames the client took in, the interface's
+``bus.state`` and the sends it refused. The state becoming ERROR-PASSIVE or BUS-OFF is a
+fault (`ArmState.bus_fault`, that cycle only: the operator's Enable clears it, and is
+refused while the bus is still off).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -17,6 +24,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from protocol.can_errors import ACTIVE, BusHealth, BusReport, ErrorState
 from protocol.client import JOINT_PAIRS, UW3Client
 from protocol.codec import feedback_period_s
 from protocol.messages import (
@@ -49,6 +57,10 @@ class ArmState:
     feedback_age_s: float
     fault: Fault | None = None
     """Why the feedback cannot be trusted this cycle, or None."""
+    bus: BusReport = ACTIVE
+    """The CAN controller's error state and the error frames seen."""
+    bus_fault: Fault | None = None
+    """The error state became ERROR-PASSIVE or BUS-OFF since the last cycle."""
 
     @property
     def valid(self) -> bool:
@@ -77,6 +89,15 @@ class CanHardware:
         self._last_wrapped: np.ndarray | None = None
         self.started = clock()
         self.last_command: MotionCommand | None = None
+        self._worsened_seen = 0
+        self._reseed_requests = False
+        """Requests may have been lost with the bus (bus-off): the next one after it takes
+        the controller's RequestEcho + 1 as its counter, as a restarting sender does."""
+        self.link_name = getattr(bus, "channel_info", None) or "the CAN bus"
+
+    @property
+    def bus_health(self) -> BusHealth:
+        return self.client.bus_health
 
     def close(self) -> None:
         """Close the bus it was given (once)."""
@@ -101,7 +122,22 @@ class CanHardware:
             )
         q = np.zeros(N_JOINTS) if positions is None else self._unwrapped(positions.positions)
         qdot = np.zeros(N_JOINTS) if velocities is None else np.array(velocities.velocities)
-        return ArmState(q, qdot, self.client.status, self.client.get(GripperState), age, fault)
+        report, bus_fault = self._bus_state()
+        status, gripper = self.client.status, self.client.get(GripperState)
+        return ArmState(q, qdot, status, gripper, age, fault, report, bus_fault)
+
+    def _bus_state(self) -> tuple[BusReport, Fault | None]:
+        health = self.client.bus_health
+        # An interface that cannot say raises: the error frames still can.
+        with contextlib.suppress(Exception):
+            health.on_interface_state(self.client.bus.state)
+        report = health.report()
+        if report.state == ErrorState.BUS_OFF:
+            self._reseed_requests = True
+        if health.worsened == self._worsened_seen:
+            return report, None
+        self._worsened_seen = health.worsened
+        return report, bus_fault(health.worst_entered, report)
 
     def _unwrapped(self, positions: tuple[float, ...]) -> np.ndarray:
         q = np.array(positions)
@@ -117,10 +153,51 @@ class CanHardware:
 
     def write(self, command: MotionCommand) -> None:
         self.last_command = command
-        self.client.command(command)
+        self._sent(self.client.command, command)
 
     def request(self, request: Request, mode: ControlMode = ControlMode.VELOCITY) -> None:
-        self.client.request(request, mode)
+        if self._reseed_requests and self._status_fresh():
+            self._reseed_requests = False
+            self.client.tx.counters.pop("UW3_ControlRequest", None)  # from RequestEcho
+        self._sent(self.client.request, request, mode)
+
+    def _status_fresh(self) -> bool:
+        """The controller's status came within the stale limit (it echoes our requests)."""
+        at = self.client.received_at.get("UW3_Status")
+        bus = self.client.bus_health.state
+        return (
+            bus != ErrorState.BUS_OFF and at is not None and self.clock() - at < self.stale_after_s
+        )
 
     def estop(self) -> None:
-        self.client.estop(EStopSource.BACKEND)
+        self._sent(self.client.estop, EStopSource.BACKEND)
+
+    def _sent(self, send: Callable[..., object], *args: object) -> None:
+        """A send the interface refused for the bus's state (ENOBUFS, ENETDOWN) is that
+        state, read at the next cycle, not an error of the cycle: nothing went, and the
+        controller's watchdog stops the arm. Any other failure is the caller's."""
+        try:
+            send(*args)
+        except can.CanOperationError as exc:
+            if not self.client.bus_health.on_send_error(exc):
+                raise
+        else:
+            self.client.bus_health.on_sent()
+
+
+def bus_fault(state: ErrorState, report: BusReport) -> Fault:
+    """The fault for the error state ``state``, with what the bus said last."""
+    said = f"{report.detail}; " if report.detail else ""
+    frames = f"{report.error_frames} error frame{'s' if report.error_frames != 1 else ''}"
+    if state == ErrorState.BUS_OFF:
+        return Fault(
+            FaultCode.BUS_OFF,
+            f"CAN bus-off ({said}{frames}): this node's CAN controller left the bus, no"
+            " command reaches the arm's controller and its watchdog stops the arm; Enable"
+            " once the bus is back (ERROR-ACTIVE)",
+        )
+    return Fault(
+        FaultCode.BUS_ERROR_PASSIVE,
+        f"CAN error-passive ({said}{frames}): the CAN controller's error counters are high;"
+        " frames still pass but the bus is failing; the arm was stopped, Enable resumes",
+    )

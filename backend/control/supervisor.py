@@ -6,6 +6,7 @@ Rules an operator can rely on:
   every pending command and plan; nothing resumes by itself;
 - stop and e-stop are accepted in every state;
 - a fault latches with its reason until `enable` (which also resets the controller);
+  enable is refused while the CAN bus is off (nothing it asks could reach the controller);
 - commands in the wrong mode or state are refused with a reason and change nothing.
 """
 
@@ -18,6 +19,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from protocol.can_errors import ErrorState
 from protocol.messages import (
     ControllerState,
     ControlMode,
@@ -28,7 +30,7 @@ from protocol.messages import (
 )
 
 from ..config import AssistConfig
-from ..errors import NotReady, WrongMode
+from ..errors import BusFault, NotReady, WrongMode
 from .clearance import ClearanceGuard
 from .controllers import (
     AssistController,
@@ -152,7 +154,16 @@ class Supervisor:
         self._estopped = True
 
     def enable(self) -> None:
-        """Clear a latched fault and bring the controller to ENABLED (reset if needed)."""
+        """Clear a latched fault and bring the controller to ENABLED (reset if needed);
+        `BusFault` while the CAN bus is off, changing nothing."""
+        bus = self.last_state.bus if self.last_state is not None else None
+        if bus is not None and bus.state == ErrorState.BUS_OFF:
+            raise BusFault(
+                "the CAN bus is BUS-OFF"
+                + (f" ({bus.detail})" if bus.detail else "")
+                + ": nothing can reach the arm's controller; Enable once it is back"
+                " (ERROR-ACTIVE: restarted, e.g. by restart-ms)"
+            )
         self.fault = None
         self._estopped = False
         self._enable_since = self.now
@@ -241,6 +252,8 @@ class Supervisor:
         return demand
 
     def _check_faults(self, state: ArmState) -> None:
+        if state.bus_fault is not None:
+            self.latch_fault(state.bus_fault)
         if state.fault is not None:
             self.latch_fault(state.fault)
             return
@@ -305,7 +318,16 @@ class Supervisor:
         self._last_mode_request_at = -math.inf  # ask for HOLD at once
 
     def latch_fault(self, fault: Fault) -> None:
-        """Latch a fault (the first one stays): the arm holds until Enable."""
+        """Latch a fault (the first one stays, but bus-off replaces error-passive: the
+        worse state of the bus is what the operator must know): the arm holds until
+        Enable."""
+        escalated = (
+            self.fault is not None
+            and self.fault.code == FaultCode.BUS_ERROR_PASSIVE
+            and fault.code == FaultCode.BUS_OFF
+        )
+        if escalated:
+            self.fault = None
         if self.fault is None:
             self.fault = fault
             self._event(EventKind.FAULT, fault.text, fault.code)

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.can_errors import BusReport
 from protocol.e2e import Verdict
 from protocol.messages import (
     ActuatorState,
@@ -151,13 +152,15 @@ def pack_state(state: ArmState | None) -> tuple | None:
         _pack(state.gripper),
         state.feedback_age_s,
         state.fault,
+        state.bus.pack(),
+        state.bus_fault,
     )
 
 
 def unpack_state(packed: tuple | None) -> ArmState | None:
     if packed is None:
         return None
-    q, qdot, status, gripper, age, fault = packed
+    q, qdot, status, gripper, age, fault, bus, bus_fault = packed
     return ArmState(
         np.array(q),
         np.array(qdot),
@@ -165,6 +168,8 @@ def unpack_state(packed: tuple | None) -> ArmState | None:
         _unpack(GripperState, gripper),
         age,
         fault,
+        BusReport.unpack(bus),
+        bus_fault,
     )
 
 
