@@ -21,6 +21,12 @@ A client that stops reading (a frozen process) loses frames, as a CAN controller
 receive FIFO does, once both its socket buffer and ``BACKLOG_BYTES`` are full; it never
 holds up the others. With ``bridged`` (any python-can bus) the relay also carries frames
 between its clients and that bus.
+
+Error frames (``is_error_frame``) are the bus's, never a client's: they reach every
+client whatever its filters, as SocketCAN's error mask is apart from its receive filters,
+and one a client sends is dropped. A client may ask the bus to fail for a while
+(``bus_fault``, rig/bus_faults.py): the relay then sends the error frames of an
+error-passive or bus-off controller, and drops every frame while bus-off.
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ import time
 from collections.abc import Callable
 
 import can
+
+from . import bus_faults
 
 log = logging.getLogger("uw3hil.bus")
 
@@ -243,6 +251,10 @@ class BusRelay:
         self._clients: dict[socket.socket, Client] = {}
         self._from_bridge: collections.deque[can.Message] = collections.deque(maxlen=4096)
         self._stopping = False
+        self._fault: bus_faults.BusFault | None = None
+        self.dropped_by_fault = 0
+        """Frames lost to a bus-off asked for (`bus_faults`)."""
+        self.error_frames_sent = 0
 
     # -- the loop ---------------------------------------------------------------
 
@@ -251,7 +263,7 @@ class BusRelay:
             threading.Thread(target=self._read_bridge, name="bridge", daemon=True).start()
         next_sweep = time.monotonic() + SWEEP_S
         while not self._stopping:
-            for key, events in self._selector.select(SWEEP_S):
+            for key, events in self._selector.select(self._select_timeout()):
                 if key.fileobj is self._listener:
                     self._accept()
                 elif key.fileobj is self._wake_r:
@@ -260,6 +272,7 @@ class BusRelay:
                     client = self._clients.get(key.fileobj)
                     if client is not None and events & selectors.EVENT_READ:
                         self._read(client)
+            self._tick_fault()
             self._flush()
             if (now := time.monotonic()) >= next_sweep:
                 next_sweep = now + SWEEP_S
@@ -268,6 +281,52 @@ class BusRelay:
             self._drop(client)
         self._selector.close()
         self._listener.close()
+
+    def _select_timeout(self) -> float:
+        if self._fault is None:
+            return SWEEP_S
+        return min(SWEEP_S, max(0.0, self._fault.next_at() - time.monotonic()))
+
+    def _tick_fault(self) -> None:
+        fault = self._fault
+        if fault is None:
+            return
+        for message in fault.due(time.monotonic()):
+            self._broadcast_error(message)
+        if fault.over:
+            log.warning("bus fault %s over: the bus is error-active again", fault.kind)
+            self._fault = None
+
+    def _broadcast_error(self, message: can.Message) -> None:
+        message.timestamp = time.time()
+        record = record_of(message)
+        binary = ws_frame(BINARY_FRAME, record)
+        as_json = json_event("message", json_message(message))
+        for client in self._clients.values():
+            if client.joined:
+                client.queue(binary if client.binary else as_json)
+        self.error_frames_sent += 1
+
+    def _start_fault(self, client: Client, payload: object) -> None:
+        try:
+            fault = bus_faults.parse_request(payload, time.monotonic())
+        except ValueError as exc:
+            client.queue(json_event("error", str(exc)))
+            return
+        self._fault = fault
+        log.warning(
+            "bus fault asked by %s:%d: %s for %.1f s",
+            *client.address[:2],
+            fault.kind,
+            fault.end - fault.start,
+        )
+        client.queue(
+            json_event(
+                bus_faults.EVENT,
+                {"state": fault.kind.value, "duration_s": round(fault.end - fault.start, 3)},
+            )
+        )
+        self._tick_fault()
 
     def shutdown(self) -> None:
         self._stopping = True
@@ -429,6 +488,8 @@ class BusRelay:
             message.timestamp = time.time()
             record = record_of(message)
             self._fan_out(client, record, message.arbitration_id, record[14])
+        elif kind == bus_faults.EVENT and client.joined:
+            self._start_fault(client, event.get("payload"))
         elif kind in ("periodic_start", "periodic_stop"):
             client.queue(json_event("error", "periodic sends are not served: send each frame"))
         else:
@@ -455,6 +516,11 @@ class BusRelay:
     def _fan_out(
         self, sender: Client | None, record: bytes, arbitration_id: int, flags: int
     ) -> None:
+        if flags & 4:  # an error frame from a client: the bus's own word, never a node's
+            return
+        if self._fault is not None and self._fault.dropping(time.monotonic()):
+            self.dropped_by_fault += 1  # bus-off: nothing reaches anyone
+            return
         extended = bool(flags & 1)
         binary = ws_frame(BINARY_FRAME, record)
         as_json = None
@@ -486,6 +552,9 @@ class BusRelay:
             self._wake_r.recv(4096)
         while self._from_bridge:
             message = self._from_bridge.popleft()
+            if message.is_error_frame:  # the bridged controller's state: to every client
+                self._broadcast_error(message)
+                continue
             message.timestamp = time.time()
             record = record_of(message)
             self._fan_out(None, record, message.arbitration_id, record[14])

@@ -1,4 +1,5 @@
-"""`uw3hil can`: the frame table, decoding of candump logs, a live bus view, recording."""
+"""`uw3hil can`: the frame table, decoding of candump logs, a live bus view, recording,
+and the loopback bus server failing on purpose (``bus-fault``)."""
 
 from __future__ import annotations
 
@@ -12,10 +13,14 @@ import can
 from cantools.logreader import Parser
 
 from protocol import PACKAGE_DIR
+from protocol.can_errors import decode_error_frame
 from protocol.cli_args import add_bus_arguments, bus_from_args
 from protocol.codec import Codec
 from protocol.e2e import E2EReceiver, Verdict, counter_of
+from protocol.errors import ProtocolError
 from protocol.table import load_summary, markdown_table, text_table, with_table
+
+from . import bus_faults
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,12 +41,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="output file; its suffix picks python-can's writer")
     add_bus_arguments(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p = sub.add_parser(
+        "bus-fault",
+        help="make the loopback bus server go error-passive or bus-off for a while",
+        description="The bus server sends every client the SocketCAN error frames of an"
+        " error-passive or bus-off controller (and drops every frame while bus-off), then"
+        " those of its recovery. Needs the bus token, as every client of the server.",
+    )
+    p.add_argument("state", choices=[k.value for k in bus_faults.Kind])
+    p.add_argument(
+        "--for",
+        dest="duration_s",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help=f"how long, s (default 2, at most {bus_faults.MAX_DURATION_S:g})",
+    )
+    p.add_argument("-c", "--channel", help="the bus server (default ws://127.0.0.1:54701/)")
 
 
 def run(args: argparse.Namespace) -> int:
-    return {"list": _list, "decode": _decode, "monitor": _monitor, "record": _record}[
-        args.can_command
-    ](args)
+    return {
+        "list": _list,
+        "decode": _decode,
+        "monitor": _monitor,
+        "record": _record,
+        "bus-fault": _bus_fault,
+    }[args.can_command](args)
+
+
+def _bus_fault(args: argparse.Namespace) -> int:
+    try:
+        answer = bus_faults.inject(args.state, args.duration_s, args.channel)
+    except (RuntimeError, ProtocolError) as exc:
+        print(f"uw3hil can bus-fault: {exc}", file=sys.stderr)
+        return 1
+    print(f"the bus is {answer['state']} for {answer['duration_s']:g} s")
+    return 0
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -120,7 +156,11 @@ def _monitor(args: argparse.Namespace) -> int:
         while args.duration is None or time.monotonic() - started < args.duration:
             msg = bus.recv(0.1)
             now = time.monotonic()
-            if msg is not None:
+            if msg is not None and msg.is_error_frame:
+                key = 0x20000000 | msg.arbitration_id
+                latest[key] = f"ERROR FRAME  {decode_error_frame(msg).describe()}"
+                counts[key] += 1
+            elif msg is not None:
                 verdict = receiver.check(msg.arbitration_id, msg.data, now)
                 latest[msg.arbitration_id] = describe(
                     codec, msg.arbitration_id, bytes(msg.data), verdict
