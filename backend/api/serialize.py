@@ -185,7 +185,8 @@ def link_out(backend: Backend) -> dict:
         return {
             "status": "down",
             "feedback_age_ms": finite(max(0.0, age) * 1000, 1),
-            "detail": f"CAN bus-off: {state.bus.detail or 'the interface refuses to send'}",
+            "detail": "the CAN controller is BUS-OFF, no frame goes out"
+            + (f" (last: {state.bus.detail})" if state.bus.detail else ""),
             **bus,
         }
     if state is None or not math.isfinite(state.feedback_age_s):

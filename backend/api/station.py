@@ -184,6 +184,11 @@ class Station:
         if status != "running":
             raise NotReady(f"the control loop is gone: {why}; motion waits for it and Enable")
         link = serialize.link_out(self.backend)
+        if link["bus_state"] == "BUS-OFF":
+            raise BusFault(
+                f"{link['detail']}: nothing can reach the arm's controller; motion and Enable"
+                " wait until the bus is back (ERROR-ACTIVE)"
+            )
         if link["status"] != "ok":
             raise BusFault(
                 f"the CAN link to the arm's controller is {link['status']}"
