@@ -187,17 +187,16 @@ class CanHardware:
 
 def bus_fault(state: ErrorState, report: BusReport) -> Fault:
     """The fault for the error state ``state``, with what the bus said last."""
-    said = f"{report.detail}; " if report.detail else ""
     frames = f"{report.error_frames} error frame{'s' if report.error_frames != 1 else ''}"
+    said = f"{frames}, the last: {report.detail}" if report.detail else frames
     if state == ErrorState.BUS_OFF:
         return Fault(
             FaultCode.BUS_OFF,
-            f"CAN bus-off ({said}{frames}): this node's CAN controller left the bus, no"
-            " command reaches the arm's controller and its watchdog stops the arm; Enable"
-            " once the bus is back (ERROR-ACTIVE)",
+            "CAN bus-off: no command reaches the arm's controller, whose watchdog stops the"
+            f" arm; Enable once the bus is back (ERROR-ACTIVE) ({said})",
         )
     return Fault(
         FaultCode.BUS_ERROR_PASSIVE,
-        f"CAN error-passive ({said}{frames}): the CAN controller's error counters are high;"
-        " frames still pass but the bus is failing; the arm was stopped, Enable resumes",
+        "CAN error-passive: the CAN controller's error counters are high, frames still pass"
+        f" but the bus is failing; the arm was stopped, Enable resumes ({said})",
     )

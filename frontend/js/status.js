@@ -90,9 +90,7 @@ export function renderState(state) {
     + `${c.fault_code && c.fault_code !== "NONE" ? `, fault ${c.fault_code}` : ""}`;
   stat("status-mode", capitalize(state.mode ?? "–"));
   stat("status-activity", capitalize(state.activity ?? "–"), state.activity === "hold" ? "" : "active");
-  const link = state.link ?? {};
-  stat("status-link", `${link.status ?? "–"} · ${num(link.feedback_age_ms)} ms`,
-    levelOf(link.status, ["ok"], ["down"]));
+  renderCanLink(state.link ?? {});
   const loop = state.loop ?? {};
   const jitterDigits = loop.jitter_ms_p99 < 1 ? 2 : 1;
   if (loop.status === "gone") stat("status-loop", "gone", "bad"); // the loop process is not there
@@ -115,10 +113,37 @@ export function renderState(state) {
 
   const fault = describe(state.fault);
   setHidden($("fault-banner"), !fault);
-  setText($("fault-text"), fault ? `Fault: ${fault}` : "");
+  setText($("fault-text"), fault ? `Fault${busNow(state)}: ${fault}` : "");
   setText($("fault-hint"), fault ? (state.hint ?? "") : "");
   setLine($("hint"), !fault && state.hint ? `Next: ${state.hint}` : "");
   renderMotion(state);
+}
+
+// The CAN link cell: the CAN controller's error state word (ERROR-ACTIVE, ERROR-WARNING,
+// ERROR-PASSIVE, BUS-OFF) on its label line, and the feedback's status with its age, or
+// with the error frames seen once there are any (the tooltip has both, and the counters).
+function renderCanLink(link) {
+  const word = link.bus_state ?? "–";
+  let level = levelOf(link.status, ["ok"], ["down"]);
+  if (word === "BUS-OFF") level = "bad";
+  else if (level === "ok" && word !== "ERROR-ACTIVE") level = "warn";
+  const el = $("status-link");
+  setText(el.querySelector(".k"), `CAN link · ${word}`);
+  const tail = link.error_frames ? `${num(link.error_frames)} err` : `${num(link.feedback_age_ms)} ms`;
+  stat("status-link", `${link.status ?? "–"} · ${tail}`, level);
+  const counters = Number.isFinite(link.tx_errors) ? `, tx errors ${link.tx_errors}, rx errors ${link.rx_errors}` : "";
+  const title = `CAN link to the arm controller: ${link.status ?? "–"}, feedback age `
+    + `${num(link.feedback_age_ms)} ms${link.detail ? ` (${link.detail})` : ""}; `
+    + `CAN controller ${word}, ${num(link.error_frames ?? 0)} error frames${counters}`;
+  if (el.title !== title) el.title = title;
+}
+
+// A fault of the bus says what the bus is now: the operator waits for it to be back.
+const BUS_FAULTS = ["bus_off", "bus_error_passive"];
+function busNow(state) {
+  const link = state.link ?? {};
+  if (!BUS_FAULTS.includes(state.fault_code) || !link.bus_state) return "";
+  return ` (CAN bus now ${link.bus_state}, ${num(link.error_frames ?? 0)} error frames)`;
 }
 
 // While jogging, the clearance takes the jog card's reason line (which then only says "hold
