@@ -15,12 +15,21 @@ from collections.abc import Callable, Iterable
 
 from .cases import CAN_CASES, Case, Result
 from .cases_backend import BACKEND_CASES
+from .cases_bus import BUS_CASES
 from .cases_collision import COLLISION_CASES
 from .replay_case import REPLAY_CASE
 from .rig import FaultRig, Inconclusive, fault_rig, go_realtime
 
 CASE_ATTEMPTS = 3
-CASES: list[Case] = [*CAN_CASES, REPLAY_CASE, *BACKEND_CASES, *COLLISION_CASES]
+_CRASH = next(i for i, c in enumerate(BACKEND_CASES) if c.name == "backend-crash")
+CASES: list[Case] = [
+    *CAN_CASES,
+    REPLAY_CASE,
+    *BACKEND_CASES[:_CRASH],
+    *BUS_CASES,  # on the same backend rig, before the crash ends it
+    *BACKEND_CASES[_CRASH:],
+    *COLLISION_CASES,
+]
 
 
 def select(quick: bool = False, only: Iterable[str] = ()) -> list[Case]:
