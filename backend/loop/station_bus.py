@@ -7,8 +7,10 @@ import threading
 
 import can
 
+from protocol.can_errors import send_refusal
 from protocol.client import Transmitter
 from protocol.messages import EStop, EStopSource
+from protocol.resilient_bus import BusDown
 
 DRAIN_S = 0.02
 RECEIVE_NOTHING = [{"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF, "extended": True}]
@@ -31,8 +33,15 @@ class StationBus:
         self._thread.start()
 
     def estop(self) -> None:
+        """`BusDown` when it cannot go: the link is down, or the bus refuses frames
+        (bus-off, the interface down), which for a stop comes to the same."""
         with self._lock:
-            self.tx.send(EStop(EStopSource.BACKEND))
+            try:
+                self.tx.send(EStop(EStopSource.BACKEND))
+            except can.CanOperationError as exc:
+                if isinstance(exc, BusDown) or (name := send_refusal(exc)) is None:
+                    raise
+                raise BusDown(f"the CAN bus refuses frames ({name}: bus-off or down)") from exc
 
     def _drain(self) -> None:
         while not self._closing.wait(DRAIN_S):

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import can
 import pytest
 
 from protocol.bus import open_bus, socketcan_available
+from protocol.can_errors import ERR_BUSOFF, ErrorState
 from protocol.client import UW3Client
 from protocol.messages import ControllerState, MotionCommand
 from rig.processes import spawn, stop_all, wait_for_controller
@@ -35,3 +37,13 @@ def test_emulator_on_vcan0_enables_and_stops_by_itself():
             client.bus.shutdown()
     finally:
         stop_all([emulator])
+
+
+def test_an_error_frame_on_vcan0_is_the_bus_state_never_data():
+    """vcan0 hands an error frame a socket sends to every socket with error reporting
+    (python-can's socketcan turns it on), as a real interface hands the kernel's: the
+    client takes it as the bus's state, and not as a frame of the protocol."""
+    with open_bus("socketcan", "vcan0") as sender, UW3Client(open_bus("socketcan", "vcan0")) as c:
+        sender.send(can.Message(arbitration_id=ERR_BUSOFF, is_error_frame=True, dlc=8))
+        assert c.wait_for(lambda c: c.bus_health.state == ErrorState.BUS_OFF, timeout=2.0)
+        assert c.bus_health.error_frames == 1

@@ -12,6 +12,7 @@ import pytest
 from backend.loop.station_bus import RECEIVE_NOTHING, StationBus
 from protocol.bus import open_bus
 from protocol.codec import Codec
+from protocol.resilient_bus import BusDown
 from rig.processes import free_port, spawn, stop_all, wait_for_bus
 
 pytestmark = pytest.mark.processes
@@ -64,3 +65,27 @@ def test_the_stations_estop_reaches_the_other_nodes(channel: str) -> None:
     finally:
         station.close()
         listener.shutdown()
+
+
+class BusOffBus(can.BusABC):
+    """A SocketCAN interface whose controller is bus-off: writes fail with ENOBUFS."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="bus-off")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+
+    def _recv_internal(self, timeout: float | None):
+        return None, True
+
+
+def test_an_estop_the_bus_refuses_is_a_link_down_for_the_station() -> None:
+    """So the station answers with what happened (the controller's watchdog stops the
+    arm), instead of an error of its own."""
+    station = StationBus(BusOffBus())
+    try:
+        with pytest.raises(BusDown, match="ENOBUFS: bus-off or down"):
+            station.estop()
+    finally:
+        station.close()
