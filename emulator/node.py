@@ -28,6 +28,7 @@ from collections.abc import Callable
 import can
 import numpy as np
 
+from protocol.can_errors import BusHealth
 from protocol.codec import Codec, Frame
 from protocol.e2e import E2EReceiver, Verdict, is_classic_data
 from protocol.messages import (
@@ -93,6 +94,9 @@ class EmulatorNode(Reports):
         )
         self._wake_ids = frozenset(i for i, m in consumed.items() if m.name in WAKE_FRAMES)
         self.range_errors = 0
+        self.bus_health = BusHealth()
+        """The bus's error state from its error frames: logged when it changes, else
+        ignored (the controller's own reaction to a failing bus is its watchdog)."""
         self.tx_errors = 0
         self.robot = robot or load_robot()
         self.plant = Plant(self.robot, self.config, rng)
@@ -290,10 +294,21 @@ class EmulatorNode(Reports):
         self._run_until(now)
         return now
 
+    def _bus_said(self, msg: can.Message) -> None:
+        was = self.bus_health.state
+        try:
+            self.bus_health.on_error_frame(msg)
+        except ValueError:
+            return
+        if self.bus_health.state != was:
+            log.warning("CAN bus %s (%s)", self.bus_health.state.value, self.bus_health.detail)
+
     def handle(self, msg: can.Message, now: float) -> Verdict:
         if not is_classic_data(msg):
             # Only classic data frames with an 11-bit ID are the protocol's: an extended
             # frame with a command's number, a remote, FD or error frame is never one.
+            if msg.is_error_frame:
+                self._bus_said(msg)
             return self.receiver.refuse(Verdict.UNKNOWN_ID)
         verdict = self.receiver.check(msg.arbitration_id, msg.data, now)
         name = self.codec.name_of(msg.arbitration_id)

@@ -23,6 +23,7 @@ STILL_RAD_S = 1e-6  # the truth's stop ramp ends at an exact zero
 MOVING_RAD_S = 0.02
 JOG = {"velocities_rad_s": [0.1, 0, 0, 0, 0, 0]}
 BUS_OFF_S = 4.0
+PASSIVE_S = 2.0  # its counter (128) is read while it lasts
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +103,7 @@ def test_bus_off_is_reported_stops_the_arm_and_waits_for_enable(rig: Rig, api: h
 def test_error_passive_is_reported_and_stops_the_arm_until_enable(rig: Rig, api: httpx.Client):
     enable_and_jog(rig, api)
     before = api.get("/state").json()["link"]["error_frames"]
-    bus_faults.inject("error-passive", 1.0, rig.channel)
+    bus_faults.inject("error-passive", PASSIVE_S, rig.channel)
     assert until(lambda: api.get("/state").json()["fault_code"] == "bus_error_passive")
     state = api.get("/state").json()
     assert "error-passive" in state["fault"] and state["link"]["error_frames"] > before

@@ -5,6 +5,8 @@ not even the sequence: the valid frame after it with the same counter is taken."
 
 from __future__ import annotations
 
+import logging
+
 import can
 import pytest
 
@@ -42,6 +44,19 @@ def test_a_frame_that_is_not_a_classic_data_frame_is_never_a_command(harness, fl
         harness.run(0.01)
     assert abs(harness.v[0]) < MOVING_RAD_S, harness.v
     assert harness.node.receiver.counts[Verdict.UNKNOWN_ID] - before == 20
+
+
+def test_error_frames_are_logged_as_the_bus_state_and_move_nothing(harness, caplog) -> None:
+    """What a SocketCAN socket delivers when the bus fails (linux/can/error.h: bus-off is
+    class 0x040, restarted 0x100): said in the log once per change, never a command."""
+    harness.enable()
+    with caplog.at_level(logging.WARNING, logger="emulator.node"):
+        for classes in (0x040, 0x040, 0x100):
+            harness.inject(can.Message(arbitration_id=classes, is_error_frame=True, dlc=8))
+            harness.run(0.01)
+    said = [r.getMessage() for r in caplog.records if "CAN bus" in r.getMessage()]
+    assert said == ["CAN bus BUS-OFF (bus-off)", "CAN bus ERROR-ACTIVE (restarted)"]
+    assert harness.state.name == "ENABLED" and max(abs(harness.v)) == 0
 
 
 def unchecked(codec: Codec, name: str, values: dict, counter: int) -> can.Message:
