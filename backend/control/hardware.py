@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from protocol.can_errors import ACTIVE, BusHealth, BusReport, ErrorState
+from protocol.can_errors import ACTIVE, BusReport, ErrorState
 from protocol.client import JOINT_PAIRS, UW3Client
 from protocol.codec import feedback_period_s
 from protocol.messages import (
@@ -93,11 +93,6 @@ class CanHardware:
         self._reseed_requests = False
         """Requests may have been lost with the bus (bus-off): the next one after it takes
         the controller's RequestEcho + 1 as its counter, as a restarting sender does."""
-        self.link_name = getattr(bus, "channel_info", None) or "the CAN bus"
-
-    @property
-    def bus_health(self) -> BusHealth:
-        return self.client.bus_health
 
     def close(self) -> None:
         """Close the bus it was given (once)."""
