@@ -16,6 +16,7 @@ refused while the bus is still off).
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -43,6 +44,7 @@ from ..config import BackendConfig
 from ..kinematics import ArmKinematics
 from .faults import Fault, FaultCode
 
+log = logging.getLogger(__name__)
 FEEDBACK_FRAMES = (*JOINT_PAIRS[JointPositions], *JOINT_PAIRS[JointVelocities])
 
 
@@ -90,6 +92,7 @@ class CanHardware:
         self.started = clock()
         self.last_command: MotionCommand | None = None
         self._worsened_seen = 0
+        self._bus_was = ErrorState.ERROR_ACTIVE
         self._reseed_requests = False
         """Requests may have been lost with the bus (bus-off): the next one after it takes
         the controller's RequestEcho + 1 as its counter, as a restarting sender does."""
@@ -127,6 +130,9 @@ class CanHardware:
         with contextlib.suppress(Exception):
             health.on_interface_state(self.client.bus.state)
         report = health.report()
+        if report.state != self._bus_was:  # a line per change, never one per cycle
+            self._bus_was = report.state
+            log.warning("CAN bus %s (%s)", report.state.value, report.detail)
         if report.state == ErrorState.BUS_OFF:
             self._reseed_requests = True
         if health.worsened == self._worsened_seen:

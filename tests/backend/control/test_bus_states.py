@@ -5,6 +5,8 @@ One process, a fake clock; error frames put on the wire as SocketCAN delivers th
 
 from __future__ import annotations
 
+from errno import ENOBUFS
+
 import can
 import numpy as np
 import pytest
@@ -138,3 +140,46 @@ def test_bus_off_after_error_passive_is_what_the_fault_says(loop, wire):
     wire.send(error_frame(ERR_BUSOFF))
     loop.run(0.05)
     assert loop.backend.fault.code == FaultCode.BUS_OFF
+
+
+def test_the_interfaces_own_state_is_read_each_cycle(loop, monkeypatch):
+    """python-can's `bus.state` where an interface has one (PCAN, IXXAT ...): ERROR is
+    bus-off, back to ACTIVE the bus is back, and the fault stays until Enable."""
+    loop.enable()
+    said = {"state": can.BusState.ERROR}
+    monkeypatch.setattr(type(loop.backend_bus), "state", property(lambda bus: said["state"]))
+    loop.run(0.05)
+    assert loop.backend.fault.code == FaultCode.BUS_OFF
+    assert loop.backend.state.bus.error_frames == 0  # the interface said it, not a frame
+    said["state"] = can.BusState.ACTIVE
+    loop.run(0.05)
+    assert loop.backend.state.bus.state == ErrorState.ERROR_ACTIVE
+    assert loop.backend.fault.code == FaultCode.BUS_OFF
+
+
+def test_sends_refused_with_enobufs_are_bus_off_not_an_error_of_the_cycle(loop):
+    """A real bus-off on SocketCAN without restart-ms: every write fails with ENOBUFS
+    (the transmit queue full). Nothing goes, so the controller's watchdog stops the arm;
+    the cycle goes on and says why; once a send goes again the bus is back."""
+    loop.enable()
+    jog(loop, 0.5)
+    send = loop.backend_bus.send
+
+    def refused(msg, timeout=None):
+        raise can.CanOperationError("Failed to transmit: No buffer space available", ENOBUFS)
+
+    loop.backend_bus.send = refused
+    loop.run(0.5)
+    backend = loop.backend
+    assert backend.fault.code == FaultCode.BUS_OFF and "ENOBUFS" in backend.fault.text
+    assert backend.state.bus.state == ErrorState.BUS_OFF
+    assert loop.controller_state == ControllerState.WATCHDOG
+    assert np.all(np.abs(loop.node.plant.v) < STILL_RAD_S)
+    with pytest.raises(BusFault):
+        backend.enable()
+    loop.backend_bus.send = send
+    loop.run(0.1)
+    assert backend.state.bus.state == ErrorState.ERROR_ACTIVE
+    assert np.all(np.abs(loop.node.plant.v) < STILL_RAD_S)
+    loop.enable()
+    assert backend.fault is None
