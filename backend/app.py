@@ -34,14 +34,28 @@ from .errors import NotReady, PathCollision, WrongMode
 from .ik import WdlsSolver
 from .kinematics import ArmKinematics
 from .vision import Camera, EstimationConfig, PoseEstimate, Taps, checked_pose
-from .vision.stream import CameraStream
+from .vision.sources import SourceStream, open_source
 
 ARM_AT_START_M = 0.01  # the arm may have drifted this far from a plan's start
 
 
 def load_cameras(config: BackendConfig, path: str | None = None) -> Cameras:
-    """The calibration the backend believes: its own override, else the rig's cameras."""
-    return config.cameras or load_section("cameras", Cameras, path)
+    """The calibration the backend believes: its own override, else the rig's cameras.
+    An override that leaves a camera's ``source`` out keeps the rig's."""
+    rig = load_section("cameras", Cameras, path)
+    if config.cameras is None:
+        return rig
+    sources = {
+        name: getattr(rig, name).source
+        for name in ("left", "right")
+        if getattr(config.cameras, name).source is None
+    }
+    return config.cameras.model_copy(
+        update={
+            name: getattr(config.cameras, name).model_copy(update={"source": source})
+            for name, source in sources.items()
+        }
+    )
 
 
 def estimation_config(config: BackendConfig) -> EstimationConfig:
@@ -49,13 +63,19 @@ def estimation_config(config: BackendConfig) -> EstimationConfig:
     return EstimationConfig(**config.estimation.model_dump())
 
 
-def open_streams(config: BackendConfig) -> dict[str, CameraStream]:
-    """The camera streams the configuration asks for (none when they are off)."""
+def open_streams(config: BackendConfig, cameras: Cameras | None = None) -> dict[str, SourceStream]:
+    """The camera streams the configuration asks for (none when they are off), each from
+    its source (`StreamsConfig.source`)."""
     streams = config.streams
     if not streams.enabled:
         return {}
     return {
-        name: CameraStream(getattr(streams, name), name, streams.stall_timeout_s)
+        name: open_source(
+            streams.source(name, cameras),
+            name,
+            streams.stall_timeout_s,
+            jpeg_quality=streams.jpeg_quality,
+        )
         for name in ("left", "right")
     }
 
@@ -214,7 +234,7 @@ class Backend:
         self.cameras = cameras
         self._cameras = None if cameras is None else (Camera(cameras.left), Camera(cameras.right))
         self._thread: threading.Thread | None = None
-        self.streams: dict[str, CameraStream] = {}
+        self.streams: dict[str, SourceStream] = {}
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self, streams: bool = True) -> None:
@@ -225,7 +245,7 @@ class Backend:
         self._thread = threading.Thread(target=self.runner.run, args=(self.manager.cycle,))
         self._thread.start()
         if streams:
-            self.streams = open_streams(self.config)
+            self.streams = open_streams(self.config, self.cameras)
 
     def close(self) -> None:
         """Stop the loop and the camera streams, then close the bus it was given; again

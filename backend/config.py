@@ -6,8 +6,9 @@ import hashlib
 from datetime import datetime
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
+from protocol.camera_sources import EMULATOR_SOURCES, source_kind
 from protocol.cameras import Cameras
 from protocol.config import PerJoint, Section, per_joint
 
@@ -85,14 +86,20 @@ class EstimationSettings(Section):
 
 
 class StreamsConfig(Section):
-    """The camera streams the backend reads (the emulator's, or the ROV's IP cameras)."""
+    """The camera streams the backend reads (the emulator's, or the ROV's cameras). Each
+    camera's source is ``[cameras.<side>] source``; ``left`` and ``right`` here override it
+    for the backend alone (the rig's launcher points them at the emulator it started)."""
 
     enabled: bool = Field(False, description="read the camera streams at all")
-    left: str = Field(
-        "http://127.0.0.1:8090/cameras/left.mjpg", description="camera 1's MJPEG stream URL"
+    left: str | None = Field(
+        None,
+        max_length=2048,
+        description="camera 1's source for the backend, overriding [cameras.left] source",
     )
-    right: str = Field(
-        "http://127.0.0.1:8090/cameras/right.mjpg", description="camera 2's MJPEG stream URL"
+    right: str | None = Field(
+        None,
+        max_length=2048,
+        description="camera 2's source for the backend, overriding [cameras.right] source",
     )
     stall_timeout_s: float = Field(
         1.0, ge=0.2, le=10.0, description="no new frame this long: the stream is stalled, s"
@@ -103,6 +110,27 @@ class StreamsConfig(Section):
         le=10.0,
         description="a frame older than this since capture is neither relayed nor shown, s",
     )
+    jpeg_quality: int = Field(
+        85,
+        ge=30,
+        le=100,
+        description="JPEG quality of the frames of a decoded source (RTSP, RTP, V4L2), %; "
+        "an MJPEG source's frames are relayed as they come",
+    )
+
+    @field_validator("left", "right")
+    @classmethod
+    def _known_source(cls, source: str | None) -> str | None:
+        if source is not None:
+            source_kind(source)
+        return source
+
+    def source(self, name: str, cameras: Cameras | None = None) -> str:
+        """Camera ``name``'s source: this override, else its ``[cameras]`` source, else the
+        emulator's stream on its default port."""
+        override = getattr(self, name)
+        configured = None if cameras is None else getattr(cameras, name).source
+        return override or configured or EMULATOR_SOURCES[name]
 
 
 class ApiToken(Section):

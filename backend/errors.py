@@ -13,6 +13,11 @@ class NotReady(BackendError):
     """The arm cannot take the command now: faulted, not enabled, no feedback (HTTP 409)."""
 
 
+class StaleView(NotReady):
+    """Taps on a view whose camera is not live: its picture may no longer show where the
+    object is (HTTP 409, kind ``stale_view``)."""
+
+
 class NotFound(BackendError):
     """The thing asked for does not exist (yet): no target, say (HTTP 404)."""
 

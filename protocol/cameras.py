@@ -17,9 +17,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from scipy.spatial.transform import Rotation
 
+from .camera_sources import EMULATOR_SOURCES, source_kind
 from .config import Section
 
 QUATERNION_NORM_TOLERANCE = 1e-3  # hand-written quaternions (0.7071, ...) are accepted
@@ -73,6 +74,20 @@ class CameraCalibration(Section):
         max_length=3,
         description="point in the base frame on the optical axis, m (image up ~ base +z)",
     )
+    source: str | None = Field(
+        default=None,
+        max_length=2048,
+        description="where its pictures come from: an MJPEG http(s):// URL, rtsp(s)://, an "
+        ".sdp file (RTP) or a V4L2 device /dev/videoN (docs/camera-sources.md); "
+        "[backend.streams] left/right override it for the backend",
+    )
+
+    @field_validator("source")
+    @classmethod
+    def _known_source(cls, source: str | None) -> str | None:
+        if source is not None:
+            source_kind(source)
+        return source
 
     @model_validator(mode="after")
     def _check(self) -> CameraCalibration:
@@ -140,7 +155,7 @@ class CameraCalibration(Section):
         return np.array(self.position_m, dtype=float)
 
 
-def _default(y_m: float) -> CameraCalibration:
+def _default(y_m: float, side: str) -> CameraCalibration:
     return CameraCalibration(
         width=640,
         height=480,
@@ -151,11 +166,12 @@ def _default(y_m: float) -> CameraCalibration:
         distortion=[-0.08, 0.01, 0.0, 0.0, 0.0],
         position_m=[-0.2, y_m, 0.75],
         look_at_m=[1.4, 0.0, -0.9],
+        source=EMULATOR_SOURCES[side],
     )
 
 
-DEFAULT_LEFT = _default(0.5)
-DEFAULT_RIGHT = _default(-0.5)
+DEFAULT_LEFT = _default(0.5, "left")
+DEFAULT_RIGHT = _default(-0.5, "right")
 
 
 class Cameras(Section):

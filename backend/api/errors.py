@@ -26,6 +26,7 @@ ERRORS: tuple[tuple[type[Exception], int, str], ...] = (
     (e.NotInControl, 409, "not_in_control"),
     (e.WrongMode, 409, "wrong_mode"),
     (e.StalePlan, 409, "stale_plan"),
+    (e.StaleView, 409, "stale_view"),
     (e.NotReady, 409, "not_ready"),
     (e.NotFound, 404, "not_found"),
     (e.PathCollision, 422, "collision"),

@@ -22,6 +22,7 @@ from .models import (
     TargetOut,
     TeleopIn,
     ToolPossessionIn,
+    problem_response,
 )
 
 # Each route's name is its command (`station.COMMANDS`): what a refused request is audited
@@ -30,7 +31,15 @@ router = APIRouter(responses=PROBLEMS)
 
 
 @router.post(
-    "/targets", name="estimate", summary="Estimate the object pose from six taps (eqs. 1-6)"
+    "/targets",
+    name="estimate",
+    summary="Estimate the object pose from six taps (eqs. 1-6)",
+    responses={
+        409: problem_response(
+            "not_in_control, or stale_view: a camera that is read is not live (its picture "
+            "stopped; taps on its last frame are refused)"
+        )
+    },
 )
 def estimate(body: TapsIn, station: StationDep, who: Caller) -> TargetOut:
     taps = body.model_dump()

@@ -209,6 +209,9 @@ def result_out(backend: Backend) -> dict | None:
 
 
 def cameras_status_out(backend: Backend) -> dict:
+    """Each camera's stream: its status, its newest frame's age (since capture, as the
+    source stamps it) and sequence, where that capture time came from (``camera``: the
+    source's own stamp; ``receipt``: when the backend had it) and the source's kind."""
     out = {}
     now = time.time()
     for side in SIDES:
@@ -218,6 +221,8 @@ def cameras_status_out(backend: Backend) -> dict:
             "status": stream.status if stream is not None else "off",
             "age_ms": None if frame is None else finite((now - frame.capture_time) * 1000, 1),
             "sequence": None if frame is None else frame.sequence,
+            "time_source": None if frame is None else frame.time_source,
+            "source_kind": None if stream is None else stream.kind,
         }
     return out
 

@@ -85,9 +85,19 @@ class LoopOut(Out):
 
 
 class CameraStatusOut(Out):
-    status: str = Field(description="live, stalled, down or off")
-    age_ms: float | None
+    status: str = Field(
+        description="connecting, live, stalled, reconnecting, closed, or off (not read)"
+    )
+    age_ms: float | None = Field(description="the newest frame's age since its capture, ms")
     sequence: int | None
+    time_source: Literal["camera", "receipt"] | None = Field(
+        None,
+        description="where the newest frame's capture time came from: the source's own "
+        "stamp (camera) or its arrival at the backend (receipt)",
+    )
+    source_kind: Literal["mjpeg", "rtsp", "sdp", "v4l2"] | None = Field(
+        None, description="the camera's kind of source (docs/camera-sources.md)"
+    )
 
 
 class ClearanceOut(Out):

@@ -32,6 +32,7 @@ from ..errors import (
     NotReady,
     PathCollision,
     StalePlan,
+    StaleView,
     Unauthorized,
 )
 from ..vision import Camera, ImageTaps, PoseEstimate, Taps
@@ -221,6 +222,7 @@ class Station:
         self.backend.teleop(velocities, VALVES[jaw], VALVES[tool])
 
     def estimate(self, taps: Mapping[str, Mapping[str, tuple[float, float]]]) -> dict:
+        self.check_views_live()
         estimate = self.backend.estimate(
             Taps(*(ImageTaps(*(taps[side][k] for k in "txy")) for side in serialize.SIDES))
         )
@@ -229,6 +231,28 @@ class Station:
             self._plan_id = None
         self.backend.forget_plan()  # it was made for another target
         return self.current_target()
+
+    def check_views_live(self) -> None:
+        """StaleView unless every camera that is read is live: taps on a picture that
+        stopped may no longer show where the object is. Cameras not read (streams off)
+        are not judged."""
+        for side in serialize.SIDES:
+            stream = self.backend.streams.get(side)
+            status = None if stream is None else stream.status
+            if status in (None, "live"):
+                continue
+            frame = stream.latest()
+            if frame is None:
+                raise StaleView(
+                    f"camera {side} is {status} and has shown no picture yet: "
+                    "tap T, X and Y once its view is live"
+                )
+            age = time.time() - frame.capture_time
+            raise StaleView(
+                f"camera {side} is {status}: its newest frame is {age:.1f} s old, and the "
+                "taps on it may not show where the object is now; tap again once its view "
+                "is live"
+            )
 
     def clear_target(self) -> None:
         """Forget the target and the plan made to it: nothing can go to a target no
@@ -315,7 +339,9 @@ class Station:
         calibrations = self.backend.cameras
         status = serialize.cameras_status_out(self.backend)
         return {
-            side: getattr(calibrations, side).model_dump(mode="json") | {"stream": status[side]}
+            # Not the source: an RTSP camera's URL may carry its password.
+            side: getattr(calibrations, side).model_dump(mode="json", exclude={"source"})
+            | {"stream": status[side]}
             for side in serialize.SIDES
         }
 
@@ -385,7 +411,8 @@ def hint(state: dict) -> str | None:
     ]
     if stalled:
         return (
-            f"camera {', '.join(stalled)} not live: targets can still be tapped on the last frame"
+            f"camera {', '.join(stalled)} not live: taps on its last frame are refused until"
+            " its view is live again"
         )
     if state["control"]["holder"] is None:
         return "nobody is in control: take control to command motion"

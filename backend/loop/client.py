@@ -113,7 +113,7 @@ class LoopClient:
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self, streams: bool = True) -> None:
         if streams:
-            self.streams = open_streams(self.config)
+            self.streams = open_streams(self.config, self.cameras)
         for thread in self._threads:
             thread.start()
 

@@ -121,3 +121,59 @@ def parse_headers(block: bytes) -> dict[str, str]:
         if sep:
             headers[key.strip().lower()] = value.strip()
     return headers
+
+
+class ChunkedDecoder:
+    """Removes HTTP/1.1 chunked transfer coding from a body fed in arbitrary pieces.
+
+    Done here rather than by http.client so that a read takes whatever bytes have arrived
+    and never waits inside a chunk's framing: http.client's chunked ``read1`` leaves a
+    chunk's closing CRLF in the socket, so the socket looks readable while the next read
+    would block until the next chunk (a camera that sends each frame as a chunk would be
+    read a frame late, and the frames in between counted as skipped).
+    """
+
+    def __init__(self, max_line_bytes: int = 1024) -> None:
+        self._buffer = bytearray()
+        self._left = 0  # payload bytes left in the current chunk
+        self._state = "size"  # size, data, crlf, trailer, done
+        self._max_line = max_line_bytes
+
+    @property
+    def done(self) -> bool:
+        """The last (zero-length) chunk and its trailer have been read."""
+        return self._state == "done"
+
+    def feed(self, data: bytes) -> bytes:
+        self._buffer += data
+        out = bytearray()
+        buf = self._buffer
+        while buf and self._state != "done":
+            if self._state == "data":
+                take = min(self._left, len(buf))
+                out += buf[:take]
+                del buf[:take]
+                self._left -= take
+                if self._left == 0:
+                    self._state = "crlf"
+                continue
+            eol = buf.find(b"\n")
+            if eol < 0:
+                if len(buf) > self._max_line:
+                    raise StreamError("chunked stream: a line without an end")
+                break
+            line = bytes(buf[:eol]).strip()
+            del buf[: eol + 1]
+            if self._state == "crlf":
+                self._state = "size"
+                if line:
+                    raise StreamError("chunked stream: a chunk longer than its size")
+            elif self._state == "size":
+                try:
+                    self._left = int(line.split(b";")[0], 16)
+                except ValueError:
+                    raise StreamError(f"chunked stream: bad chunk size {line[:20]!r}") from None
+                self._state = "data" if self._left else "trailer"
+            elif not line:  # the blank line that ends the trailer
+                self._state = "done"
+        return bytes(out)

@@ -186,6 +186,13 @@ export function renderLink(up, info = {}) {
   document.body.classList.toggle("link-down", !up);
 }
 
+// Which instant a frame's age counts from: the camera's own capture time where the source
+// stamps its frames, else the frame's arrival at the backend (state.cameras.*.time_source).
+const AGE_FROM = {
+  camera: [" since capture", "age since the camera captured the frame (its own time stamp)"],
+  receipt: [" since arrival", "age since the frame reached the backend: this source gives no capture time"],
+};
+
 // Frame ages change between frames too, so they tick on a timer rather than on messages.
 // A view whose frame is older than the age limit is marked stale (data-stale on its
 // figure): nothing fresh has come, what it shows is the past.
@@ -195,7 +202,9 @@ export function tick(views) {
     const age = view.frameAgeMs();
     const stale = view.isStale();
     const el = $(`age-${name}`);
-    setText(el, age === null ? "no video" : `${stale ? "STALE · " : ""}frame age ${num(age)} ms`);
+    const [from, why] = AGE_FROM[app.state?.cameras?.[name]?.time_source] ?? ["", ""];
+    setText(el, age === null ? "no video" : `${stale ? "STALE · " : ""}frame age ${num(age)} ms${from}`);
+    if (el.title !== why) el.title = why;
     const level = age === null || stale ? "bad" : age > view.maxAgeMs() / 2 ? "warn" : "";
     if ((el.dataset.level ?? "") !== level) el.dataset.level = level;
     const figure = view.canvas.closest("figure");

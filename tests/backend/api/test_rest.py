@@ -195,9 +195,10 @@ def test_events_are_the_supervisors(api: Api) -> None:
 def test_cameras_are_the_rigs_calibration(api: Api) -> None:
     cameras = api.ok("GET", "/cameras", "viewer")
     for side in ("left", "right"):
-        expected = getattr(api.rig.cameras, side).model_dump(mode="json")
+        expected = getattr(api.rig.cameras, side).model_dump(mode="json", exclude={"source"})
         got = cameras[side]
         assert {k: got[k] for k in expected} == expected
+        assert "source" not in got  # a camera's URL may carry its password
         assert got["stream"]["status"] == "off"  # streams are not enabled on this rig
 
 
@@ -819,7 +820,9 @@ def test_the_epipolar_curve_passes_through_the_true_point(
 
 class StillStream:
     """A camera stream holding one frame (the backend reads ``latest()``, the hub
-    ``listeners``, the status figures ``status``)."""
+    ``listeners``, the status figures ``status`` and ``kind``)."""
+
+    kind = "mjpeg"
 
     def __init__(self, camera: str, jpeg: bytes) -> None:
         self.frame = StreamFrame(camera, jpeg, 7, time.time(), time.time())

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from backend.vision.multipart import MultipartParser, StreamError, boundary_of
+from backend.vision.multipart import ChunkedDecoder, MultipartParser, StreamError, boundary_of
 
 BOUNDARY = "uw3frame"
 # Bodies may contain anything, even a delimiter, when the part states its length.
@@ -102,3 +102,33 @@ def test_boundary_of(header: str, boundary: str) -> None:
 def test_boundary_of_refuses_what_is_not_mjpeg(header: str | None) -> None:
     with pytest.raises(StreamError):
         boundary_of(header)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    payload=st.binary(max_size=2000),
+    chunk_sizes=st.lists(st.integers(1, 500), min_size=1, max_size=10),
+    cuts=st.lists(st.integers(0, 3000), max_size=12),
+)
+def test_chunked_coding_is_removed_whatever_the_pieces(payload, chunk_sizes, cuts) -> None:
+    body, at, sizes = b"", 0, iter(chunk_sizes * (len(payload) + 1))
+    while at < len(payload):  # the payload cut into chunks, some with an extension
+        size = next(sizes)
+        piece = payload[at : at + size]
+        extension = b";name=value" if size % 3 == 0 else b""
+        body += f"{len(piece):x}".encode() + extension + b"\r\n" + piece + b"\r\n"
+        at += size
+    body += b"0\r\nX-Trailer: yes\r\n\r\n"
+    decoder, out, start = ChunkedDecoder(), b"", 0
+    for cut in [*sorted(c for c in cuts if c <= len(body)), len(body)]:
+        out += decoder.feed(body[start:cut])
+        start = cut
+    assert out == payload and decoder.done
+
+
+@pytest.mark.parametrize(
+    "body", [b"zz\r\nabc\r\n", b"3\r\nabcd\r\n", b"3" * 2000], ids=["size", "long", "line"]
+)
+def test_broken_chunked_coding_is_a_stream_error(body) -> None:
+    with pytest.raises(StreamError):
+        ChunkedDecoder().feed(body)
