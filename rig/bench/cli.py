@@ -4,7 +4,8 @@
   (`emulator`); render: the camera renderer (`render`);
 - replay: a log recorded off the rig played back (`replay`); backend: the control loop
   and the assisted motion (`backend`); collision: the collision model's distance query
-  and path check (`collision`); video: the cameras (`video`);
+  and path check (`collision`); video: the cameras (`video`); sources: the backend's
+  reader per kind of camera source, from ffmpeg (`sources`);
 - operator: the whole rig with viewers and the page in Chromium, the rig's CPU, then under
   load (`operator`, `load`, `station`); task: the scripted task (`task`); security: the
   API under hostile input (`security`); soak, on request: 10 minutes of use (`soak`).
@@ -29,6 +30,7 @@ MEASURED_BY = {
     "backend": ("backend", "backend_figures"),
     "collision": ("collision", "collision_figures"),
     "video": ("video", "video_figures"),
+    "sources": ("sources", "source_figures"),
     "operator": ("operator", "operator_figures"),
     "task": ("task", "task_figures"),
     "security": ("security", "security_figures"),

@@ -164,7 +164,7 @@ def test_a_v4l2_loopback_device(tmp_path: Path) -> None:
 
 def test_an_rtp_source_that_goes_away_is_reported_and_read_again(rtp) -> None:
     sdp, sender = rtp
-    stream = open_source(str(sdp), "left", reconnect_s=0.2, max_backoff_s=1.0, open_timeout_s=1.0)
+    stream = open_source(str(sdp), "left", reconnect_s=0.2, max_backoff_s=1.0)
     try:
         first_frame(stream)
         sender.stop()  # the camera goes away

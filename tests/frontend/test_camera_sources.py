@@ -1,0 +1,95 @@
+"""The page with cameras that are not the emulator's: two H.264 RTP streams (Debian's
+ffmpeg, 640x480 at 20 frames/s, through their SDP files) read by the backend of a rig
+without rendered video, decoded, encoded to JPEG and relayed. Each view draws frames at
+the source's rate (a sanity range over two seconds, not a timing) and its frame age says
+that it counts from the frame's arrival: these sources give no capture time."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from protocol.timing import wait_until
+from rig.browser import chromium_executable, open_page
+from rig.processes import RigOptions, make_tokens, running_rig
+from tests.backend.vision.ffmpeg_sources import (
+    FPS,
+    ffmpeg_or_skip,
+    free_rtp_port,
+    h264_over_rtp,
+    wait_for_sdp,
+)
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.processes,
+    pytest.mark.skipif(
+        chromium_executable() is None, reason="no Chromium (apt-get install chromium)"
+    ),
+]
+
+SIDES = ("left", "right")
+FIRST_FRAME_S = 30.0  # the rig's start, ffmpeg's, the first key frame; a loaded machine
+MEASURE_S = 2.0
+MIN_RATE_FPS = FPS / 2
+
+
+def drawn(page: Any) -> dict[str, int]:
+    return page.evaluate("() => ({...window.uw3hil.stats.frames})")
+
+
+def sequences(page: Any) -> dict[str, int]:
+    """The newest frame the backend has of each camera, as its state says."""
+    cameras = page.evaluate("() => window.uw3hil.state.cameras")
+    return {side: cameras[side]["sequence"] or 0 for side in SIDES}
+
+
+def test_rtp_cameras_are_drawn_at_their_rate_with_their_age_since_arrival(
+    browser: Any, tmp_path: Path
+) -> None:
+    ffmpeg_or_skip()
+    senders, settings = [], {"UW3HIL_BACKEND__STREAMS__ENABLED": "true"}
+    for side in SIDES:
+        sdp = tmp_path / f"{side}.sdp"
+        senders.append((sdp, h264_over_rtp(free_rtp_port(), sdp, tmp_path / f"{side}.log")))
+        settings[f"UW3HIL_BACKEND__STREAMS__{side.upper()}"] = json.dumps(str(sdp))
+    tokens = make_tokens(("op", "operator"))
+    options = RigOptions(
+        video=False, backend=True, tokens=tokens, settings=settings, workdir=tmp_path / "rig"
+    )
+    try:
+        with running_rig(options) as rig:
+            # The cameras start once the rig is up (until then the backend retries), so
+            # that ffmpeg, held up by the rig's start, does not send a backlog in a burst.
+            for sdp, sender in senders:
+                sender.start()
+                wait_for_sdp(sdp)
+            page = open_page(browser, rig.page_url("op"))
+            try:
+                got = wait_until(lambda: all(drawn(page).values()), FIRST_FRAME_S, 0.1)
+                assert got, f"no frames drawn: {drawn(page)}; {rig.log_tail(10)}"
+                before, read, start = drawn(page), sequences(page), time.monotonic()
+                time.sleep(MEASURE_S)
+                after, elapsed = drawn(page), time.monotonic() - start
+                decoded = {s: (sequences(page)[s] - read[s]) / elapsed for s in SIDES}
+                video = page.evaluate("() => window.uw3hil.stats.video")
+                for side in SIDES:
+                    rate = (after[side] - before[side]) / elapsed
+                    assert rate >= MIN_RATE_FPS, (
+                        f"{side}: {rate:.1f} frames/s drawn of {FPS}; the backend decoded "
+                        f"{decoded}; the page's video stats {video}"
+                    )
+                    label = page.locator(f"#age-{side}")
+                    assert "since arrival" in label.inner_text(), label.inner_text()
+                    assert "no capture time" in (label.get_attribute("title") or "")
+                cameras = page.evaluate("() => window.uw3hil.state.cameras")
+                assert all(cameras[s]["source_kind"] == "sdp" for s in SIDES), cameras
+            finally:
+                page.context.close()
+    finally:
+        for _, sender in senders:
+            sender.stop()
