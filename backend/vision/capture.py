@@ -19,11 +19,13 @@ FFmpeg's options come from ``OPENCV_FFMPEG_CAPTURE_OPTIONS`` (``key;value|key;va
 when the environment does not set it, `FFMPEG_CAPTURE_OPTIONS` is put there, once, before
 the first source opens (RTSP over TCP, RTP and UDP allowed for SDP files, no input
 buffering). The open and read timeouts are OpenCV's ``CAP_PROP_OPEN_TIMEOUT_MSEC`` and
-``CAP_PROP_READ_TIMEOUT_MSEC``; a read that times out is a stall.
+``CAP_PROP_READ_TIMEOUT_MSEC``; a read that times out is a stall. A V4L2 read waits
+``OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT`` seconds, set likewise to the stall timeout.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -39,6 +41,7 @@ from .multipart import StreamError
 from .reader import Listener, SourceStream, Stalled, StreamFrame, TimeSource
 
 FFMPEG_OPTIONS_ENV = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
+V4L2_TIMEOUT_ENV = "OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT"  # s; OpenCV's default 10
 FFMPEG_CAPTURE_OPTIONS = (
     "rtsp_transport;tcp|protocol_whitelist;file,udp,rtp,tcp,tls,crypto"
     "|fflags;nobuffer|flags;low_delay"
@@ -51,11 +54,12 @@ class CaptureError(StreamError):
     """The source could not be opened or gave an unusable picture."""
 
 
-def _ffmpeg_options() -> None:
-    """`FFMPEG_CAPTURE_OPTIONS` into the environment unless it sets its own (OpenCV reads
-    the variable when a capture opens)."""
+def _capture_environment(stall_timeout_s: float) -> None:
+    """`FFMPEG_CAPTURE_OPTIONS`, and a V4L2 read's wait of the stall timeout (whole seconds),
+    into the environment unless it sets its own (OpenCV reads both when a capture opens)."""
     with _options_lock:
         os.environ.setdefault(FFMPEG_OPTIONS_ENV, FFMPEG_CAPTURE_OPTIONS)
+        os.environ.setdefault(V4L2_TIMEOUT_ENV, str(max(1, math.ceil(stall_timeout_s))))
 
 
 class CaptureStream(SourceStream):
@@ -137,11 +141,11 @@ class CaptureStream(SourceStream):
             cv2.CAP_PROP_READ_TIMEOUT_MSEC,
             round(self.stall_timeout_s * 1000),
         ]
+        _capture_environment(self.stall_timeout_s)
         if self.kind == "v4l2":
             capture = cv2.VideoCapture(self.source, cv2.CAP_V4L2)
             capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the driver's queue: one buffer
             return capture
-        _ffmpeg_options()
         return cv2.VideoCapture(self.source, cv2.CAP_FFMPEG, timeouts)
 
     def _capture_time(self, capture: cv2.VideoCapture, received: float) -> tuple[float, TimeSource]:

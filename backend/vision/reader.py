@@ -70,7 +70,7 @@ class SourceStream:
     and does not stop the reader. ``clock`` (monotonic seconds) times stalls.
     """
 
-    kind: ClassVar[str] = "?"
+    kind: str = "?"
     """The source's kind (`protocol.camera_sources.SourceKind`)."""
     errors: ClassVar[tuple[type[Exception], ...]] = (OSError, StreamError, ValueError)
     """What a failed connection or read raises: reported, then retried."""

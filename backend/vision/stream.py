@@ -105,7 +105,7 @@ class CameraStream(SourceStream):
     """Reads one camera's MJPEG stream on a daemon thread, started at construction
     (`SourceStream` for the status, listeners and reconnection)."""
 
-    kind: ClassVar[str] = "mjpeg"
+    kind = "mjpeg"
     errors: ClassVar[tuple[type[Exception], ...]] = (
         OSError,
         http.client.HTTPException,
