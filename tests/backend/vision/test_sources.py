@@ -209,3 +209,15 @@ def test_the_status_turns_stalled_at_the_stall_timeout_while_the_read_still_wait
     finally:
         stream.release.set()
         stream.close()
+
+
+def test_a_missing_device_is_retried_and_says_why() -> None:
+    device = next(f"/dev/video{n}" for n in range(90, 100) if not os.path.exists(f"/dev/video{n}"))
+    stream = open_source(device, "right", reconnect_s=0.05, max_backoff_s=0.1)
+    try:
+        assert isinstance(stream, CaptureStream) and stream.kind == "v4l2"
+        wait_until(lambda: stream.reconnects >= 2, STATUS_TIMEOUT_S, 0.02)
+        assert stream.status == "reconnecting" and stream.latest() is None
+        assert f"cannot open {device}" in (stream.last_error or ""), stream.last_error
+    finally:
+        stream.close()
