@@ -1,6 +1,6 @@
 """The page with cameras that are not the emulator's: two H.264 RTP streams (Debian's
 ffmpeg, 640x480 at 20 frames/s, through their SDP files) read by the backend of a rig
-without rendered video, decoded, encoded to JPEG and relayed. Each view draws frames at
+without an emulator, decoded, encoded to JPEG and relayed. Each view draws frames at
 the source's rate (a sanity range over two seconds, not a timing) and its frame age says
 that it counts from the frame's arrival: these sources give no capture time."""
 
@@ -58,8 +58,10 @@ def test_rtp_cameras_are_drawn_at_their_rate_with_their_age_since_arrival(
         senders.append((sdp, h264_over_rtp(free_rtp_port(), sdp, tmp_path / f"{side}.log")))
         settings[f"UW3HIL_BACKEND__STREAMS__{side.upper()}"] = json.dumps(str(sdp))
     tokens = make_tokens(("op", "operator"))
+    # No emulator: the views need only the backend and its cameras (and two shared cores
+    # are better left to the decoding, here and in the browser, than to a plant model).
     options = RigOptions(
-        video=False, backend=True, tokens=tokens, settings=settings, workdir=tmp_path / "rig"
+        emulator=False, backend=True, tokens=tokens, settings=settings, workdir=tmp_path / "rig"
     )
     try:
         with running_rig(options) as rig:
