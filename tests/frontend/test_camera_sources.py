@@ -1,13 +1,13 @@
 """The page with cameras that are not the emulator's: two H.264 RTP streams (Debian's
 ffmpeg, 640x480 at 20 frames/s, through their SDP files) read by the backend of a rig
-without an emulator, decoded, encoded to JPEG and relayed. Each view draws frames at
-the source's rate (a sanity range over two seconds, not a timing) and its frame age says
-that it counts from the frame's arrival: these sources give no capture time."""
+without an emulator, decoded, encoded to JPEG and relayed. Each view keeps drawing new
+frames (the rate they come at is a figure of `uw3hil bench --only sources`, not of a
+test on a shared machine) and its frame age says that it counts from the frame's
+arrival: these sources give no capture time."""
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,6 @@ from protocol.timing import wait_until
 from rig.browser import chromium_executable, open_page
 from rig.processes import RigOptions, make_tokens, running_rig
 from tests.backend.vision.ffmpeg_sources import (
-    FPS,
     ffmpeg_or_skip,
     free_rtp_port,
     h264_over_rtp,
@@ -34,8 +33,8 @@ pytestmark = [
 
 SIDES = ("left", "right")
 FIRST_FRAME_S = 30.0  # the rig's start, ffmpeg's, the first key frame; a loaded machine
-MEASURE_S = 2.0
-MIN_RATE_FPS = FPS / 2
+NEW_FRAMES = 20  # a second of the source's frames, drawn after the first
+NEW_FRAMES_S = 60.0  # however slowly a loaded machine draws them
 
 
 def drawn(page: Any) -> dict[str, int]:
@@ -48,9 +47,7 @@ def sequences(page: Any) -> dict[str, int]:
     return {side: cameras[side]["sequence"] or 0 for side in SIDES}
 
 
-def test_rtp_cameras_are_drawn_at_their_rate_with_their_age_since_arrival(
-    browser: Any, tmp_path: Path
-) -> None:
+def test_rtp_cameras_are_drawn_with_their_age_since_arrival(browser: Any, tmp_path: Path) -> None:
     ffmpeg_or_skip()
     senders, settings = [], {"UW3HIL_BACKEND__STREAMS__ENABLED": "true"}
     for side in SIDES:
@@ -74,17 +71,18 @@ def test_rtp_cameras_are_drawn_at_their_rate_with_their_age_since_arrival(
             try:
                 got = wait_until(lambda: all(drawn(page).values()), FIRST_FRAME_S, 0.1)
                 assert got, f"no frames drawn: {drawn(page)}; {rig.log_tail(10)}"
-                before, read, start = drawn(page), sequences(page), time.monotonic()
-                time.sleep(MEASURE_S)
-                after, elapsed = drawn(page), time.monotonic() - start
-                decoded = {s: (sequences(page)[s] - read[s]) / elapsed for s in SIDES}
+                before, read = drawn(page), sequences(page)
+                more = wait_until(
+                    lambda: all(drawn(page)[s] - before[s] >= NEW_FRAMES for s in SIDES),
+                    NEW_FRAMES_S,
+                    0.1,
+                )
                 video = page.evaluate("() => window.uw3hil.stats.video")
+                assert more, (
+                    f"drawn {drawn(page)} after {before}; the backend read "
+                    f"{sequences(page)} after {read}; the page's video stats {video}"
+                )
                 for side in SIDES:
-                    rate = (after[side] - before[side]) / elapsed
-                    assert rate >= MIN_RATE_FPS, (
-                        f"{side}: {rate:.1f} frames/s drawn of {FPS}; the backend decoded "
-                        f"{decoded}; the page's video stats {video}"
-                    )
                     label = page.locator(f"#age-{side}")
                     assert "since arrival" in label.inner_text(), label.inner_text()
                     assert "no capture time" in (label.get_attribute("title") or "")

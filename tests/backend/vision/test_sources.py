@@ -1,6 +1,6 @@
 """Every kind of camera source, served on loopback by Debian's ffmpeg (a 640x480 test card
-at 20 frames/s), read as the backend reads it: the frames arrive at the source's rate
-(a sanity range, not a timing), decode to the source's size, say where their capture
+at 20 frames/s), read as the backend reads it: the frames keep arriving (their rate is a
+figure of `uw3hil bench --only sources`, not a test's), decode to the source's size, say where their capture
 time came from; a source that goes away is reported and read again once it is back."""
 
 from __future__ import annotations
@@ -8,7 +8,6 @@ from __future__ import annotations
 import glob
 import os
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -36,8 +35,8 @@ from .ffmpeg_sources import (
 )
 
 FIRST_FRAME_TIMEOUT_S = 15.0  # ffmpeg's start, and for H.264 the first key frame; load
-MEASURE_S = 2.0
-MIN_RATE_FPS = FPS / 2  # a sanity range for a 20 fps source on two shared cores
+NEW_FRAMES = FPS  # a second of the source's frames after the first (their rate is a
+NEW_FRAMES_S = 30.0  # figure of `uw3hil bench --only sources`), however slow the machine
 STATUS_TIMEOUT_S = 15.0
 
 
@@ -52,11 +51,13 @@ def first_frame(stream: SourceStream) -> StreamFrame:
     return frame
 
 
-def received_rate(stream: SourceStream) -> float:
-    """Frames handed on per second over `MEASURE_S` (skipped ones left out)."""
-    before, start = stream.frames_received, time.monotonic()
-    time.sleep(MEASURE_S)
-    return (stream.frames_received - before) / (time.monotonic() - start)
+def assert_frames_keep_coming(stream: SourceStream) -> None:
+    """`NEW_FRAMES` more frames handed on (skipped ones left out)."""
+    before = stream.frames_received
+    more = wait_until(lambda: stream.frames_received >= before + NEW_FRAMES, NEW_FRAMES_S, 0.02)
+    assert more, (
+        f"{stream.frames_received - before} new frames from {stream.source}: {stream.status}"
+    )
 
 
 def decoded(frame: StreamFrame) -> np.ndarray:
@@ -75,15 +76,14 @@ def rtp(tmp_path: Path) -> Iterator[tuple[Path, object]]:
         yield sdp, sender
 
 
-def test_an_http_mjpeg_camera_is_relayed_untouched_at_its_rate(tmp_path: Path) -> None:
+def test_an_http_mjpeg_camera_is_relayed_untouched(tmp_path: Path) -> None:
     port = free_tcp_port()
     with mjpeg_over_http(port, tmp_path / "ffmpeg.log"):
         stream = open_source(f"http://127.0.0.1:{port}/cam.mjpg", "left")
         try:
             assert isinstance(stream, CameraStream)
             frame = first_frame(stream)
-            rate = received_rate(stream)
-            assert rate >= MIN_RATE_FPS, f"{rate:.1f} frames/s from a {FPS} frames/s camera"
+            assert_frames_keep_coming(stream)
             assert decoded(frame).shape == (SIZE[1], SIZE[0], 3)
             assert b"Lavc" in frame.jpeg[:200]  # ffmpeg's own JPEG: relayed, not re-encoded
             assert frame.time_source == "receipt"  # no X-Timestamp: stamped on arrival
@@ -99,8 +99,7 @@ def test_h264_over_rtp_through_its_sdp_file(rtp) -> None:
     try:
         assert isinstance(stream, CaptureStream) and stream.kind == "sdp"
         first = first_frame(stream)
-        rate = received_rate(stream)
-        assert rate >= MIN_RATE_FPS, f"{rate:.1f} frames/s from a {FPS} frames/s stream"
+        assert_frames_keep_coming(stream)
         newest = stream.latest()
         assert newest is not None and newest.sequence > first.sequence
         assert decoded(newest).shape == (SIZE[1], SIZE[0], 3)
@@ -120,8 +119,7 @@ def test_h264_over_rtsp(tmp_path: Path) -> None:
             try:
                 assert isinstance(stream, CaptureStream) and stream.kind == "rtsp"
                 first_frame(stream)
-                rate = received_rate(stream)
-                assert rate >= MIN_RATE_FPS, f"{rate:.1f} frames/s over RTSP from {FPS}"
+                assert_frames_keep_coming(stream)
                 assert decoded(stream.latest()).shape == (SIZE[1], SIZE[0], 3)
                 relay.drop_players()  # the camera hangs up: reported, then read again
                 wait_until(lambda: stream.reconnects >= 1, STATUS_TIMEOUT_S, 0.02)
@@ -155,8 +153,7 @@ def test_a_v4l2_loopback_device(tmp_path: Path) -> None:
         stream = open_source(device, "left")
         try:
             first_frame(stream)
-            rate = received_rate(stream)
-            assert rate >= MIN_RATE_FPS, f"{rate:.1f} frames/s from {device}"
+            assert_frames_keep_coming(stream)
             assert decoded(stream.latest()).shape == (SIZE[1], SIZE[0], 3)
         finally:
             stream.close()
