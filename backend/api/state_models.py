@@ -9,6 +9,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from protocol.can_errors import ErrorState
+
 from ..control.faults import FaultCode
 from ..control.supervisor import Activity, Mode
 from .models import ControlOut, PoseOut
@@ -67,9 +69,16 @@ class ResultOut(Out):
 
 
 class LinkOut(Out):
-    status: Literal["ok", "stale", "down"]
+    status: Literal["ok", "stale", "down"] = Field(description="down also while BUS-OFF")
     feedback_age_ms: float | None
     detail: str | None
+    bus_state: Literal[tuple(s.value for s in ErrorState)] | None = Field(  # type: ignore[valid-type]
+        description="the CAN controller's error state (ERROR-ACTIVE, ERROR-WARNING,"
+        " ERROR-PASSIVE, BUS-OFF); null without a running control loop"
+    )
+    error_frames: int | None = Field(description="CAN error frames received since start")
+    tx_errors: int | None = Field(description="the transmit error counter, where reported")
+    rx_errors: int | None = Field(description="the receive error counter, where reported")
 
 
 class LoopOut(Out):
@@ -85,9 +94,19 @@ class LoopOut(Out):
 
 
 class CameraStatusOut(Out):
-    status: str = Field(description="live, stalled, down or off")
-    age_ms: float | None
+    status: str = Field(
+        description="connecting, live, stalled, reconnecting, closed, or off (not read)"
+    )
+    age_ms: float | None = Field(description="the newest frame's age since its capture, ms")
     sequence: int | None
+    time_source: Literal["camera", "receipt"] | None = Field(
+        None,
+        description="where the newest frame's capture time came from: the source's own "
+        "stamp (camera) or its arrival at the backend (receipt)",
+    )
+    source_kind: Literal["mjpeg", "rtsp", "sdp", "v4l2"] | None = Field(
+        None, description="the camera's kind of source (docs/camera-sources.md)"
+    )
 
 
 class ClearanceOut(Out):

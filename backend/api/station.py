@@ -32,6 +32,7 @@ from ..errors import (
     NotReady,
     PathCollision,
     StalePlan,
+    StaleView,
     Unauthorized,
 )
 from ..vision import Camera, ImageTaps, PoseEstimate, Taps
@@ -184,6 +185,11 @@ class Station:
         if status != "running":
             raise NotReady(f"the control loop is gone: {why}; motion waits for it and Enable")
         link = serialize.link_out(self.backend)
+        if link["bus_state"] == "BUS-OFF":
+            raise BusFault(
+                f"{link['detail']}: nothing can reach the arm's controller; motion and Enable"
+                " wait until the bus is back (ERROR-ACTIVE)"
+            )
         if link["status"] != "ok":
             raise BusFault(
                 f"the CAN link to the arm's controller is {link['status']}"
@@ -221,6 +227,7 @@ class Station:
         self.backend.teleop(velocities, VALVES[jaw], VALVES[tool])
 
     def estimate(self, taps: Mapping[str, Mapping[str, tuple[float, float]]]) -> dict:
+        self.check_views_live()
         estimate = self.backend.estimate(
             Taps(*(ImageTaps(*(taps[side][k] for k in "txy")) for side in serialize.SIDES))
         )
@@ -229,6 +236,28 @@ class Station:
             self._plan_id = None
         self.backend.forget_plan()  # it was made for another target
         return self.current_target()
+
+    def check_views_live(self) -> None:
+        """StaleView unless every camera that is read is live: taps on a picture that
+        stopped may no longer show where the object is. Cameras not read (streams off)
+        are not judged."""
+        for side in serialize.SIDES:
+            stream = self.backend.streams.get(side)
+            status = None if stream is None else stream.status
+            if status in (None, "live"):
+                continue
+            frame = stream.latest()
+            if frame is None:
+                raise StaleView(
+                    f"camera {side} is {status} and has shown no picture yet: "
+                    "tap T, X and Y once its view is live"
+                )
+            age = time.time() - frame.capture_time
+            raise StaleView(
+                f"camera {side} is {status}: its newest frame is {age:.1f} s old, and the "
+                "taps on it may not show where the object is now; tap again once its view "
+                "is live"
+            )
 
     def clear_target(self) -> None:
         """Forget the target and the plan made to it: nothing can go to a target no
@@ -315,7 +344,9 @@ class Station:
         calibrations = self.backend.cameras
         status = serialize.cameras_status_out(self.backend)
         return {
-            side: getattr(calibrations, side).model_dump(mode="json") | {"stream": status[side]}
+            # Not the source: an RTSP camera's URL may carry its password.
+            side: getattr(calibrations, side).model_dump(mode="json", exclude={"source"})
+            | {"stream": status[side]}
             for side in serialize.SIDES
         }
 
@@ -357,6 +388,28 @@ def plan_id(preview: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:PLAN_ID_CHARS]
 
 
+BUS_FAULTS = ("bus_off", "bus_error_passive")
+
+
+def bus_hint(state: dict) -> str | None:
+    """While the CAN bus is off, or after it failed: what the operator can do about it."""
+    bus = state["link"].get("bus_state")
+    if bus == "BUS-OFF":
+        return (
+            "the CAN bus is off (BUS-OFF): no command reaches the arm's controller, whose"
+            " watchdog stops the arm; check the cable, termination and bit rate; Enable is"
+            " refused until the bus is back"
+        )
+    if state.get("fault_code") not in BUS_FAULTS:
+        return None
+    if bus == "ERROR-PASSIVE":
+        return (
+            "the CAN bus is still ERROR-PASSIVE (frames pass, errors are frequent): find"
+            " the cause; Enable / reset resumes on it"
+        )
+    return f"the CAN bus is back ({bus}): press Enable / reset to resume"
+
+
 def hint(state: dict) -> str | None:
     """What the operator should do next, when something stands in the way."""
     controller = state["controller"]
@@ -365,6 +418,8 @@ def hint(state: dict) -> str | None:
             "the control loop is not running: the controller's watchdog stops the arm; restart"
             " the backend, then press Enable / reset"
         )
+    if (bus := bus_hint(state)) is not None:
+        return bus
     if state["link"]["status"] == "down" or controller is None:
         return "no feedback from the arm's controller: check the CAN link and the controller"
     if controller.get("fault_code") == "COMMAND_SEQUENCE":
@@ -385,7 +440,8 @@ def hint(state: dict) -> str | None:
     ]
     if stalled:
         return (
-            f"camera {', '.join(stalled)} not live: targets can still be tapped on the last frame"
+            f"camera {', '.join(stalled)} not live: taps on its last frame are refused until"
+            " its view is live again"
         )
     if state["control"]["holder"] is None:
         return "nobody is in control: take control to command motion"
