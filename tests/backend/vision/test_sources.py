@@ -1,7 +1,8 @@
 """Every kind of camera source, served on loopback by Debian's ffmpeg (a 640x480 test card
 at 20 frames/s), read as the backend reads it: the frames keep arriving (their rate is a
-figure of `uw3hil bench --only sources`, not a test's), decode to the source's size, say where their capture
-time came from; a source that goes away is reported and read again once it is back."""
+figure of `uw3hil bench --only sources`, not a test's), decode to the source's size, say
+where their capture time came from; a source that goes away is reported and read again
+once it is back."""
 
 from __future__ import annotations
 
