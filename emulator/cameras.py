@@ -26,7 +26,7 @@ from protocol.urdf import load_robot
 from .render.backends import choose, make_renderer
 from .render.underwater import UnderwaterLook
 from .world.config import SceneConfig
-from .world.meshes import FixedSolids, SceneState, primitives_for
+from .world.meshes import BOARD_NAME, FixedSolids, SceneState, primitives_for
 
 log = logging.getLogger(__name__)
 CAMERA_NAMES = ("left", "right")
@@ -69,6 +69,7 @@ def make_renderers(
         log.setLevel(logging.INFO)  # the camera process logs warnings only; this line counts
     say = log.info if choice.backend == "gl-egl" else log.warning
     say("camera renderer: %s (%s)", choice.backend, choice.reason)
+    options = {"textures": {BOARD_NAME: scene.board.image()}, **options}
     renderers = {
         name: make_renderer(choice.backend, getattr(cameras, name), look, i, **options)
         for i, name in enumerate(CAMERA_NAMES)

@@ -13,7 +13,9 @@ the arm only through CAN and the camera streams, and never calls this):
                            began / ended), from index N
   POST   /reset            put every object back where the scene starts it, and clear
                            the contact count
-  POST   /place            {"object": "tool", "pose": 4x4 nested list} move an object
+  POST   /place            {"object": "tool", "pose": 4x4 nested list} move an object;
+                           {"object": "board", "pose": 4x4 | null, "frame": "base" | "tcp"}
+                           puts the calibration board there (in the jaw: "tcp"), or away
   GET    /faults           active fault specs
   POST   /faults           {"spec": "stuck=3@0+2"} inject a fault
   DELETE /faults[?kind=K]  clear all faults, or those of one kind
@@ -96,11 +98,13 @@ class HarnessServer:
     def _place(self, body: Any) -> dict:
         if not isinstance(body, dict) or "object" not in body or "pose" not in body:
             raise HarnessError(400, 'expected {"object": NAME, "pose": 4x4 nested list}')
-        pose = np.asarray(body["pose"], dtype=float)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise HarnessError(400, "pose must be a finite 4x4 homogeneous matrix")
+        pose = None
+        if body["pose"] is not None or body["object"] != "board":
+            pose = np.asarray(body["pose"], dtype=float)
+            if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+                raise HarnessError(400, "pose must be a finite 4x4 homogeneous matrix")
         try:
-            self.node.place(str(body["object"]), pose)
+            self.node.place(str(body["object"]), pose, str(body.get("frame", "base")))
         except (KeyError, ValueError) as exc:
             raise HarnessError(409, str(exc)) from None
         return {"placed": body["object"]}

@@ -239,9 +239,9 @@ class EmulatorNode(Reports):
         with self.lock:
             self.world.reset()
 
-    def place(self, name: str, pose: np.ndarray) -> None:
+    def place(self, name: str, pose: np.ndarray | None, frame: str = "base") -> None:
         with self.lock:
-            self.world.place(name, pose)
+            self.world.place(name, pose, frame)
 
     # -- the cycle --------------------------------------------------------------------------
     def cycle(self, now: float, period: float = 0.0) -> float:
@@ -457,6 +457,8 @@ class EmulatorNode(Reports):
                 jaw_m=self.jaw.opening / 2,
                 tool_opening=self.tool.opening,
                 tool_pose=tuple(map(tuple, self.world.tool_pose.tolist())),
+                board_pose=None if (b := self.world.board_pose) is None else b.tolist(),
+                board_frame=self.world.board_frame,
             )
 
     def write(self, now: float) -> None:

@@ -38,6 +38,7 @@ from .gl_shaders import MAX_PARTS
 from .gl_snow import SnowProbe
 from .projection import Lens
 from .snow import HALO, MAX_RADIUS_PX, MIN_RADIUS_PX, SNOW_RGB, MarineSnow, snow_bgr
+from .texture import Textures, check_textures
 from .underwater import (
     LAMP_FALLOFF_DEG,
     LAMP_OUTSIDE,
@@ -55,6 +56,9 @@ SUPERSAMPLE = 2  # pinhole pixels per output pixel along each axis, when antiali
 BACKGROUND_GRID = (48, 36)  # cells of the water's smooth gradient behind the scene
 SEDIMENT_NAMES = ("seabed",)  # primitives named so (or "seabed_...") read as sediment
 OBJECTS = 0  # `_kind` of the closed solids (boxes, cylinders)
+TEXTURED = 3  # `_kind` of a printed plane
+TEXTURE_UNIT = 5  # apart from the units the lens pass and the snow probe bind
+MAX_ANISOTROPY = 16.0
 
 
 def _f4(values: Iterable[float] | float) -> bytes:
@@ -72,6 +76,8 @@ class GLRenderer:
     ``gpu_lens``: apply the lens and the look as a GL pass (`gl_lens.LensPass`) instead of
     `cv2.remap` and `finish`; on llvmpipe that pass costs several times more CPU than
     OpenCV (its sampling at arbitrary positions is slow), so it is off by default.
+    ``textures``: grey images by primitive name; a plane of that name is printed with it
+    (trilinear, anisotropic: sharp where the plane is seen at a slant).
     """
 
     backend = "gl-egl"
@@ -86,6 +92,7 @@ class GLRenderer:
         max_edge_m: float = MAX_EDGE_M,
         supersample: int = SUPERSAMPLE,
         gpu_lens: bool = False,
+        textures: Textures | None = None,
     ) -> None:
         self.calibration = calibration
         self.look = look = UnderwaterLook() if look is None else look
@@ -108,7 +115,11 @@ class GLRenderer:
             self.gl.scene_program(lit, water, False, True),
             self.gl.scene_program(lit, water, False, False),
             self.gl.scene_program(lit, water, look.sediment > 0.0, False),
+            self.gl.scene_program(lit, water, False, False, True),
         )
+        self._textures = {
+            name: self._texture(image) for name, image in check_textures(textures).items()
+        }
         self._uniforms = self._uniform_values()
         self._background = self._background_vao(R)
         self._snow = MarineSnow(look, self.lens, R, seed) if look.marine_snow else None
@@ -174,6 +185,14 @@ class GLRenderer:
         self._frame_pinhole = np.empty_like(self._pinhole_image)
         self._read_boxes: list[tuple[int, int, int, int]] = []
         self._band_buffer = np.empty((self.pinhole.width * self.pinhole.height, 4), np.uint8)
+
+    def _texture(self, image: np.ndarray) -> tuple[moderngl.Texture, tuple[int, int]]:
+        texture = self.gl.ctx.texture((image.shape[1], image.shape[0]), 1, image.tobytes())
+        texture.build_mipmaps()
+        texture.filter = moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR
+        texture.anisotropy = MAX_ANISOTROPY
+        texture.repeat_x = texture.repeat_y = False
+        return texture, image.shape
 
     def _uniform_values(self) -> dict[str, bytes]:
         """Every uniform of the programs for this camera and look, as raw floats."""
@@ -333,7 +352,7 @@ class GLRenderer:
             raise ValueError(f"a primitive's pose must be a 4x4 transform, got shapes {shapes}")
         parts[:, :4, :] = (self.T_camera_base @ poses).transpose(0, 2, 1)  # columns
         parts[:, 4, :3] = [p.rgb for p in primitives]
-        parts[:, 4, 3] = [_kind(p) for p in primitives]
+        parts[:, 4, 3] = [self._kind(p) for p in primitives]
         return parts
 
     def _draw_scene(
@@ -347,6 +366,9 @@ class GLRenderer:
             if len(index) == 0:
                 continue
             self._use(program)
+            if kind == TEXTURED:
+                self._draw_printed(primitives, parts, index, program)
+                continue
             solid = kind == OBJECTS  # closed: the faces turned away are hidden, not drawn
             (ctx.enable if solid else ctx.disable)(moderngl.CULL_FACE)
             key = composition([primitives[i] for i in index])
@@ -354,6 +376,29 @@ class GLRenderer:
                 self.gl.parts.write(parts[index[start : start + MAX_PARTS]].tobytes())
                 self.gl.scene_vao(program, key[start : start + MAX_PARTS]).render()
         ctx.disable(moderngl.CULL_FACE)
+
+    def _draw_printed(
+        self,
+        primitives: Sequence[Primitive],
+        parts: np.ndarray,
+        index: np.ndarray,
+        program: moderngl.Program,
+    ) -> None:
+        """Each printed plane on its own: its texture bound, its extent set."""
+        self.gl.ctx.disable(moderngl.CULL_FACE)
+        program["u_texture"].value = TEXTURE_UNIT
+        for i in index.tolist():
+            texture, _ = self._textures[primitives[i].name]
+            texture.use(TEXTURE_UNIT)
+            program["u_texture_size"].write(_f4(primitives[i].size))
+            self.gl.parts.write(parts[i : i + 1].tobytes())
+            self.gl.scene_vao(program, composition([primitives[i]])).render()
+
+    def _kind(self, primitive: Primitive) -> int:
+        """`_kind`, and `TEXTURED` for a plane printed with one of the textures."""
+        if primitive.shape == "plane" and primitive.name in self._textures:
+            return TEXTURED
+        return _kind(primitive)
 
     def _draw_snow(self, target: moderngl.Framebuffer, time_s: float) -> None:
         ctx = self.gl.ctx

@@ -79,10 +79,10 @@ class GLDevice:
         )
 
     def scene_program(
-        self, lit: bool, water: bool, sediment: bool, vertex_light: bool
+        self, lit: bool, water: bool, sediment: bool, vertex_light: bool, textured: bool = False
     ) -> moderngl.Program:
         """The scene's program with these features (`gl_shaders.scene_program`), cached."""
-        key = (lit, water, sediment, vertex_light)
+        key = (lit, water, sediment, vertex_light, textured)
         program = self._scene_programs.get(key)
         if program is None:
             vertex, fragment = shaders.scene_program(*key)

@@ -121,6 +121,10 @@ vec3 shade(vec3 rgb, vec3 camera, vec3 normal) {  // camera frame, m; normal uni
 """
 
 SCENE_FRAGMENT = """
+#ifdef TEXTURED
+uniform sampler2D u_texture;  // grey, mipmapped: a printed plane (`texture`)
+uniform vec2 u_texture_size;  // the plane's extent, m
+#endif
 in vec3 v_camera;
 in vec3 v_normal;
 in vec2 v_local;
@@ -134,6 +138,9 @@ void main() {
     f_colour = vec4(v_shaded.bgr, 1.0);
 #else
     vec3 rgb = v_colour;
+#ifdef TEXTURED
+    rgb *= texture(u_texture, v_local / u_texture_size + 0.5).r;
+#endif
 #ifdef SEDIMENT
     rgb = sediment(rgb, v_local, length(fwidth(v_local)));
 #endif
@@ -200,13 +207,22 @@ void main() {
 """
 
 
-def scene_program(lit: bool, water: bool, sediment: bool, vertex_light: bool) -> tuple[str, str]:
+def scene_program(
+    lit: bool, water: bool, sediment: bool, vertex_light: bool, textured: bool = False
+) -> tuple[str, str]:
     """The scene's vertex and fragment shaders with only the features asked for.
 
     ``vertex_light``: light at the vertices and interpolate (objects: their meshes are
     fine enough), else per fragment (the seabed: one large quad, and its grain).
+    ``textured``: a plane's colour times a grey texture over its extent (a printed board).
     """
-    flags = (("LIT", lit), ("WATER", water), ("SEDIMENT", sediment), ("VERTEX_LIGHT", vertex_light))
+    flags = (
+        ("LIT", lit),
+        ("WATER", water),
+        ("SEDIMENT", sediment),
+        ("VERTEX_LIGHT", vertex_light),
+        ("TEXTURED", textured),
+    )
     head = VERSION + "".join(f"#define {name}\n" for name, on in flags if on) + LAMP + SHADE
     vertex = head + SCENE_VERTEX
     fragment = head + (SEDIMENT if sediment else "") + SCENE_FRAGMENT

@@ -23,6 +23,7 @@ from .geometry import MAX_EDGE_M, Polygons, Primitive, cull_back_faces, to_camer
 from .order import paint_order
 from .projection import Lens, clip_to_view
 from .snow import MarineSnow
+from .texture import TexturedPlanes, Textures
 from .underwater import SensorNoise, UnderwaterLook, backdrop, finish, shade
 
 SHIFT = 4  # fixed-point bits of vertex coordinates handed to OpenCV: 1/16 px
@@ -35,7 +36,9 @@ class Renderer:
     for exact flat colours). ``seed``: marine snow and sensor noise, so that a frame is a
     pure function of (primitives, time_s). ``antialias``: LINE_AA edges, which also make
     blob centroids sub-pixel accurate (plain fills snap vertices to whole pixels).
-    ``max_edge_m``: tessellation, the longest polygon edge.
+    ``max_edge_m``: tessellation, the longest polygon edge. ``textures``: grey images by
+    primitive name; a plane of that name is printed with it (`texture.TexturedPlanes`,
+    drawn after the polygons).
     """
 
     def __init__(
@@ -46,6 +49,7 @@ class Renderer:
         *,
         antialias: bool = True,
         max_edge_m: float = MAX_EDGE_M,
+        textures: Textures | None = None,
     ) -> None:
         self.calibration = calibration
         self.look = UnderwaterLook() if look is None else look
@@ -58,6 +62,7 @@ class Renderer:
         self.T_camera_base[:3, :3] = R.T
         self.T_camera_base[:3, 3] = -R.T @ t
         self.backdrop = backdrop(self.look, self.lens, R)
+        self._printed = TexturedPlanes(calibration, self.look, textures or {})
         self._snow = MarineSnow(self.look, self.lens, R, seed) if self.look.marine_snow else None
         sigma = self.look.noise_sigma
         self._noise = (
@@ -72,10 +77,15 @@ class Renderer:
     def render(self, primitives: Iterable[Primitive], time_s: float = 0.0) -> np.ndarray:
         """The image (H, W, 3) uint8 BGR of ``primitives`` (base frame) at ``time_s`` (s)."""
         image = self.backdrop.background.copy()
-        polygons = to_camera(list(primitives), self.T_camera_base, self.max_edge_m)
+        primitives = list(primitives)
+        printed = self._printed.textures
+        solids = [p for p in primitives if not (p.shape == "plane" and p.name in printed)]
+        polygons = to_camera(solids, self.T_camera_base, self.max_edge_m)
         polygons = clip_to_view(cull_back_faces(polygons), self.lens)
         if polygons.count:
             self._fill(image, polygons)
+        if len(solids) < len(primitives):
+            self._printed.draw(image, primitives, self.T_camera_base)
         if self._snow is not None:
             self._snow.draw(image, time_s, self.antialias)
         return finish(image, self.backdrop, self._noise, time_s)

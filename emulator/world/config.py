@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field, field_validator
 
+from protocol.board import DEFAULT_BOARD, BoardSpec
 from protocol.config import Section
 from protocol.site import (
     BucketConfig,
@@ -102,3 +103,7 @@ class SceneConfig(SiteConfig):
 
     cable: CableConfig = CableConfig()
     grasp: GraspTolerances = GraspTolerances()
+    board: BoardSpec = Field(
+        DEFAULT_BOARD,
+        description="the calibration board the harness can place (absent until placed)",
+    )

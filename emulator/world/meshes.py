@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.board import BoardSpec
 from protocol.urdf import Robot, load_robot, origin_matrix
 
 from . import geometry as geo
@@ -27,6 +28,7 @@ __all__ = [
     "Primitive",
     "SceneState",
     "arm_primitives",
+    "board_primitive",
     "primitives_for",
     "scene_primitives",
 ]
@@ -82,13 +84,16 @@ def arm_primitives(robot: Robot, link_frames: Mapping[str, np.ndarray]) -> list[
 class SceneState:
     """One moment of the moving parts: elapsed time (s), the arm's joint angles (rad),
     each finger's travel ``jaw_m`` (m; the jaw opening is twice it), the tool's opening
-    (0 closed .. 1 open) and the tool's pose (4x4, base frame, nested tuples)."""
+    (0 closed .. 1 open), the tool's pose (4x4, base frame, nested tuples) and the
+    calibration board's pose in ``board_frame`` ("base" or "tcp"; None: no board)."""
 
     time_s: float
     joint_positions: tuple[float, ...]
     jaw_m: float
     tool_opening: float
     tool_pose: tuple[tuple[float, ...], ...]
+    board_pose: tuple[tuple[float, ...], ...] | None = None
+    board_frame: str = "base"
 
     def __post_init__(self) -> None:
         joints = tuple(float(q) for q in self.joint_positions)
@@ -102,13 +107,21 @@ class SceneState:
         object.__setattr__(self, "jaw_m", float(self.jaw_m))
         object.__setattr__(self, "tool_opening", float(self.tool_opening))
         object.__setattr__(self, "tool_pose", tuple(tuple(row) for row in pose.tolist()))
+        if self.board_pose is not None:
+            board = np.asarray(self.board_pose, dtype=float)
+            if board.shape != (4, 4):
+                raise ValueError(f"board_pose must be 4x4, got shape {board.shape}")
+            object.__setattr__(self, "board_pose", tuple(tuple(r) for r in board.tolist()))
+        if self.board_frame not in ("base", "tcp"):
+            raise ValueError(f"board_frame must be 'base' or 'tcp', got {self.board_frame!r}")
 
     def tool_matrix(self) -> np.ndarray:
         return np.array(self.tool_pose, dtype=float)
 
     def pose(self) -> tuple:
         """Everything but the time: two states with equal poses have the same solids."""
-        return (self.joint_positions, self.jaw_m, self.tool_opening, self.tool_pose)
+        pose = (self.joint_positions, self.jaw_m, self.tool_opening, self.tool_pose)
+        return (*pose, self.board_pose, self.board_frame)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -117,6 +130,8 @@ class SceneState:
             "jaw_m": self.jaw_m,
             "tool_opening": self.tool_opening,
             "tool_pose": [list(row) for row in self.tool_pose],
+            "board_pose": None if self.board_pose is None else [list(r) for r in self.board_pose],
+            "board_frame": self.board_frame,
         }
 
     @classmethod
@@ -125,7 +140,8 @@ class SceneState:
         missing = [f for f in fields if f not in data]
         if missing:
             raise ValueError(f"scene state lacks {', '.join(missing)}")
-        return cls(**{f: data[f] for f in fields})
+        optional = {f: data[f] for f in ("board_pose", "board_frame") if f in data}
+        return cls(**{f: data[f] for f in fields}, **optional)
 
 
 def primitives_for(
@@ -134,4 +150,23 @@ def primitives_for(
     """`scene_primitives` for one `SceneState`, link frames from `protocol.urdf.link_poses`."""
     frames = geo.arm_link_frames(robot, state.joint_positions, state.jaw_m)
     tool = state.tool_matrix()
-    return scene_primitives(scene, robot, frames, tool, state.tool_opening, fixed)
+    parts = scene_primitives(scene, robot, frames, tool, state.tool_opening, fixed)
+    if state.board_pose is not None:
+        board = np.asarray(state.board_pose, float)
+        if state.board_frame == "tcp":
+            board = np.asarray(frames["tcp"], float) @ board
+        parts.append(board_primitive(scene.board, board))
+    return parts
+
+
+BOARD_RGB = (0.92, 0.92, 0.92)  # the print's white; its black is the texture's 0
+BOARD_NAME = "board"
+
+
+def board_primitive(board: BoardSpec, pose: np.ndarray) -> Primitive:
+    """The board as a printed plane (named `BOARD_NAME`, textured with `board.image()`)
+    for its frame ``pose`` (4x4, base; origin at the print's corner, `protocol.board`)."""
+    width, height = board.size_m
+    centre = np.eye(4)
+    centre[:2, 3] = width / 2, height / 2
+    return Primitive("plane", (width, height), pose @ centre, BOARD_RGB, BOARD_NAME)

@@ -65,6 +65,7 @@ JAW_MOTION_EPS_M = 1e-5  # smaller opening changes between steps are not motion
 REACH_ROUNDING_M = 1e-6  # far above the rounding of a computed distance, far below a grasp
 TOOL_MOTION_EPS = 1e-4  # the same for the tool, as a fraction of its stroke
 ROTATION_TOLERANCE = 1e-6  # a placed pose's rotation must be orthonormal to this
+BOARD_FRAMES = ("base", "tcp")
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,11 @@ class World:
         self._contact = ContactMonitor(scene, self.robot)
         self.contacts_begun = 0
         """Contacts begun since the world was made or last reset."""
+        self.board_pose: np.ndarray | None = None
+        """The calibration board's frame (`protocol.board`), 4x4, in `board_frame`: the
+        base frame, or the TCP's (held in the jaw, moving with it); None: no board. Only
+        the cameras see it: it takes no part in contact or grasps."""
+        self.board_frame = "base"
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -335,19 +341,30 @@ class World:
             for contact in self._contact.forget():
                 self._event("contact_ended", bodies=list(contact.bodies), reason="scene reset")
             self.contacts_begun = 0
+            self.board_pose, self.board_frame = None, "base"
             self._event("scene_reset")
 
-    def place(self, name: str, pose: np.ndarray) -> None:
-        """Move object ``name`` (only "tool") to ``pose`` (4x4, base frame). Refused with
-        ValueError while the jaw holds it; a gripped cable is let go first."""
-        if name != "tool":
-            raise ValueError(f"cannot place {name!r}: the only movable object is 'tool'")
-        pose = np.array(pose, dtype=float)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise ValueError(f"pose must be a finite 4x4 transform, got shape {pose.shape}")
-        R = pose[:3, :3]
-        if not np.allclose(R.T @ R, np.eye(3), atol=ROTATION_TOLERANCE) or np.linalg.det(R) < 0:
-            raise ValueError("pose's rotation must be orthonormal and right-handed")
+    def place(self, name: str, pose: np.ndarray | None, frame: str = "base") -> None:
+        """Move object ``name`` ("tool" or "board") to ``pose`` (4x4 in ``frame``: "base",
+        or for the board "tcp", held in the jaw). The tool is refused with ValueError while
+        the jaw holds it; a gripped cable is let go first. A board ``pose`` None takes it
+        away."""
+        if name not in ("tool", "board"):
+            raise ValueError(f"cannot place {name!r}: the movable objects are 'tool' and 'board'")
+        allowed = BOARD_FRAMES if name == "board" else ("base",)
+        if frame not in allowed:
+            raise ValueError(f"{name} poses are given in {' or '.join(allowed)}, not {frame!r}")
+        if name == "board" and pose is None:
+            with self._lock:
+                self.board_pose = None
+                self._event("object_placed", name=name, removed=True)
+            return
+        pose = _checked_pose(pose)
+        if name == "board":
+            with self._lock:
+                self.board_pose, self.board_frame = pose, frame
+                self._event("object_placed", name=name, frame=frame, **_pose_detail(pose))
+            return
         with self._lock:
             if self.seized:
                 raise ValueError("the tool is seized by the jaw: open the jaw to release it first")
@@ -371,11 +388,24 @@ class World:
                 "cable_gripped": self.cable_gripped,
                 "contacts_begun": self.contacts_begun,
                 "contacts": [c.to_dict() for c in self._contact.contacts],
+                "board": None
+                if self.board_pose is None
+                else {"frame": self.board_frame, **_pose_detail(self.board_pose)},
                 "events": [e.to_dict() for e in self.events],
             }
 
     def _event(self, kind: str, **detail: Any) -> None:
         self.events.append(WorldEvent(self._now_s, time.time(), kind, detail))
+
+
+def _checked_pose(pose: Any) -> np.ndarray:
+    pose = np.array(pose, dtype=float)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"pose must be a finite 4x4 transform, got shape {pose.shape}")
+    R = pose[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=ROTATION_TOLERANCE) or np.linalg.det(R) < 0:
+        raise ValueError("pose's rotation must be orthonormal and right-handed")
+    return pose
 
 
 def _pose_detail(pose: np.ndarray) -> dict[str, Any]:

@@ -267,7 +267,7 @@ def test_a_tool_seized_off_centre_reaches_the_cable_by_its_actual_offset(world, 
 
 # -- reset, place, truth ----------------------------------------------------------------------
 def test_place_is_refused_while_seized_and_for_unknown_objects(world, driver, scene):
-    with pytest.raises(ValueError, match="only movable object is 'tool'"):
+    with pytest.raises(ValueError, match="movable objects are 'tool' and 'board'"):
         world.place("bucket", np.eye(4))
     with pytest.raises(ValueError, match="orthonormal"):
         world.place("tool", np.diag([1.0, 2.0, 1.0, 1.0]))
