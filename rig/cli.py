@@ -18,6 +18,10 @@ COMMANDS = {
     "backend": ("backend.cli", "run the backend's control loop on a CAN bus"),
     "assist": ("backend.assist_cli", "estimate from six taps, plan, check and go, once"),
     "can": ("rig.can_tools", "frame table, log decoding, live monitor, recording"),
+    "calibrate": (
+        "rig.calibrate.cli",
+        "calibrate both cameras from a ChArUco board (and hand-eye)",
+    ),
     "study": ("rig.study", "reproduce the paper's studies on this rig (estimation: Table 1)"),
     "bench": ("rig.bench.cli", "measure the rig's timing figures on real processes"),
     "run": ("rig.run_cli", "run a scripted HIL scenario (the cable gripping task) and report"),

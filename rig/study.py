@@ -48,7 +48,7 @@ from backend.vision.checked import axis_angles, checked_refined
 from backend.vision.taps import AxisTaps
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
-from protocol.config import load_section
+from protocol.config import load_section, read_config
 
 from .scenes import TAP_AXIS_LENGTH_M, as_taps, ideal_taps, object_pose
 
@@ -133,6 +133,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def believed_cameras() -> Cameras:
+    """The calibration the backend believes: ``[backend.cameras]`` where the rig's
+    configuration gives it (a calibration's result, say), else the true ``[cameras]``."""
+    given = read_config().get("backend", {}).get("cameras")
+    if given is None:
+        return load_section("cameras", Cameras)
+    try:
+        return Cameras.model_validate(given)
+    except ValueError as exc:
+        raise ValueError(f"[backend.cameras]: {exc}") from None
 
 
 def believed(
@@ -320,9 +332,9 @@ def random_study(kind: str, count: int, noise_px: float, args, rng) -> dict:
         calibrations = load_section("cameras", Cameras)
         true = (Camera(calibrations.left), Camera(calibrations.right))
         position_mm, angle_deg = args.camera_position_error_mm, args.camera_angle_error_deg
+        belief = believed_cameras()
         estimator = tuple(
-            believed(c, position_mm, angle_deg, rng)
-            for c in (calibrations.left, calibrations.right)
+            believed(c, position_mm, angle_deg, rng) for c in (belief.left, belief.right)
         )
     for _ in range(count):
         if kind == "rig":
@@ -365,8 +377,9 @@ def table1(args: argparse.Namespace, noise_px: float, rng: np.random.Generator) 
     """The Table 1 protocol at one noise level: {method: {point: errors, refused}}."""
     cameras = load_section("cameras", Cameras)
     position_mm, angle_deg = args.camera_position_error_mm, args.camera_angle_error_deg
-    left = believed(cameras.left, position_mm, angle_deg, rng)
-    right = believed(cameras.right, position_mm, angle_deg, rng)
+    belief = believed_cameras()
+    left = believed(belief.left, position_mm, angle_deg, rng)
+    right = believed(belief.right, position_mm, angle_deg, rng)
     model = model_config(noise_px, args)
     configs = {
         PAPER_RULE: replace(model, sign_rule="paper"),

@@ -22,6 +22,8 @@ MIN_VIEWS = 8  # of the board, per camera: K, five distortion terms and each vie
 MIN_FULL_VIEWS = 1  # the whole board at least once, so that no corner id is a guess
 MIN_STEREO_VIEWS = 5
 TERM = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+OUTLIER_PX = 1.0  # a corner this far (and 4 x the RMS) from the first fit's projection ...
+OUTLIER_RMS = 4.0  # ... is a mis-detection (a blurred or half-hidden corner): left out
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,10 @@ class Intrinsics:
     views: list[int]
     std_K: np.ndarray = field(default_factory=lambda: np.zeros(4))
     """Standard deviations of fx, fy, cx, cy from the fit's covariance, px."""
+    outliers: int = 0
+    """Corners the first fit found to be mis-detected, left out of the second."""
+    detections: list[Detection] = field(default_factory=list)
+    """The views used (`views`), without their outlying corners."""
 
 
 @dataclass(frozen=True)
@@ -85,12 +91,25 @@ def calibrate_camera(
             f"{name}: the board was never fully seen (every corner in one view); show all of "
             f"it at least {MIN_FULL_VIEWS} time(s)"
         )
-    objects = [detections[i].points_m.astype(np.float32).reshape(-1, 1, 3) for i in used]
-    pixels = [detections[i].pixels.astype(np.float32).reshape(-1, 1, 2) for i in used]
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
-    rms, K, dist, rvecs, tvecs, std_intrinsics, _, per_view = cv2.calibrateCameraExtended(
-        objects, pixels, image_size, None, None, flags=flags, criteria=TERM
-    )
+    views = [detections[i] for i in used]
+    rms, K, dist, rvecs, tvecs, _, _, _ = _fit(views, image_size, flags)
+    kept, outliers = [], 0
+    for i, view, rvec, tvec in zip(used, views, rvecs, tvecs, strict=True):
+        uv, _ = cv2.projectPoints(view.points_m, rvec, tvec, K, dist)
+        error = np.linalg.norm(uv.reshape(-1, 2) - view.pixels, axis=1)
+        good = error <= max(OUTLIER_PX, OUTLIER_RMS * rms)
+        outliers += int((~good).sum())
+        trimmed = Detection(view.ids[good], view.pixels[good], view.points_m[good], view.full)
+        if trimmed.usable():
+            kept.append((i, trimmed))
+    if len(kept) < MIN_VIEWS:
+        raise CalibrationError(
+            f"{name}: {len(kept)} view(s) left once mis-detected corners are left out; at least "
+            f"{MIN_VIEWS} are needed (see the coverage picture)"
+        )
+    used, views = [i for i, _ in kept], [v for _, v in kept]
+    rms, K, dist, rvecs, tvecs, std_intrinsics, _, per_view = _fit(views, image_size, flags)
     return Intrinsics(
         image_size=tuple(image_size),
         K=K,
@@ -101,6 +120,16 @@ def calibrate_camera(
         tvecs=[t.ravel() for t in tvecs],
         views=used,
         std_K=std_intrinsics.ravel()[:4].copy(),
+        outliers=outliers,
+        detections=views,
+    )
+
+
+def _fit(views: Sequence[Detection], image_size: tuple[int, int], flags: int) -> tuple:
+    objects = [v.points_m.astype(np.float32).reshape(-1, 1, 3) for v in views]
+    pixels = [v.pixels.astype(np.float32).reshape(-1, 1, 2) for v in views]
+    return cv2.calibrateCameraExtended(
+        objects, pixels, image_size, None, None, flags=flags, criteria=TERM
     )
 
 
@@ -121,7 +150,10 @@ def calibrate_stereo(
     """The right camera's pose in the left's from the views both saw (``pairs``: per view
     the left and right detections). With ``refine`` the intrinsics are refined too."""
     used, objects, left_px, right_px = [], [], [], []
+    trimmed_left = dict(zip(left.views, left.detections, strict=True))
+    trimmed_right = dict(zip(right.views, right.detections, strict=True))
     for i, (a, b) in enumerate(pairs):
+        a, b = trimmed_left.get(i, a), trimmed_right.get(i, b)
         if a is None or b is None:
             continue
         points, pa, pb = common(a, b)

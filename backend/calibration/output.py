@@ -49,14 +49,15 @@ def _number(value: float) -> str:
     return repr(round(float(value), DIGITS))
 
 
-def cameras_toml(cameras: Cameras, comment: str = "") -> str:
-    """The ``[cameras.left]`` and ``[cameras.right]`` tables as TOML text."""
+def cameras_toml(cameras: Cameras, comment: str = "", section: str = "cameras") -> str:
+    """The ``[cameras.left]`` and ``[cameras.right]`` tables as TOML text (``section``
+    "backend.cameras": the backend's own belief, beside the rig's true cameras)."""
     lines = [f"# {line}" for line in comment.splitlines()]
     for name in CAMERA_NAMES:
         c: CameraCalibration = getattr(cameras, name)
         quaternion = Rotation.from_matrix(c.R_base_camera()).as_quat()
         lines += [
-            f"[cameras.{name}]",
+            f"[{section}.{name}]",
             f"width = {c.width}",
             f"height = {c.height}",
             f"fx = {_number(c.fx)}",

@@ -1,7 +1,8 @@
 """Where the emulator's harness puts the board for the intrinsic and stereo views.
 
 A scripted list, the same every run: for each camera, the board across its image at
-0.9-1.8 m, turned 10-45 deg, kept only where every corner lands in that camera's image
+0.9-1.6 m, turned 10-45 deg, kept only where every corner lands in that camera's image
+and it is seen at most 45 deg from square on
 (seeded draws); then views in front of both cameras at once, for the stereo pair. Poses
 are the board's frame (`protocol.board`) in the base frame, 4x4.
 """
@@ -21,7 +22,8 @@ PER_CAMERA = 40
 ATTEMPTS = 50  # draws per view kept, at most
 MARGIN_PX = 12  # every corner this far inside the image (the detector's window)
 MIN_TILT_DEG, MAX_TILT_DEG = 10.0, 45.0
-DEPTHS_M = (0.9, 1.8)
+MAX_SLANT_DEG = 45.0  # the board seen more obliquely gives its corners less sharply
+DEPTHS_M = (0.9, 1.6)
 STEREO_TILTS_DEG = ((0, 0, 0), (25, 0, 0), (-25, 0, 0), (0, 25, 0), (0, -25, 0), (18, -18, 8))
 STEREO_DEPTHS_M = (1.7, 2.1)
 
@@ -54,6 +56,15 @@ def corners_in_image(
     return bool(
         inside.all() if fraction >= 1.0 else inside[: board.corner_count].mean() >= fraction
     )
+
+
+def obliquity_deg(camera: CameraCalibration, board: BoardSpec, pose_base: np.ndarray) -> float:
+    """The angle between the board's normal and the line of sight to its centre, deg."""
+    T = np.linalg.inv(T_base_camera(camera)) @ pose_base
+    width, height = board.size_m
+    centre = T[:3, :3] @ [width / 2, height / 2, 0.0] + T[:3, 3]
+    cosine = abs(float(T[:3, 2] @ centre)) / float(np.linalg.norm(centre))
+    return math.degrees(math.acos(min(1.0, cosine)))
 
 
 def _in_camera(
@@ -94,7 +105,8 @@ def intrinsic_poses(
             tilt = Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle)
             depth = rng.uniform(*DEPTHS_M)
             pose = _in_camera(camera, board, pixel, depth, tilt.as_euler("xyz", degrees=True))
-            if corners_in_image(camera, board, pose):
+            slant = obliquity_deg(camera, board, pose)
+            if slant <= MAX_SLANT_DEG and corners_in_image(camera, board, pose):
                 out.append((name, pose))
                 taken += 1
                 if taken == per_camera:
