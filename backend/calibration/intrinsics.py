@@ -153,9 +153,9 @@ def calibrate_stereo(
     trimmed_left = dict(zip(left.views, left.detections, strict=True))
     trimmed_right = dict(zip(right.views, right.detections, strict=True))
     for i, (a, b) in enumerate(pairs):
-        a, b = trimmed_left.get(i, a), trimmed_right.get(i, b)
         if a is None or b is None:
             continue
+        a, b = trimmed_left.get(i, a), trimmed_right.get(i, b)
         points, pa, pb = common(a, b)
         if len(points) < 6:
             continue

@@ -128,10 +128,31 @@ def write(
         path = out_dir / name
         path.write_text(text)
         paths.append(path)
+    record = {
+        "image_size": list(views.size),
+        "views": [_pair_json(p) for p in views.pairs],
+        "hand_eye": None
+        if hand_eye is None
+        else {
+            "joints_rad": [q.tolist() for q in hand_eye.joints],
+            "tcp_poses": [T.tolist() for T in hand_eye.tcp_poses],
+            "views": [_pair_json(p) for p in hand_eye.views.pairs],
+        },
+    }
+    detections = out_dir / "views.json"
+    detections.write_text(json.dumps(record))
+    paths.append(detections)
     pairs = list(views.pairs) + (list(hand_eye.views.pairs) if hand_eye else [])
     picture = out_dir / "coverage.png"
     cv2.imwrite(str(picture), coverage_image(pairs, views.size))
     return [*paths, picture]
+
+
+def _pair_json(pair) -> list:
+    return [
+        None if d is None else {"ids": d.ids.tolist(), "pixels": d.pixels.tolist(), "full": d.full}
+        for d in pair
+    ]
 
 
 def summary_lines(calibration: Calibration, summary: dict) -> list[str]:
