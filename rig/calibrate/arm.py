@@ -24,6 +24,7 @@ from backend.collision import GRIP_BODIES
 from backend.collision.site import SiteClearance
 from backend.config import CollisionConfig
 from backend.kinematics import ArmKinematics
+from protocol import timing
 from protocol.board import BoardSpec
 from protocol.client import UW3Client
 from protocol.messages import (
@@ -31,6 +32,7 @@ from protocol.messages import (
     JointPositions,
     JointVelocities,
     MotionCommand,
+    Request,
 )
 from protocol.site import SiteConfig
 
@@ -47,6 +49,8 @@ DEADBAND = 0.02  # the valves' (fraction of max speed), made up while far from t
 ARRIVED_RAD = 0.003
 REST_S = 0.4  # the feedback's speeds all zero this long: at rest
 MOVE_TIMEOUT_S = 60.0
+REALTIME_PRIORITY = 10  # the command thread's SCHED_FIFO priority, where allowed
+MAX_RECOVERIES = 50  # watchdog stops re-enabled from, at most, before giving up
 
 
 def board_in_tcp(board: BoardSpec) -> np.ndarray:
@@ -154,6 +158,8 @@ class ArmDriver:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._error: str | None = None
+        self.recoveries = 0
+        """Watchdog stops (late commands on a loaded machine) the driver re-enabled from."""
         self._thread = threading.Thread(target=self._run, daemon=True, name="calibrate-arm")
 
     def start(self) -> None:
@@ -202,20 +208,30 @@ class ArmDriver:
         )
 
     def _run(self) -> None:
+        # On a loaded machine an ordinary thread is late by up to the watchdog's 100 ms.
+        timing.go_realtime(REALTIME_PRIORITY, "the calibration's arm commands")
         next_at = time.monotonic()
         while not self._stop.is_set():
             with self._lock:
                 self.client.poll(0.0)
                 status = self.client.status
                 q = self.client.get(JointPositions)
-            if status is not None and status.state != ControllerState.ENABLED:
-                self._error = f"the controller left ENABLED: {status.state.name}"
+            state = None if status is None else status.state
+            if state == ControllerState.WATCHDOG and self.recoveries < MAX_RECOVERIES:
+                # Commands came late and the controller stopped the arm, as it should;
+                # the views are taken at rest, so going on from there loses nothing.
+                self.recoveries += 1
+                with self._lock:
+                    self.client.request(Request.RESET)
+                    self.client.request(Request.ENABLE)
+            elif state not in (None, ControllerState.ENABLED, ControllerState.DISABLED):
+                self._error = f"the controller left ENABLED: {state.name}"
             command = (0.0,) * self.kinematics.n
             if q is not None and self.goal is not None and not self._error:
                 command = tuple(self._velocity(np.array(q.positions, float)))
             with self._lock:
                 self.client.command(MotionCommand(command))
-            next_at += PERIOD_S
+            next_at = max(next_at + PERIOD_S, time.monotonic() - PERIOD_S)
             time.sleep(max(0.0, next_at - time.monotonic()))
 
     def _velocity(self, q: np.ndarray) -> np.ndarray:

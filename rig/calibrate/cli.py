@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
             views = _views(args, grabber, harness, detector, reference, board)
             hand_eye = _hand_eye(args, grabber, harness, detector, board, config)
         calibration = solve(views, hand_eye, reference, fix_k3=args.fix_k3)
-    except (CalibrationError, CaptureError) as exc:
+    except (CalibrationError, CaptureError, RuntimeError) as exc:
         print(f"uw3hil calibrate: {exc}", file=sys.stderr)
         return 3
     finally:
