@@ -1,8 +1,8 @@
 """The arm for the hand-eye views: postures checked before moving, driven over CAN.
 
-The board is held in the jaw. The postures are small motions about one posture in front
-of the cameras (`CENTRE_DEG`: the board upright to both cameras about 1.9 m away), each
-joint's and pairs of wrist joints': every one inside the soft joint limits and, with the
+The board is held in the jaw. The postures are small motions about three postures in
+front of the cameras (`CENTRES_DEG`: the board upright to both cameras about 1.9 m away),
+each joint's and pairs of wrist joints': every one inside the soft joint limits and, with the
 board as a thin box held at the TCP, clear of the site and of the arm itself along the
 straight joint-space path from the centre and back (`backend.collision`, the backend's
 margins). `ArmDriver` moves the arm the way the backend's loop does, as joint velocity
@@ -36,7 +36,15 @@ from protocol.messages import (
 )
 from protocol.site import SiteConfig
 
-CENTRE_DEG = (-10.7, 74.6, -59.4, -41.6, 26.6, -3.2)
+# Postures in front of the cameras, the board upright to both about 1.9 m away, at
+# three places of the work area: motions about one place alone leave the cameras'
+# position and their tilt traded against each other (a few mm at this distance).
+CENTRES_DEG = (
+    (-10.7, 74.6, -59.4, -41.6, 26.6, -3.2),
+    (5.5, 68.3, -47.1, -39.2, 48.7, -9.2),
+    (9.0, 74.2, -60.0, -44.4, -34.3, 12.8),
+)
+CENTRE_DEG = CENTRES_DEG[0]
 SINGLE_DELTAS_DEG = ((3, 12.0), (4, 12.0), (5, 20.0), (0, 6.0), (1, 5.0))
 PAIR_DELTAS_DEG = ((3, 4, 9.0, 12.0), (4, 5, 9.0, 12.0), (3, 5, 9.0, 12.0))
 BOARD_AHEAD_M = 0.40  # the board's centre ahead of the TCP, along the approach
@@ -65,7 +73,7 @@ def board_in_tcp(board: BoardSpec) -> np.ndarray:
 
 
 def candidate_postures(centre_deg: Sequence[float] = CENTRE_DEG) -> list[np.ndarray]:
-    """The centre and the small motions about it, rad."""
+    """One centre and the small motions about it, rad."""
     centre = np.asarray(centre_deg, float)
     out = [centre]
     for joint, angle in SINGLE_DELTAS_DEG:
@@ -80,6 +88,11 @@ def candidate_postures(centre_deg: Sequence[float] = CENTRE_DEG) -> list[np.ndar
             q[b] += sb * angle_b
             out.append(q)
     return [np.radians(q) for q in out]
+
+
+def posture_groups(centres_deg: Sequence[Sequence[float]] = CENTRES_DEG) -> list[list[np.ndarray]]:
+    """Per centre, the centre first and the small motions about it, rad."""
+    return [candidate_postures(c) for c in centres_deg]
 
 
 @dataclass(frozen=True)
@@ -171,9 +184,11 @@ class ArmDriver:
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop commanding and disable the controller (the arm holds where it is)."""
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        self.client.request(Request.DISABLE)
 
     def positions(self) -> np.ndarray | None:
         with self._lock:

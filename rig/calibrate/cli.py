@@ -20,6 +20,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from backend.calibration import CalibrationError
 from backend.calibration.detect import BoardDetector
 from backend.calibration.output import cameras_from_camera_info, cameras_toml
@@ -32,7 +34,7 @@ from protocol.config import load_section
 from protocol.site import SiteConfig
 
 from . import poses
-from .arm import ArmDriver, PostureCheck, board_in_tcp, candidate_postures
+from .arm import ArmDriver, PostureCheck, board_in_tcp, posture_groups
 from .capture import BoardHarness, CaptureError, StereoGrabber
 from .result import report, solve, summary_lines, write
 from .session import hand_eye_views, live_views, scripted_views
@@ -158,11 +160,17 @@ def _hand_eye(args, grabber, harness, detector, board, config):
     site = load_section("site", SiteConfig, config)
     collision = load_section("backend", BackendConfig, config).collision
     check = PostureCheck(site, board, collision)
-    checked = check.check(candidate_postures())
-    for why in checked.refused:
-        say(f"left out: {why}")
-    postures = checked.postures[: args.postures] if args.postures else checked.postures
-    say(f"hand-eye: {len(postures)} arm postures, the board in the jaw")
+    groups = []
+    for group in posture_groups():
+        checked = check.check(group)
+        for why in checked.refused:
+            say(f"left out: {why}")
+        if checked.postures and np.array_equal(checked.postures[0], group[0]):
+            groups.append(checked.postures)
+    if args.postures:
+        groups = _first(groups, args.postures)
+    count = sum(len(g) for g in groups)
+    say(f"hand-eye: {count} arm postures about {len(groups)} centre(s), the board in the jaw")
     if harness is None and sys.stdin.isatty():
         input("put the board in the jaw, stand clear of the arm, then press Enter: ")
     on_centre = None if harness is None else lambda: harness.place(board_in_tcp(board), "tcp")
@@ -170,11 +178,24 @@ def _hand_eye(args, grabber, harness, detector, board, config):
         driver = ArmDriver(client)
         driver.start()
         try:
-            return hand_eye_views(driver, check, grabber, detector, postures, say, on_centre)
+            return hand_eye_views(driver, check, grabber, detector, groups, say, on_centre)
         finally:
             driver.stop()
             if harness is not None:
                 harness.place(None)
+
+
+def _first(groups: list[list[np.ndarray]], count: int) -> list[list[np.ndarray]]:
+    """The first ``count`` postures, taken from the groups in turn (each its centre first)."""
+    out = [[] for _ in groups]
+    taken, depth = 0, 0
+    while taken < count and any(depth < len(g) for g in groups):
+        for i, group in enumerate(groups):
+            if depth < len(group) and taken < count:
+                out[i].append(group[depth])
+                taken += 1
+        depth += 1
+    return [g for g in out if g]
 
 
 def _import(args: argparse.Namespace) -> int:

@@ -127,30 +127,58 @@ def hand_eye_views(
     check: PostureCheck,
     grabber: StereoGrabber,
     detector: BoardDetector,
-    postures: Sequence[np.ndarray],
+    groups: Sequence[Sequence[np.ndarray]],
     progress: Progress,
     on_centre: Callable[[], None] | None = None,
 ) -> HandEyeViews:
-    """The arm to each posture in turn (straight from the last where that path is clear,
-    else by the first posture, the centre); at rest, the joint feedback and the views.
-    ``on_centre``: called once the arm first stands at the centre (the harness puts the
-    board in the jaw there)."""
-    kinematics: ArmKinematics = driver.kinematics
+    """Per group (a centre first, then the motions about it), the arm to each posture in
+    turn (straight from the last where that path is clear, else by the centre); at rest,
+    the joint feedback and the views. A group whose centre cannot be reached on a clear
+    straight path is left out (the first must be reachable). ``on_centre``: called once
+    the arm first stands at a centre (the harness puts the board in the jaw there)."""
     out = HandEyeViews()
     here = driver.positions()
     if here is None:
         raise RuntimeError("no joint feedback from the controller")
-    centre = postures[0]
-    why = check.path_clear(here, centre)
-    if why is not None:
-        raise RuntimeError(
-            f"the straight way to the calibration posture {np.degrees(centre).round(1).tolist()} "
-            f"deg is not clear: {why}; bring the arm nearer it first"
-        )
-    driver.move_to(centre)
-    here = centre
-    if on_centre is not None:
-        on_centre()
+    total, k = sum(len(g) for g in groups), 0
+    for n, postures in enumerate(groups):
+        centre = postures[0]
+        why = check.path_clear(here, centre)
+        if why is not None and n == 0:
+            raise RuntimeError(
+                f"the straight way to the calibration posture "
+                f"{np.degrees(centre).round(1).tolist()} deg is not clear: {why}; bring the "
+                "arm nearer it first"
+            )
+        if why is not None:
+            progress(
+                f"left out the postures about centre {n + 1}: the way there is not clear: {why}"
+            )
+            k += len(postures)
+            continue
+        driver.move_to(centre)
+        here = centre
+        if on_centre is not None and n == 0:
+            on_centre()
+        here = _views_about(driver, check, grabber, detector, postures, progress, out, k, total)
+        k += len(postures)
+    return out
+
+
+def _views_about(
+    driver: ArmDriver,
+    check: PostureCheck,
+    grabber: StereoGrabber,
+    detector: BoardDetector,
+    postures: Sequence[np.ndarray],
+    progress: Progress,
+    out: HandEyeViews,
+    k0: int,
+    total: int,
+) -> np.ndarray:
+    """The views at each posture of one group; where the arm ends, rad."""
+    kinematics: ArmKinematics = driver.kinematics
+    centre, here = postures[0], postures[0]
     for k, goal in enumerate(postures, 1):
         if k > 1 and check.path_clear(here, goal) is not None:
             driver.move_to(centre)
@@ -161,5 +189,5 @@ def hand_eye_views(
         out.joints.append(q)
         out.tcp_poses.append(kinematics.fk(q))
         out.views.pairs.append(pair)
-        progress(f"arm pose {k}/{len(postures)}: corners seen left / right {_seen(pair)}")
-    return out
+        progress(f"arm pose {k0 + k}/{total}: corners seen left / right {_seen(pair)}")
+    return here

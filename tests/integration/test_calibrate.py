@@ -82,7 +82,7 @@ def test_a_quick_calibration_on_the_emulator(tmp_path):
     with running_rig(RigOptions(video=True, settings=SETTINGS)) as rig:
         done = calibrate(rig, tmp_path, "--per-camera", "12", "--postures", "7")
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "hand-eye: 7 arm postures" in done.stderr
+    assert "hand-eye: 7 arm postures about 3 centre(s)" in done.stderr
     check(
         tmp_path,
         {
