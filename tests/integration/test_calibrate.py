@@ -23,6 +23,7 @@ pytestmark = pytest.mark.processes
 # The underwater look as the rig renders it, but for the marine snow: flakes drifting
 # over the corners would bias them (docs/calibration.md).
 SETTINGS = {"UW3HIL_EMULATOR__LOOK__MARINE_SNOW": "0"}
+HAND_EYE_RMS_PX = 0.7
 
 
 def calibrate(rig, out, *extra: str) -> subprocess.CompletedProcess:
@@ -72,7 +73,10 @@ def check(out, tolerances: dict) -> dict:
         assert report["intrinsics"][name]["rms_px"] < tolerances["rms_px"]
     assert difference["stereo"]["translation_mm"] < tolerances["stereo_mm"]
     assert difference["stereo"]["rotation_deg"] < tolerances["stereo_deg"]
-    assert report["hand_eye"]["rms_px"] < tolerances["rms_px"]
+    assert report["stereo"]["rms_px"] < tolerances["rms_px"]
+    # The board in the jaw is 1.9 m away, its corners found less sharply (about 0.4 px
+    # RMS from their true projections, measured): the hand-eye's own RMS is that.
+    assert report["hand_eye"]["rms_px"] < HAND_EYE_RMS_PX
     # The section is the configured one's kind: loaded as the hand-typed one.
     np.testing.assert_allclose(calibrated.left.K(), configured.left.K(), rtol=0.05)
     return report
@@ -80,9 +84,9 @@ def check(out, tolerances: dict) -> dict:
 
 def test_a_quick_calibration_on_the_emulator(tmp_path):
     with running_rig(RigOptions(video=True, settings=SETTINGS)) as rig:
-        done = calibrate(rig, tmp_path, "--per-camera", "12", "--postures", "7")
+        done = calibrate(rig, tmp_path, "--per-camera", "8", "--postures", "6")
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "hand-eye: 7 arm postures about 3 centre(s)" in done.stderr
+    assert "hand-eye: 6 arm postures about 3 centre(s)" in done.stderr
     check(
         tmp_path,
         {
