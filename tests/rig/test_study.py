@@ -108,3 +108,21 @@ def test_extra_taps_reach_the_refined_rule_only():
     assert len(taps.left_extra.x) == 2 and len(taps.right_extra.y) == 2
     results = run_study(args(noise_px=[1.0], random_poses=20, extra_taps=1))
     assert set(results["random_poses"]["1"]) == set(METHODS)
+
+
+def test_the_study_believes_the_backend_s_cameras_where_given(tmp_path, monkeypatch):
+    from backend.calibration.output import cameras_toml
+    from protocol.cameras import Cameras
+    from protocol.config import config_path
+    from rig.study import believed_cameras
+
+    true = Cameras()
+    shifted = Cameras(
+        left=true.left.model_copy(update={"fx": true.left.fx + 7.0}), right=true.right
+    )
+    config = tmp_path / "rig.toml"
+    config.write_text(config_path().read_text() + cameras_toml(shifted, section="backend.cameras"))
+    monkeypatch.setenv("UW3HIL_CONFIG", str(config))
+    assert believed_cameras().left.fx == true.left.fx + 7.0
+    monkeypatch.delenv("UW3HIL_CONFIG")
+    assert believed_cameras().left.fx == true.left.fx
