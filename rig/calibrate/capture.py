@@ -1,9 +1,9 @@
 """Frames from both camera streams, as the backend reads them, and the harness's board.
 
-`StereoGrabber` reads the two MJPEG streams (`backend.vision.stream.CameraStream`: the
-emulator's, or the ROV's IP cameras) and hands out a pair of decoded frames both
-captured after a given instant. `BoardHarness` places the emulator's board (its test
-harness, `POST /place`): only for the emulator, never on a real rig.
+`StereoGrabber` reads the two cameras as the backend does (`backend.vision.sources`: the
+emulator's MJPEG streams, the ROV's IP cameras, RTSP, RTP, V4L2) and hands out a pair of
+decoded frames both captured after a given instant. `BoardHarness` places the emulator's
+board (its test harness, `POST /place`): only for the emulator, never on a real rig.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import cv2
 import httpx
 import numpy as np
 
-from backend.vision.stream import CameraStream
+from backend.vision.sources import open_source
 from protocol.bearer import bus_authorization
 
 FRAME_TIMEOUT_S = 10.0
@@ -28,8 +28,8 @@ class CaptureError(RuntimeError):
 class StereoGrabber:
     """Both cameras' newest frames, decoded (BGR), captured after an instant."""
 
-    def __init__(self, left_url: str, right_url: str) -> None:
-        self.streams = (CameraStream(left_url, "left"), CameraStream(right_url, "right"))
+    def __init__(self, left: str, right: str) -> None:
+        self.streams = (open_source(left, "left"), open_source(right, "right"))
 
     def close(self) -> None:
         for stream in self.streams:

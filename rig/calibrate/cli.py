@@ -3,7 +3,7 @@
     uw3hil calibrate run [--emulator-harness URL] [--hand-eye] [--out DIR]
     uw3hil calibrate import LEFT.yaml RIGHT.yaml
 
-``run`` reads both camera streams (the backend's URLs, ``[backend.streams]``) and takes
+``run`` reads both cameras as the backend does (their ``source``) and takes
 views of the board: placed by the emulator's harness through a scripted list, or, on a
 real rig, whenever the board an operator holds up is fully seen, still, and has moved
 enough since the last view. With ``--hand-eye`` the arm then moves the board held in its
@@ -45,8 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run = sub.add_parser("run", help="take views of the board and calibrate both cameras")
     add_config_argument(run)
     add_bus_arguments(run)
-    run.add_argument("--left", help="camera 1's MJPEG URL (default: [backend.streams] left)")
-    run.add_argument("--right", help="camera 2's MJPEG URL (default: [backend.streams] right)")
+    run.add_argument(
+        "--left", help="camera 1's source (default: the backend's, [cameras.left] source)"
+    )
+    run.add_argument(
+        "--right", help="camera 2's source (default: the backend's, [cameras.right] source)"
+    )
     run.add_argument(
         "--emulator-harness",
         metavar="URL",
@@ -119,7 +123,11 @@ def run(args: argparse.Namespace) -> int:
     board = board_from_args(args)
     reference = load_section("cameras", Cameras, config)
     streams = load_section("backend", BackendConfig, config).streams
-    left, right = args.left or streams.left, args.right or streams.right
+    left = args.left or streams.left or reference.left.source
+    right = args.right or streams.right or reference.right.source
+    if not left or not right:
+        print("uw3hil calibrate: no camera source: give --left and --right", file=sys.stderr)
+        return 3
     detector = BoardDetector(board)
     harness = BoardHarness(args.emulator_harness) if args.emulator_harness else None
     try:
