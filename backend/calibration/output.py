@@ -11,6 +11,7 @@ takes each camera's pose from a `Cameras` it is given (the rig's, by default).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -67,8 +68,10 @@ def cameras_toml(cameras: Cameras, comment: str = "", section: str = "cameras") 
             f"distortion = [{', '.join(_number(v) for v in c.distortion)}]",
             f"position_m = [{', '.join(_number(v) for v in c.position_m)}]",
             f"orientation_xyzw = [{', '.join(_number(v) for v in quaternion)}]",
-            "",
         ]
+        if c.source is not None:
+            lines.append(f"source = {json.dumps(c.source)}")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -156,7 +159,7 @@ def cameras_from_camera_info(left: str | Path, right: str | Path, poses: Cameras
         pose = getattr(poses, name)
         intrinsics = read_camera_info(path)
         intrinsics.pop("camera_name")
-        where = {"position_m": pose.position_m}
+        where = {"position_m": pose.position_m, "source": pose.source}
         if pose.orientation_xyzw is not None:
             where["orientation_xyzw"] = pose.orientation_xyzw
         else:

@@ -50,9 +50,11 @@ def solve(
         T_left = pose_of(reference.left)
         T_right = T_left @ np.linalg.inv(_right_in_left(stereo))
         source = "left camera's pose as configured; the right's from the stereo extrinsics"
-    cameras = Cameras(
-        left=camera_calibration(size, stereo.left.K, stereo.left.dist, T_left),
-        right=camera_calibration(size, stereo.right.K, stereo.right.dist, T_right),
+    left_camera = camera_calibration(size, stereo.left.K, stereo.left.dist, T_left)
+    right_camera = camera_calibration(size, stereo.right.K, stereo.right.dist, T_right)
+    cameras = Cameras(  # the cameras are read where they were
+        left=left_camera.model_copy(update={"source": reference.left.source}),
+        right=right_camera.model_copy(update={"source": reference.right.source}),
     )
     return Calibration(cameras, stereo, result, source)
 

@@ -28,6 +28,7 @@ def test_the_section_loads_as_the_hand_typed_one(truth):
         np.testing.assert_allclose(a.t_base_camera(), b.t_base_camera(), atol=1e-9)
         np.testing.assert_allclose(a.R_base_camera(), b.R_base_camera(), atol=1e-8)
         assert a.orientation_xyzw is not None and a.look_at_m is None
+        assert a.source == b.source
     backend = tomllib.loads(cameras_toml(truth, section="backend.cameras"))
     assert set(backend["backend"]["cameras"]) == {"left", "right"}
 
