@@ -103,6 +103,7 @@ def report(calibration: Calibration, reference: Cameras, hand_eye: HandEyeViews 
             "view_rms_px": he.view_rms_px,
             "T_tcp_board": he.T_tcp_board.tolist(),
             "joints_deg": [np.degrees(q).tolist() for q in hand_eye.joints],
+            "watchdog_recoveries": hand_eye.watchdog_recoveries,
             "closed_form_left_position_m": he.closed_form_T_base_left[:3, 3].tolist(),
         }
     return out

@@ -120,6 +120,8 @@ class HandEyeViews:
     tcp_poses: list[np.ndarray] = field(default_factory=list)
     joints: list[np.ndarray] = field(default_factory=list)
     views: Views = field(default_factory=Views)
+    watchdog_recoveries: int = 0
+    """Watchdog stops (late commands) the arm's driver re-enabled from."""
 
 
 def hand_eye_views(
@@ -162,6 +164,7 @@ def hand_eye_views(
             on_centre()
         here = _views_about(driver, check, grabber, detector, postures, progress, out, k, total)
         k += len(postures)
+    out.watchdog_recoveries = driver.recoveries
     return out
 
 
