@@ -146,9 +146,11 @@ def calibrate_stereo(
     right: Intrinsics,
     *,
     refine: bool = False,
+    fix_k3: bool = False,
 ) -> Stereo:
     """The right camera's pose in the left's from the views both saw (``pairs``: per view
-    the left and right detections). With ``refine`` the intrinsics are refined too."""
+    the left and right detections). With ``refine`` the intrinsics are refined too (k3
+    held with ``fix_k3``)."""
     used, objects, left_px, right_px = [], [], [], []
     trimmed_left = dict(zip(left.views, left.detections, strict=True))
     trimmed_right = dict(zip(right.views, right.detections, strict=True))
@@ -169,6 +171,7 @@ def calibrate_stereo(
             f"(6+ common corners); at least {MIN_STEREO_VIEWS} are needed"
         )
     flags = cv2.CALIB_USE_INTRINSIC_GUESS if refine else cv2.CALIB_FIX_INTRINSIC
+    flags |= cv2.CALIB_FIX_K3 if fix_k3 else 0
     result = cv2.stereoCalibrateExtended(
         objects,
         left_px,

@@ -40,7 +40,7 @@ def solve(
         raise CalibrationError("no views: the cameras gave no frame with the board")
     left = calibrate_camera([p[0] for p in views.pairs], size, name="left", fix_k3=fix_k3)
     right = calibrate_camera([p[1] for p in views.pairs], size, name="right", fix_k3=fix_k3)
-    stereo = calibrate_stereo(views.pairs, left, right, refine=True)
+    stereo = calibrate_stereo(views.pairs, left, right, refine=True, fix_k3=fix_k3)
     result = None
     if hand_eye is not None:
         result = solve_hand_eye(hand_eye.tcp_poses, hand_eye.views.pairs, stereo)
