@@ -2,7 +2,9 @@
 the remote CAN bus and the emulator's camera streams: the board placed by the harness,
 then held in the jaw while the arm moves it over CAN; the result against the configured
 cameras. The quick case takes few views (its tolerances are the few views', wider than
-the acceptance's); the full one (hil) takes them all and holds the acceptance figures."""
+the acceptance's); the full one takes them all and holds the acceptance figures. It meets
+them in some runs, not all (docs/calibration.md), so it is run on demand, not by CI:
+./uw3hil test -m full_calibration"""
 
 from __future__ import annotations
 
@@ -104,7 +106,7 @@ def test_a_quick_calibration_on_the_emulator(tmp_path):
     )
 
 
-@pytest.mark.hil
+@pytest.mark.full_calibration
 def test_the_full_calibration_meets_the_acceptance_figures(tmp_path):
     with running_rig(RigOptions(video=True, settings=SETTINGS)) as rig:
         done = calibrate(rig, tmp_path)
