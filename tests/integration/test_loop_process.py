@@ -114,6 +114,9 @@ def backend(rig: Rig, tmp_path: Path) -> Iterator[Backend]:
     # fault in the middle of a test whose subject is the processes, not timing.
     env = TOLERANT_SETTINGS | {
         AUTHKEY_ENV: secrets.token_hex(32),
+        # This rig's emulator serves no cameras: none to read, so taps are not judged
+        # against a view (a camera read but never live refuses them).
+        "UW3HIL_BACKEND__STREAMS__ENABLED": "false",
         "UW3HIL_BACKEND__API__TOKENS": tokens,
         "UW3HIL_BACKEND__API__AUDIT_DB": f'"{tmp_path / "audit.sqlite3"}"',
         "UW3HIL_BACKEND__TRIALS__DB": f'"{tmp_path / "trials.sqlite3"}"',

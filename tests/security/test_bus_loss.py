@@ -62,7 +62,8 @@ def log_bytes(rig: Rig) -> int:
 def test_the_rig_reports_a_lost_bus_recovers_and_waits_for_enable(rig: Rig, lost: str) -> None:
     with client(rig) as api:
         assert api.post("/control/acquire").status_code == 200
-        assert api.post("/enable", json={}).status_code == 200
+        enabled = api.post("/enable", json={})
+        assert enabled.status_code == 200, enabled.text
         assert api.get("/health").status_code == 200
         # Jogging when the bus goes: the controller is in velocity mode, watching.
         jog = {"velocities_rad_s": [0.05, 0, 0, 0, 0, 0]}
