@@ -86,6 +86,16 @@ export class Assist {
     else this.renderEstimate("idle");
   }
 
+  // A point just placed was taken back (the first tap of a double tap): no estimate from
+  // it, and no guide from a T that is gone.
+  tapRemoved(camera, key) {
+    this.generation += 1;
+    app.redo = [];
+    if (key === "t") app.epipolar[otherCamera(camera)] = null;
+    this.renderEstimate("idle");
+    this.redraw();
+  }
+
   tapsCleared() {
     this.generation += 1;
     this.clears += 1;

@@ -140,6 +140,7 @@ export class Controls {
     for (const id of ["btn-enable", "btn-fault-enable"]) {
       setEnabled($(id), !why && !this.busy.has(id), why);
     }
+    setLine($("mode-reason"), why ? `Mode, tool and Enable: ${why}.` : "");
   }
 
   // The backend says how long is left (granted_in_s); docs/api.md only promises `at`.

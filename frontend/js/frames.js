@@ -35,8 +35,15 @@ export function parseFrame(buffer, receivedAt = Date.now()) {
   };
 }
 
-// Milliseconds since the frame's capture, by this machine's clock.
-export const frameAgeMs = (frame, now = Date.now()) => now - frame.captureTime * 1000;
+// Milliseconds since the frame's capture: its age when the backend relayed it (the two
+// stamps of the backend's side, as its state's age_ms) plus the time since it arrived here
+// (this machine's clock alone). A clock here set apart from the backend's then neither
+// hides a stale frame nor makes a fresh one look old.
+export function frameAgeMs(frame, now = Date.now()) {
+  const atRelayMs = (frame.relayTime - frame.captureTime) * 1000;
+  if (!Number.isFinite(atRelayMs) || !Number.isFinite(frame.receivedAt)) return now - frame.captureTime * 1000;
+  return atRelayMs + (now - frame.receivedAt);
+}
 
 export class LatestDecoder {
   constructor(onDecoded, { maxAgeMs = () => DEFAULT_MAX_AGE_MS, onStale = () => {} } = {}) {

@@ -5,9 +5,10 @@ import { app, CAMERAS, on } from "./store.js";
 import { askForToken, forgetToken, getToken, takeTokenFromUrl } from "./auth.js";
 import { createRest, Link } from "./api.js";
 import { DEFAULT_MAX_AGE_MS, LatestDecoder, parseFrame } from "./frames.js";
-import { View } from "./views.js";
+import { fitViews, View } from "./views.js";
 import { Loupe } from "./loupe.js";
 import { Taps } from "./taps.js";
+import { Zoom } from "./zoom.js";
 import { Snapper } from "./snap.js";
 import { Assist } from "./assist.js";
 import { Controls } from "./controls.js";
@@ -22,6 +23,7 @@ const views = { left: new View("left", $("view-left")), right: new View("right",
 // Redraw both views now (the tests change an overlay and read the canvases back).
 app.redraw = () => CAMERAS.forEach((name) => views[name].invalidate());
 app.imageToClient = (camera, u, v) => views[typeof camera === "number" ? CAMERAS[camera] : camera].imageToClient(u, v);
+app.clientToImage = (camera, x, y) => views[camera].clientToImage(x, y);
 buildJointRows();
 
 const rest = createRest({ getToken, onUnauthorized });
@@ -37,7 +39,9 @@ const taps = new Taps(views, new Loupe($("loupe")), snapper, {
   onPlaced: (camera, key) => assist.tapPlaced(camera, key),
   onMoving: (camera, key, pos) => assist.tapsMoving(camera, key, pos),
   onCleared: () => assist.tapsCleared(),
+  onRemoved: (camera, key) => assist.tapRemoved(camera, key),
 });
+new Zoom(views, taps);
 const controls = new Controls(rest);
 // The backend's age limit for a frame (hello.limits): older ones are dropped, not shown.
 const maxAgeMs = () => {
@@ -235,6 +239,21 @@ for (const [id, kind] of [["btn-stop", "stop"], ["btn-estop", "estop"]]) {
     if (performance.now() - pressedAt > 1000) sendStop(kind);
   });
 }
+
+// -- the side panel as a drawer (tablets), the views' sizes --------------------------------
+
+const drawer = $("btn-drawer");
+function toggleDrawer(open = !document.body.classList.contains("drawer-open")) {
+  document.body.classList.toggle("drawer-open", open);
+  drawer.setAttribute("aria-expanded", String(open));
+}
+drawer.addEventListener("click", () => toggleDrawer());
+$("btn-drawer-close").addEventListener("click", () => toggleDrawer(false));
+app.toggleDrawer = toggleDrawer;
+
+const fit = () => fitViews($("views"), views);
+for (const name of CAMERAS) views[name].fitter = fit;
+new ResizeObserver(fit).observe($("views"));
 
 // -- help, visibility, timers ---------------------------------------------------------------
 

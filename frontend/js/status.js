@@ -128,7 +128,9 @@ function renderCanLink(link) {
   if (word === "BUS-OFF") level = "bad";
   else if (level === "ok" && word !== "ERROR-ACTIVE") level = "warn";
   const el = $("status-link");
-  setText(el.querySelector(".k"), `CAN link · ${word}`);
+  const label = el.querySelector(".k");
+  setText(label, `CAN link · ${word}`);
+  if (label.dataset.short !== `CAN ${word}`) label.dataset.short = `CAN ${word}`; // narrow screens
   const tail = link.error_frames ? `${num(link.error_frames)} err` : `${num(link.feedback_age_ms)} ms`;
   stat("status-link", `${link.status ?? "–"} · ${tail}`, level);
   const counters = Number.isFinite(link.tx_errors) ? `, tx errors ${link.tx_errors}, rx errors ${link.rx_errors}` : "";
@@ -218,6 +220,15 @@ const AGE_FROM = {
   receipt: [" since arrival", "age since the frame reached the backend: this source gives no capture time"],
 };
 
+// The age, then where it counts from (its own span: a narrow view leaves that out).
+function renderAge(el, text, from) {
+  if (!el.firstChild || el.firstChild.nodeType !== Node.ELEMENT_NODE) {
+    el.replaceChildren(h("span", { class: "age-text" }), h("span", { class: "age-from" }));
+  }
+  setText(el.firstChild, text);
+  setText(el.lastChild, from);
+}
+
 // Frame ages change between frames too, so they tick on a timer rather than on messages.
 // A view whose frame is older than the age limit is marked stale (data-stale on its
 // figure): nothing fresh has come, what it shows is the past.
@@ -228,12 +239,13 @@ export function tick(views) {
     const stale = view.isStale();
     const el = $(`age-${name}`);
     const [from, why] = AGE_FROM[app.state?.cameras?.[name]?.time_source] ?? ["", ""];
-    setText(el, age === null ? "no video" : `${stale ? "STALE · " : ""}frame age ${num(age)} ms${from}`);
+    renderAge(el, age === null ? "no video" : `${stale ? "STALE · " : ""}frame age ${num(age)} ms`, from);
     if (el.title !== why) el.title = why;
     const level = age === null || stale ? "bad" : age > view.maxAgeMs() / 2 ? "warn" : "";
     if ((el.dataset.level ?? "") !== level) el.dataset.level = level;
     const figure = view.canvas.closest("figure");
     if (figure && figure.dataset.stale !== String(stale)) figure.dataset.stale = String(stale);
+    if (view.drawnStale !== (stale && view.bitmap !== null)) view.invalidate(); // dim it, or not
   }
   const recent = app.stats.glass_ms.slice(-100).sort((a, b) => a - b);
   stat("status-glass", recent.length ? `${num(recent[recent.length >> 1])} ms` : "–");

@@ -11,6 +11,7 @@ import { setText } from "./format.js";
 
 const GRAB_RADIUS_CSS = 30;
 const DRAG_SLOP_CSS = 8;
+const UNDO_MS = 1000; // a double tap's first tap is taken back only this soon after
 const WHAT = {
   t: "the grip centre",
   x: "a point along the approach direction",
@@ -18,13 +19,15 @@ const WHAT = {
 };
 
 export class Taps {
-  constructor(views, loupe, snapper, { onPlaced, onMoving, onCleared }) {
+  constructor(views, loupe, snapper, { onPlaced, onMoving, onCleared, onRemoved }) {
     this.views = views; // {left: View, right: View}
     this.loupe = loupe;
     this.snapper = snapper;
     this.onPlaced = onPlaced; // (camera, key) after a point is placed or moved
     this.onMoving = onMoving; // (camera, key, [u, v]) while a point is moved
     this.onCleared = onCleared;
+    this.onRemoved = onRemoved; // (camera, key) after a point just placed is taken back
+    this.lastPlaced = null; // {camera, key, previous, time}: what undoLast takes back
     this.gesture = null;
     this.lastCamera = "left";
     this.notice = "";
@@ -155,6 +158,7 @@ export class Taps {
     this.loupe.hide();
     app.snapped = null;
     if (commit && pos) {
+      this.lastPlaced = { camera: view.name, key: g.key, previous: g.original, time: performance.now() };
       app.taps[view.name][g.key] = [pos[0], pos[1]];
       if (snapped) app.snapped = { camera: view.name, key: g.key, raw: [raw[0], raw[1]], at: pos };
     } else if (g.original) {
@@ -163,6 +167,39 @@ export class Taps {
     view.invalidate();
     this.update();
     if (commit && pos) this.onPlaced(view.name, g.key);
+    emit("taps");
+  }
+
+  // A second finger came (a pinch, zoom.js): the tap the first one began is off, nothing
+  // is placed or moved.
+  cancel(camera) {
+    const g = this.gesture;
+    if (!g || g.view.name !== camera) return;
+    this.gesture = null;
+    try {
+      g.view.canvas.releasePointerCapture(g.pointerId);
+    } catch {
+      /* already released */
+    }
+    this.snapper.drop();
+    this.loupe.hide();
+    app.drag = null;
+    g.view.invalidate();
+    this.update();
+  }
+
+  // The point the last tap on `camera` placed or moved, taken back: it was the first of a
+  // double tap (a zoom, zoom.js), not meant as a point.
+  undoLast(camera) {
+    const last = this.lastPlaced;
+    this.lastPlaced = null;
+    if (!last || last.camera !== camera || performance.now() - last.time > UNDO_MS) return;
+    app.taps[camera][last.key] = last.previous;
+    if (app.snapped?.camera === camera) app.snapped = null;
+    this.views[camera].invalidate();
+    this.update();
+    if (last.previous) this.onPlaced(camera, last.key);
+    else this.onRemoved(camera, last.key);
     emit("taps");
   }
 

@@ -1,18 +1,21 @@
 // The two camera views. Each canvas's drawing buffer is the camera's native resolution, so
-// image pixel coordinates are canvas coordinates (plus half a pixel); CSS scales it
-// uniformly to fit its box. Everything on a view (frame, path, target frames, epipolar
-// guide, tap markers) is redrawn from `app` at the next animation frame after a frame
-// arrives or something changes: at most once per display refresh, and only the newest
-// decoded frame (one that came too late for its turn is closed unseen).
+// at 1x image pixel coordinates are canvas coordinates (plus half a pixel); CSS scales it
+// uniformly to fit its box. Zoomed in (zoom.js), the buffer shows the part of the image
+// from `origin` on, `zoom` times larger; every mapping below goes through both.
+// Everything on a view (frame, path, target frames, epipolar guide, tap markers) is
+// redrawn from `app` at the next animation frame after a frame arrives or something
+// changes: at most once per display refresh, and only the newest decoded frame (one that
+// came too late for its turn is closed unseen).
 
 import { app, POINTS, recordGlass, recordHops } from "./store.js";
 import { DEFAULT_MAX_AGE_MS, frameAgeMs } from "./frames.js";
 import {
-  closedLine, COLORS, cone, frameAxes, marker, placeholder, polyline, redoRing, snapSuggestion,
+  closedLine, COLORS, cone, frameAxes, label, marker, placeholder, polyline, redoRing, snapSuggestion,
   warningLine,
 } from "./draw.js";
 
 const LETTERS = { t: "T", x: "X", y: "Y" };
+export const MAX_ZOOM = 8;
 
 export class View {
   constructor(name, canvas) {
@@ -24,16 +27,20 @@ export class View {
     this.width = canvas.width;
     this.height = canvas.height;
     this.sized = false; // true once the size came from the camera's calibration or a frame
-    this.unit = 1; // image px per CSS px
+    this.unit = 1; // image px per CSS px, as shown (zoom included)
+    this.baseUnit = 1; // image px per CSS px at 1x
+    this.zoom = 1;
+    this.origin = [0, 0]; // the image's top-left corner in view, image px from its edge
     this.bitmap = null;
     this.captureTime = null;
     this.sequence = null;
     this.next = null; // {frame, bitmap}: decoded, waiting for the next animation frame
     this.shownFrame = null; // the frame whose bitmap is on the canvas
+    this.drawnStale = false; // the canvas shows it dimmed as the past
     this.maxAgeMs = () => DEFAULT_MAX_AGE_MS;
     this.frameQueued = false;
     this.onRendered = null; // the loupe refreshes itself from here while it is shown
-    new ResizeObserver(() => this.fit()).observe(this.wrap);
+    this.fitter = null; // sizes both views together (fitViews), set by main.js
     this.invalidate();
   }
 
@@ -43,38 +50,66 @@ export class View {
     if (width === this.width && height === this.height && this.canvas.width === width) return;
     this.canvas.width = this.width = width;
     this.canvas.height = this.height = height;
+    this.zoom = 1;
+    this.origin = [0, 0];
     this.fit();
     this.render();
   }
 
-  // Uniform scale, centred: the same factor on both axes, so the image is never stretched.
   fit() {
-    const boxW = this.wrap.clientWidth;
-    const boxH = this.wrap.clientHeight;
-    if (!boxW || !boxH) return;
+    this.fitter?.();
+  }
+
+  // Uniform scale: the same factor on both axes, so the image is never stretched. The
+  // view's box is the image's, so no band is left inside it (the leftover is the page's).
+  fitTo(boxW, boxH) {
+    if (!(boxW > 0 && boxH > 0)) return;
     const scale = Math.min(boxW / this.width, boxH / this.height);
-    this.canvas.style.width = `${this.width * scale}px`;
-    this.canvas.style.height = `${this.height * scale}px`;
-    this.unit = 1 / scale;
+    const w = `${this.width * scale}px`;
+    const h = `${this.height * scale}px`;
+    if (this.canvas.style.width === w && this.canvas.style.height === h) return;
+    this.canvas.style.width = this.wrap.style.width = w;
+    this.canvas.style.height = this.wrap.style.height = h;
+    this.baseUnit = 1 / scale;
+    this.unit = this.baseUnit / this.zoom;
     this.invalidate();
+  }
+
+  // Zoom `zoom` (1 = the whole image) with the image point at `edge` (image px from the
+  // image's top-left edge) shown at buffer point `at` (canvas px). Kept inside the image.
+  setZoom(zoom, edge, at) {
+    const z = Math.min(Math.max(zoom, 1), MAX_ZOOM);
+    const clamp = (o, size) => Math.min(Math.max(o, 0), size - size / z);
+    this.zoom = z;
+    this.origin = [clamp(edge[0] - at[0] / z, this.width), clamp(edge[1] - at[1] / z, this.height)];
+    this.unit = this.baseUnit / z;
+    this.invalidate();
+  }
+
+  // Buffer (canvas px) of a client point, and the image edge coordinates under it.
+  clientToBuffer(x, y) {
+    const r = this.canvas.getBoundingClientRect();
+    return [((x - r.left) * this.width) / r.width, ((y - r.top) * this.height) / r.height];
+  }
+
+  bufferToEdge([bx, by]) {
+    return [bx / this.zoom + this.origin[0], by / this.zoom + this.origin[1]];
   }
 
   // Client (viewport) coordinates of image pixel (u, v), and back. The rectangle is read
   // each time: the page may have been resized or scrolled since the last frame.
   imageToClient(u, v) {
     const r = this.canvas.getBoundingClientRect();
+    const [ox, oy] = this.origin;
     return {
-      x: r.left + ((u + 0.5) * r.width) / this.width,
-      y: r.top + ((v + 0.5) * r.height) / this.height,
+      x: r.left + ((u + 0.5 - ox) * this.zoom * r.width) / this.width,
+      y: r.top + ((v + 0.5 - oy) * this.zoom * r.height) / this.height,
     };
   }
 
   clientToImage(x, y) {
-    const r = this.canvas.getBoundingClientRect();
-    return {
-      u: ((x - r.left) * this.width) / r.width - 0.5,
-      v: ((y - r.top) * this.height) / r.height - 0.5,
-    };
+    const [eu, ev] = this.bufferToEdge(this.clientToBuffer(x, y));
+    return { u: eu - 0.5, v: ev - 0.5 };
   }
 
   clampToImage(u, v) {
@@ -133,14 +168,27 @@ export class View {
 
   render() {
     const ctx = this.ctx;
-    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    const z = this.zoom;
+    // The origin is kept inside the image, so the image covers the whole buffer.
+    ctx.setTransform(z, 0, 0, z, -this.origin[0] * z, -this.origin[1] * z);
     if (this.bitmap) {
       ctx.drawImage(this.bitmap, 0, 0, this.width, this.height);
     } else {
       placeholder(ctx, this.width, this.height, "No video");
     }
+    // The past, on the picture itself: dimmed (it can still be tapped), and said so.
+    this.drawnStale = this.bitmap !== null && this.isStale();
+    if (this.drawnStale) {
+      ctx.fillStyle = "rgba(0, 0, 0, 0.5)";
+      ctx.fillRect(this.origin[0], this.origin[1], this.width / z, this.height / z);
+    }
     ctx.translate(0.5, 0.5); // image coordinates: (0, 0) at the first pixel's centre
     this.drawOverlays(ctx, this.unit, { showDrag: true });
+    if (this.drawnStale) {
+      const [ox, oy] = this.origin;
+      label(ctx, "STALE", ox + this.width / z / 2, oy + 20 * this.unit, this.unit, "#ff8a8a",
+        { size: 18, align: "center" });
+    }
     this.onRendered?.(this);
   }
 
@@ -195,7 +243,7 @@ export class View {
 
   // Milliseconds since the newest drawn frame was captured, or null before the first one.
   frameAgeMs() {
-    return this.captureTime === null ? null : Date.now() - this.captureTime * 1000;
+    return this.shownFrame === null ? null : frameAgeMs(this.shownFrame);
   }
 
   // Nothing fresh to show: the frame on the glass is older than the age limit.
@@ -236,3 +284,22 @@ function refusedRuns(points, samples, [from, to] = []) {
 }
 
 export const pointLetter = (key) => LETTERS[key];
+
+// Both views as large as their container allows: side by side, or stacked where the
+// stylesheet says so (--views-flow: column, portrait). Each gets an equal cell, less its
+// caption and border.
+export function fitViews(container, views) {
+  const style = getComputedStyle(container);
+  const stacked = style.getPropertyValue("--views-flow").trim() === "column";
+  const list = Object.values(views);
+  const gap = (parseFloat(stacked ? style.rowGap : style.columnGap) || 0) * (list.length - 1);
+  const cellW = stacked ? container.clientWidth : (container.clientWidth - gap) / list.length;
+  const cellH = stacked ? (container.clientHeight - gap) / list.length : container.clientHeight;
+  for (const view of list) {
+    const figure = view.canvas.closest("figure");
+    const chromeW = figure.offsetWidth - figure.clientWidth; // its border
+    const chromeH = figure.offsetHeight - view.wrap.offsetHeight;
+    view.fitTo(Math.floor(cellW - chromeW), Math.floor(cellH - chromeH));
+    figure.style.width = `${view.wrap.offsetWidth + chromeW}px`; // not the caption's width
+  }
+}

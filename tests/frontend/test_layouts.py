@@ -1,0 +1,272 @@
+"""The page on the screens operators use, in one touch-enabled Chromium context resized
+through them: a console (1920x1080), landscape tablets (1280x800, 1024x768) and a portrait
+tablet (800x1280). In each: nothing scrolls sideways, STOP and E-STOP are on the screen
+at the same place and hit-testable, every status value is shown whole, the camera views
+are large, every visible control is a finger wide, and tapping the projected truth on
+both views still gives the true target.
+
+Run with ``UW3HIL_SCREENSHOT_DIR=docs/images`` to refresh the screenshots of the layouts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from emulator.world.tasks import handle_grasp_pose
+from rig.browser import PAGE_READY_TIMEOUT_S, open_page
+from rig.scenes import ideal_taps
+
+from .test_page import (
+    ESTIMATE_POSITION_TOLERANCE_MM,
+    ESTIMATE_ROTATION_TOLERANCE_DEG,
+    assert_estimate_text,
+    frame_error,
+    js,
+    pytestmark,  # noqa: F401 (the same marks and skip)
+    take_control,
+    tap_pose,
+)
+
+LAYOUTS = [(1920, 1080), (1280, 800), (1024, 768), (800, 1280)]
+# 15 mm at 160 dpi, the density of the coarsest panels in use: 94.5 CSS px at 1 px a dot.
+STOP_MIN_HEIGHT_PX = 94.5
+TOUCH_TARGET_PX = 48  # about 9 mm
+VIEW_SHARE_PORTRAIT = 0.45  # of the viewport's width, each camera view
+VIEW_SHARE_LANDSCAPE = 0.30
+SAME_PLACE_PX = 1.0  # STOP and E-STOP from the screen's bottom-left corner, across layouts
+FIT_PX = 1.0  # a view's image box against its canvas: no band inside the view
+# E-STOP's left edge and bottom gap, then STOP's, in CSS px (the action bar's padding).
+STOP_CORNER = [12.0, 8.0, 204.0, 8.0]
+PINCH_ANCHOR_PX = 1.0  # image px: the point under a pinch's midpoint stays there
+
+
+@pytest.fixture(scope="module")
+def touch_page(browser: Any, sim: Any) -> Iterator[Any]:
+    """The operator's station in a touch context (has_touch, is_mobile), resized per test."""
+    width, height = LAYOUTS[0]
+    context = browser.new_context(
+        viewport={"width": width, "height": height}, has_touch=True, is_mobile=True
+    )
+    page = context.new_page()
+    page.goto(sim.page_url("op"), timeout=PAGE_READY_TIMEOUT_S * 1000)
+    page.wait_for_function(
+        "() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state",
+        timeout=PAGE_READY_TIMEOUT_S * 1000,
+    )
+    try:
+        yield page
+    finally:
+        context.close()
+
+
+def resize(page: Any, width: int, height: int) -> None:
+    """The viewport at ``width`` x ``height``, once both views are sized to it."""
+    page.set_viewport_size({"width": width, "height": height})
+    page.wait_for_function(
+        """([w, h]) => window.innerWidth === w && window.innerHeight === h
+             && [...document.querySelectorAll('.view')].every((f) => {
+                  const c = f.querySelector('canvas').getBoundingClientRect();
+                  const box = f.parentElement.getBoundingClientRect();
+                  return c.width > 0 && c.right <= box.right + 1 && c.bottom <= box.bottom + 1;
+                })""",
+        arg=[width, height],
+    )
+    page.evaluate("() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def take_control_in_any_layout(page: Any) -> None:
+    """Control for ``op``, through the drawer where the side panel is one (tablets)."""
+    drawer = page.locator("#btn-drawer")
+    opened = drawer.is_visible() and drawer.get_attribute("aria-expanded") == "false"
+    if opened:
+        drawer.click()
+    try:
+        take_control(page)
+    finally:
+        if opened:
+            page.locator("#btn-drawer-close").click()
+
+
+MEASURE = """() => {
+  const rect = (el) => { const r = el.getBoundingClientRect();
+    return {x: r.x, y: r.y, w: r.width, h: r.height, right: r.right, bottom: r.bottom}; };
+  const hit = (el) => { const r = el.getBoundingClientRect();
+    const at = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
+    return at !== null && (at === el || el.contains(at)); };
+  const shown = (el) => el.offsetParent !== null && getComputedStyle(el).visibility !== 'hidden';
+  const doc = document.documentElement;
+  return {
+    scroll: [doc.scrollWidth, doc.clientWidth, document.body.scrollWidth],
+    bar: ((b) => [b.scrollWidth, b.clientWidth])(document.getElementById('status-bar')),
+    stops: Object.fromEntries(['btn-stop', 'btn-estop'].map((id) => {
+      const el = document.getElementById(id);
+      return [id, {...rect(el), hit: hit(el)}]; })),
+    values: [...document.querySelectorAll('#status-bar .stat')].map((s) => {
+      const v = s.querySelector('.v');
+      return {id: s.id, text: v.textContent, scroll: v.scrollWidth, client: v.clientWidth,
+              cell: rect(s)}; }),
+    views: [...document.querySelectorAll('.view')].map((f) => ({
+      camera: f.dataset.camera, canvas: rect(f.querySelector('canvas')),
+      wrap: rect(f.querySelector('.canvas-wrap')), hit: hit(f.querySelector('canvas'))})),
+    small: [...document.querySelectorAll('button')].filter(shown)
+      .map((b) => ({id: b.id || b.getAttribute('aria-label') || b.textContent, ...rect(b)}))
+      .filter((b) => b.w < 48 - 0.5 || b.h < 48 - 0.5),
+    banner: ((b) => b.hidden ? null : rect(b))(document.getElementById('fault-banner')),
+  };
+}"""
+
+
+def measure(page: Any) -> dict:
+    return js(page, MEASURE)
+
+
+@pytest.mark.parametrize(("width", "height"), LAYOUTS, ids=[f"{w}x{h}" for w, h in LAYOUTS])
+def test_each_layout_fits_the_screen_and_keeps_stop_in_reach(
+    touch_page: Any, width: int, height: int, save_screenshot: Any
+) -> None:
+    page = touch_page
+    resize(page, width, height)
+    m = measure(page)
+    doc_scroll, doc_client, body_scroll = m["scroll"]
+    assert doc_scroll <= doc_client and body_scroll <= doc_client, (
+        f"scrolls sideways: {m['scroll']}"
+    )
+    bar_scroll, bar_client = m["bar"]
+    assert bar_scroll <= bar_client, f"the status bar overflows: {m['bar']}"
+
+    for name, box in m["stops"].items():
+        assert box["hit"], f"#{name} is covered at its centre"
+        assert box["x"] >= 0 and box["right"] <= width, f"#{name} off the screen: {box}"
+        assert box["y"] >= 0 and box["bottom"] <= height, f"#{name} off the screen: {box}"
+        assert box["h"] >= STOP_MIN_HEIGHT_PX, f"#{name} is {box['h']:.0f} px tall"
+    # The same place on every screen: measured from the bottom-left corner.
+    stop, estop = m["stops"]["btn-stop"], m["stops"]["btn-estop"]
+    corner = [estop["x"], height - estop["bottom"], stop["x"], height - stop["bottom"]]
+    assert np.allclose(corner, STOP_CORNER, atol=SAME_PLACE_PX), (
+        f"STOP and E-STOP moved: {corner} from the bottom-left corner, not {STOP_CORNER}"
+    )
+
+    for value in m["values"]:
+        assert value["scroll"] <= value["client"], f"#{value['id']} cut: {value['text']!r}"
+        cell = value["cell"]
+        assert cell["x"] >= 0 and cell["right"] <= width, f"#{value['id']} off the bar: {cell}"
+    assert not m["small"], f"controls under {TOUCH_TARGET_PX} px: {m['small']}"
+
+    share = VIEW_SHARE_PORTRAIT if height > width else VIEW_SHARE_LANDSCAPE
+    for view in m["views"]:
+        canvas, wrap = view["canvas"], view["wrap"]
+        assert canvas["w"] >= share * width, (
+            f"the {view['camera']} view is {canvas['w']:.0f} px wide, under {share:.0%} of {width}"
+        )
+        assert abs(wrap["w"] - canvas["w"]) <= FIT_PX and abs(wrap["h"] - canvas["h"]) <= FIT_PX, (
+            f"a band inside the {view['camera']} view: box {wrap}, image {canvas}"
+        )
+        assert canvas["right"] <= width and canvas["bottom"] <= height, view
+        assert view["hit"], f"the {view['camera']} view is covered at its centre"
+    save_screenshot(page, f"page-{width}x{height}")
+
+
+TAPPED = [(w, h, 1) for w, h in LAYOUTS] + [(w, h, 2) for w, h in LAYOUTS] + [(1024, 768, 4)]
+
+
+def zoom_on_the_taps(page: Any, cameras: Any, pose: np.ndarray, zoom: float) -> None:
+    """Each view zoomed ``zoom`` times on the middle of the points that will be tapped."""
+    for side, points in ideal_taps(cameras, pose).items():
+        u, v = np.mean(list(points.values()), axis=0)
+        js(page, "([c, z, u, v]) => window.uw3hil.zoomView(c, z, u, v)", [side, zoom, u, v])
+    assert js(page, "() => window.uw3hil.zoomOf('left')") == pytest.approx(zoom)
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "zoom"), TAPPED, ids=[f"{w}x{h}-{z}x" for w, h, z in TAPPED]
+)
+def test_tapping_the_truth_estimates_it_in_each_layout(
+    touch_page: Any, sim: Any, cameras: Any, scene: Any, width: int, height: int, zoom: float
+) -> None:
+    """Taps on the projected truth land on the exact image pixels at any zoom (tap_pose
+    checks each marker to 0.05 px), and the estimate from them is the truth."""
+    page = touch_page
+    resize(page, width, height)
+    take_control_in_any_layout(page)
+    grasp = handle_grasp_pose(scene, np.array(sim.truth()["world"]["tool"]["pose"]))
+    zoom_on_the_taps(page, cameras, grasp, zoom)
+    try:
+        target = tap_pose(page, cameras, grasp)
+    finally:
+        zoom_on_the_taps(page, cameras, grasp, 1)
+    mm, deg = frame_error(target["position_m"], np.array(target["rotation"]), grasp)
+    assert mm < ESTIMATE_POSITION_TOLERANCE_MM, f"estimate {mm:.1f} mm from the handle"
+    assert deg < ESTIMATE_ROTATION_TOLERANCE_DEG, f"estimate {deg:.2f} deg off the handle"
+    assert_estimate_text(page.locator("#estimate-info").inner_text(), grasp)
+
+
+def touch(cdp: Any, kind: str, points: list[tuple[float, float]]) -> None:
+    cdp.send(
+        "Input.dispatchTouchEvent",
+        {
+            "type": kind,
+            "touchPoints": [{"x": x, "y": y, "id": i} for i, (x, y) in enumerate(points)],
+        },
+    )
+
+
+def test_a_pinch_zooms_the_view_and_places_no_point(touch_page: Any) -> None:
+    """Two fingers on the left view spread apart: the view zooms about their midpoint (the
+    image point under it stays under it) and neither finger places a point."""
+    page = touch_page
+    resize(page, 1024, 768)
+    if page.locator("#btn-clear-taps").is_enabled():
+        page.locator("#btn-clear-taps").click()
+    box = page.locator("#view-left").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    under = js(page, "([x, y]) => window.uw3hil.clientToImage('left', x, y)", [cx, cy])
+    cdp = page.context.new_cdp_session(page)
+    try:
+        touch(cdp, "touchStart", [(cx - 20, cy)])
+        touch(cdp, "touchStart", [(cx - 20, cy), (cx + 20, cy)])
+        for step in range(1, 9):
+            touch(cdp, "touchMove", [(cx - 20 - 5 * step, cy), (cx + 20 + 5 * step, cy)])
+        touch(cdp, "touchEnd", [])
+        zoomed = js(page, "() => window.uw3hil.zoomOf('left')")
+        after = js(page, "([x, y]) => window.uw3hil.clientToImage('left', x, y)", [cx, cy])
+    finally:
+        js(page, "() => window.uw3hil.zoomView('left', 1, 0, 0)")
+        cdp.detach()
+    assert zoomed == pytest.approx(3.0, rel=0.05), f"zoom {zoomed} after spreading 40 to 120 px"
+    assert np.allclose(list(after.values()), list(under.values()), atol=PINCH_ANCHOR_PX), (
+        f"the point under the fingers moved from {under} to {after}"
+    )
+    taps = js(page, "() => window.uw3hil.taps.left")
+    assert not any(taps.values()), f"a pinch placed a point: {taps}"
+
+
+CLOCK_SKEW_MS = 5000  # this browser's clock ahead of the backend's
+FRESH_MS = 1000.0  # the page itself marks an older frame "bad"
+SKEW_CLOCK = f"""(() => {{ const now = Date.now.bind(Date);
+  Date.now = () => now() + {CLOCK_SKEW_MS}; }})()"""
+
+
+def test_a_browser_clock_ahead_of_the_backend_leaves_frame_ages_true(
+    browser: Any, sim: Any
+) -> None:
+    """With this browser's clock 5 s ahead, frames still count as fresh: their age is the
+    backend's at relay plus the time since arrival here, not a difference of two clocks."""
+    page = open_page(browser, sim.page_url("op"), init_script=SKEW_CLOCK)
+    try:
+        page.wait_for_function(
+            f"""() => ['left', 'right'].every((side) => {{
+                  const text = document.getElementById(`age-${{side}}`).textContent;
+                  const m = text.match(/^frame age (\\d+) ms/);
+                  return m && Number(m[1]) < {FRESH_MS}; }})""",
+            timeout=PAGE_READY_TIMEOUT_S * 1000,
+        )
+        stale = js(page, "() => window.uw3hil.stats.video.stale")
+        drawn = js(page, "() => window.uw3hil.stats.frames")
+    finally:
+        page.context.close()
+    assert all(drawn.values()), f"no frames drawn: {drawn}"
+    assert stale["arrival"] == 0, f"frames dropped as too old on arrival: {stale}"
