@@ -23,8 +23,10 @@ from rig.scenes import ideal_taps
 from .test_page import (
     ESTIMATE_POSITION_TOLERANCE_MM,
     ESTIMATE_ROTATION_TOLERANCE_DEG,
+    SIDES,
     assert_estimate_text,
     frame_error,
+    image_to_client,
     js,
     pytestmark,  # noqa: F401 (the same marks and skip)
     take_control,
@@ -242,6 +244,62 @@ def test_a_pinch_zooms_the_view_and_places_no_point(touch_page: Any) -> None:
     )
     taps = js(page, "() => window.uw3hil.taps.left")
     assert not any(taps.values()), f"a pinch placed a point: {taps}"
+
+
+def tap_touch(cdp: Any, x: float, y: float) -> None:
+    touch(cdp, "touchStart", [(x, y)])
+    touch(cdp, "touchEnd", [])
+
+
+def test_a_double_tap_zooms_in_and_out_and_places_no_point(touch_page: Any) -> None:
+    page = touch_page
+    resize(page, 1024, 768)
+    if page.locator("#btn-clear-taps").is_enabled():
+        page.locator("#btn-clear-taps").click()
+    box = page.locator("#view-right").bounding_box()
+    x, y = box["x"] + box["width"] * 0.3, box["y"] + box["height"] * 0.6
+    under = js(page, "([x, y]) => window.uw3hil.clientToImage('right', x, y)", [x, y])
+    cdp = page.context.new_cdp_session(page)
+    try:
+        for _ in range(2):
+            tap_touch(cdp, x, y)
+        zoomed = js(page, "() => window.uw3hil.zoomOf('right')")
+        after = js(page, "([x, y]) => window.uw3hil.clientToImage('right', x, y)", [x, y])
+        taps = js(page, "() => window.uw3hil.taps.right")
+        for _ in range(2):
+            tap_touch(cdp, x, y)
+        back = js(page, "() => window.uw3hil.zoomOf('right')")
+    finally:
+        js(page, "() => window.uw3hil.zoomView('right', 1, 0, 0)")
+        cdp.detach()
+    assert zoomed == pytest.approx(3.0), f"zoom {zoomed} after a double tap"
+    assert np.allclose(list(after.values()), list(under.values()), atol=PINCH_ANCHOR_PX), (
+        f"the tapped point moved from {under} to {after}"
+    )
+    assert not any(taps.values()), f"a double tap placed a point: {taps}"
+    assert back == 1, f"zoom {back} after a second double tap"
+
+
+def test_turning_the_screen_keeps_the_taps_and_the_estimate(
+    touch_page: Any, sim: Any, cameras: Any, scene: Any
+) -> None:
+    """Landscape to portrait and back: the points stay on their image pixels, the markers
+    on them, and the estimate stays."""
+    page = touch_page
+    resize(page, 1024, 768)
+    take_control_in_any_layout(page)
+    grasp = handle_grasp_pose(scene, np.array(sim.truth()["world"]["tool"]["pose"]))
+    target = tap_pose(page, cameras, grasp)
+    taps = js(page, "() => window.uw3hil.taps")
+    for width, height in ((800, 1280), (1024, 768)):
+        resize(page, width, height)
+        assert js(page, "() => window.uw3hil.taps") == taps, f"the taps changed at {width}"
+        assert js(page, "() => window.uw3hil.target.position_m") == target["position_m"]
+        for side in SIDES:
+            for key, uv in taps[side].items():
+                x, y = image_to_client(page, side, uv)
+                hit = js(page, "([x, y]) => document.elementFromPoint(x, y)?.id", [x, y])
+                assert hit == f"view-{side}", f"{side} {key.upper()} off its view at {width}"
 
 
 CLOCK_SKEW_MS = 5000  # this browser's clock ahead of the backend's
