@@ -2,6 +2,8 @@
 // at 1x image pixel coordinates are canvas coordinates (plus half a pixel); CSS scales it
 // uniformly to fit its box. Zoomed in (zoom.js), the buffer shows the part of the image
 // from `origin` on, `zoom` times larger; every mapping below goes through both.
+// On a dense screen, where the view has more device pixels than the camera, the buffer is
+// a whole multiple of the camera's resolution (`density`), so markers and text stay sharp.
 // Everything on a view (frame, path, target frames, epipolar guide, tap markers) is
 // redrawn from `app` at the next animation frame after a frame arrives or something
 // changes: at most once per display refresh, and only the newest decoded frame (one that
@@ -31,6 +33,7 @@ export class View {
     this.baseUnit = 1; // image px per CSS px at 1x
     this.zoom = 1;
     this.origin = [0, 0]; // the image's top-left corner in view, image px from its edge
+    this.density = 1; // buffer px per image px at 1x: 1 unless the screen has more
     this.bitmap = null;
     this.captureTime = null;
     this.sequence = null;
@@ -47,9 +50,11 @@ export class View {
   setSize(width, height) {
     if (!(width > 0 && height > 0)) return;
     this.sized = true;
-    if (width === this.width && height === this.height && this.canvas.width === width) return;
-    this.canvas.width = this.width = width;
-    this.canvas.height = this.height = height;
+    if (width === this.width && height === this.height && this.canvas.width === width * this.density) return;
+    this.width = width;
+    this.height = height;
+    this.canvas.width = width * this.density;
+    this.canvas.height = height * this.density;
     this.zoom = 1;
     this.origin = [0, 0];
     this.fit();
@@ -67,7 +72,14 @@ export class View {
     const scale = Math.min(boxW / this.width, boxH / this.height);
     const w = `${this.width * scale}px`;
     const h = `${this.height * scale}px`;
-    if (this.canvas.style.width === w && this.canvas.style.height === h) return;
+    const density = Math.max(1, Math.ceil(scale * (window.devicePixelRatio || 1) - 0.01));
+    if (density !== this.density) {
+      this.density = density;
+      this.canvas.width = this.width * density;
+      this.canvas.height = this.height * density;
+    } else if (this.canvas.style.width === w && this.canvas.style.height === h) {
+      return;
+    }
     this.canvas.style.width = this.wrap.style.width = w;
     this.canvas.style.height = this.wrap.style.height = h;
     this.baseUnit = 1 / scale;
@@ -76,7 +88,7 @@ export class View {
   }
 
   // Zoom `zoom` (1 = the whole image) with the image point at `edge` (image px from the
-  // image's top-left edge) shown at buffer point `at` (canvas px). Kept inside the image.
+  // image's top-left edge) shown at view point `at` (image px at 1x). Kept inside the image.
   setZoom(zoom, edge, at) {
     const z = Math.min(Math.max(zoom, 1), MAX_ZOOM);
     const clamp = (o, size) => Math.min(Math.max(o, 0), size - size / z);
@@ -86,7 +98,8 @@ export class View {
     this.invalidate();
   }
 
-  // Buffer (canvas px) of a client point, and the image edge coordinates under it.
+  // A client point in the view's own image px at 1x (the buffer's at density 1), and the
+  // image edge coordinates under such a point at the present zoom.
   clientToBuffer(x, y) {
     const r = this.canvas.getBoundingClientRect();
     return [((x - r.left) * this.width) / r.width, ((y - r.top) * this.height) / r.height];
@@ -168,9 +181,10 @@ export class View {
 
   render() {
     const ctx = this.ctx;
+    const k = this.zoom * this.density; // buffer px per image px
     const z = this.zoom;
     // The origin is kept inside the image, so the image covers the whole buffer.
-    ctx.setTransform(z, 0, 0, z, -this.origin[0] * z, -this.origin[1] * z);
+    ctx.setTransform(k, 0, 0, k, -this.origin[0] * k, -this.origin[1] * k);
     if (this.bitmap) {
       ctx.drawImage(this.bitmap, 0, 0, this.width, this.height);
     } else {

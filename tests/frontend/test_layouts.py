@@ -302,6 +302,42 @@ def test_turning_the_screen_keeps_the_taps_and_the_estimate(
                 assert hit == f"view-{side}", f"{side} {key.upper()} off its view at {width}"
 
 
+def test_on_a_dense_screen_the_views_are_drawn_sharp_and_taps_still_land(
+    browser: Any, sim: Any, cameras: Any, scene: Any
+) -> None:
+    """At two device pixels a CSS pixel, each view's buffer has at least as many pixels as
+    the view has on the glass (a whole multiple of the camera's), and taps land exactly."""
+    context = browser.new_context(
+        viewport={"width": 1024, "height": 768}, device_scale_factor=2, has_touch=True
+    )
+    try:
+        page = context.new_page()
+        page.goto(sim.page_url("op"), timeout=PAGE_READY_TIMEOUT_S * 1000)
+        page.wait_for_function(
+            "() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state",
+            timeout=PAGE_READY_TIMEOUT_S * 1000,
+        )
+        resize(page, 1024, 768)
+        for side in SIDES:
+            buffer, css = js(
+                page,
+                """(id) => { const c = document.getElementById(id);
+                     return [c.width, c.getBoundingClientRect().width]; }""",
+                f"view-{side}",
+            )
+            width = getattr(cameras, side).width
+            assert buffer >= 2 * css - 1, f"{side}: a {buffer} px buffer for {2 * css:.0f} px"
+            assert buffer % width == 0, f"{side}: {buffer} px, not a multiple of {width}"
+        take_control_in_any_layout(page)
+        grasp = handle_grasp_pose(scene, np.array(sim.truth()["world"]["tool"]["pose"]))
+        target = tap_pose(page, cameras, grasp)
+    finally:
+        context.close()
+    mm, deg = frame_error(target["position_m"], np.array(target["rotation"]), grasp)
+    assert mm < ESTIMATE_POSITION_TOLERANCE_MM, f"estimate {mm:.1f} mm from the handle"
+    assert deg < ESTIMATE_ROTATION_TOLERANCE_DEG, f"estimate {deg:.2f} deg off the handle"
+
+
 CLOCK_SKEW_MS = 5000  # this browser's clock ahead of the backend's
 FRESH_MS = 1000.0  # the page itself marks an older frame "bad"
 SKEW_CLOCK = f"""(() => {{ const now = Date.now.bind(Date);
