@@ -14,8 +14,8 @@ import pytest
 
 from protocol.timing import wait_until
 from rig import bus_faults
-from rig.browser import chromium_executable, open_page
-from rig.processes import TOLERANT_SETTINGS, Rig, RigOptions, make_tokens, running_rig
+from rig.browser import chromium_executable
+from rig.processes import TOLERANT_SETTINGS, Rig, RigOptions, running_rig
 
 pytestmark = [
     pytest.mark.browser,
@@ -30,24 +30,16 @@ BUS_OFF_S = 4.0
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+def sim(tmp_path_factory: pytest.TempPathFactory, tokens: dict) -> Iterator[Rig]:
+    """This module's rig: the backend without cameras (the subject is the status bar)."""
     options = RigOptions(
         backend=True,
-        tokens=make_tokens(("op", "operator")),
+        tokens=tokens,
         workdir=tmp_path_factory.mktemp("bus-page"),
         settings=TOLERANT_SETTINGS,
     )
     with running_rig(options) as running:
         yield running
-
-
-@pytest.fixture(scope="module")
-def page(browser: Any, rig: Rig) -> Iterator[Any]:
-    page = open_page(browser, rig.page_url("op"))
-    try:
-        yield page
-    finally:
-        page.context.close()
 
 
 def link_cell(page: Any) -> tuple[str, str, str]:
@@ -62,13 +54,14 @@ def shown(predicate, timeout: float = SHOWN_TIMEOUT_S) -> bool:
 
 
 def test_bus_off_is_shown_in_the_link_cell_and_the_banner_until_enable(
-    page: Any, rig: Rig, save_screenshot
+    operator_page: Any, sim: Rig, save_screenshot
 ) -> None:
+    page = operator_page
     assert shown(lambda: link_cell(page)[0] == "CAN link · ERROR-ACTIVE"), link_cell(page)
     assert page.locator("#fault-banner").is_hidden()
     page.locator("#btn-control").click()  # take control: Enable needs it
     assert shown(lambda: page.locator("#btn-control").inner_text() == "Release control")
-    bus_faults.inject("bus-off", BUS_OFF_S, rig.channel)
+    bus_faults.inject("bus-off", BUS_OFF_S, sim.channel)
     assert shown(lambda: link_cell(page)[0] == "CAN link · BUS-OFF"), link_cell(page)
     _, text, level = link_cell(page)
     assert level == "bad" and text.startswith("down") and text.endswith(" err"), text

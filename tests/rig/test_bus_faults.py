@@ -5,37 +5,21 @@ frames are judged by linux/can/error.h's numbers, written out here."""
 
 from __future__ import annotations
 
-import threading
 import time
-from collections.abc import Iterator
 
 import can
 import pytest
 
 from rig import bus_faults
-from rig.bus_relay import BusRelay
 
-TOKEN = "a-test-token-0123456789"
+from .conftest import url
+
 CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x004, 0x040, 0x100
 CRTL_TX_PASSIVE, CRTL_ACTIVE = 0x20, 0x40
 FILTERED = [{"can_id": 0x180, "can_mask": 0x7FF, "extended": False}]  # one ID only
 DATA = can.Message(arbitration_id=0x180, data=bytes(8), is_extended_id=False)
 BUS_OFF_S = 2.0  # long beside the few ms the test takes to send into it
 PASSIVE_S = 0.3
-
-
-@pytest.fixture
-def relay() -> Iterator[BusRelay]:
-    server = BusRelay("127.0.0.1", 0, admits=lambda path: path.strip("/") == TOKEN)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield server
-    server.shutdown()
-    thread.join(5.0)
-
-
-def url(relay: BusRelay) -> str:
-    return f"ws://127.0.0.1:{relay.server_port}/{TOKEN}"
 
 
 def heard(bus: can.BusABC, seconds: float) -> list[can.Message]:

@@ -11,7 +11,6 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Iterator
 
 import can
 import pytest
@@ -21,22 +20,9 @@ from can_remote.websocket import WebSocket, WebsocketClosed
 from rig import bus_relay
 from rig.bus_relay import BusRelay
 
-TOKEN = "a-test-token-0123456789"
+from .conftest import TOKEN, url
+
 HEARD_WITHIN_S = 2.0
-
-
-@pytest.fixture
-def relay() -> Iterator[BusRelay]:
-    server = BusRelay("127.0.0.1", 0, admits=lambda path: path.strip("/") == TOKEN)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield server
-    server.shutdown()
-    thread.join(5.0)
-
-
-def url(relay: BusRelay) -> str:
-    return f"ws://127.0.0.1:{relay.server_port}/{TOKEN}"
 
 
 def join(relay: BusRelay, **config) -> can.BusABC:
