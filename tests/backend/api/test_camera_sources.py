@@ -75,15 +75,19 @@ def test_rtp_cameras_are_live_stamped_on_receipt_and_a_lost_one_refuses_taps(
     api.take_control("op")
     assert api.post("/targets", json=taps_of(api.rig)).status_code == 200  # both live
 
+    stream = api.rig.backend.streams["left"]
+    retries_before = stream.reconnects
     senders["left"][1].stop()  # the left camera goes away
+    # Judged once the reader has given up on the old socket and retried: before
+    # that, a starved reader can still decode packets ffmpeg sent before it stopped,
+    # and a camera seen stalled for a moment may rightly be live again.
+    assert wait_for(lambda: stream.reconnects > retries_before, LIVE_TIMEOUT_S), "never retried"
     state = api.wait_state(lambda s: not live(s, "left"), LIVE_TIMEOUT_S)
     assert state["cameras"]["left"]["status"] in ("stalled", "reconnecting"), state["cameras"]
     refused = assert_problem(api.post("/targets", json=taps_of(api.rig)), 409, "stale_view")
     assert "camera left" in refused["detail"] and "live" in refused["detail"], refused
     assert api.get("/targets/current", "viewer").status_code == 200  # the last one stays
 
-    stream = api.rig.backend.streams["left"]
-    assert wait_for(lambda: stream.reconnects >= 1, LIVE_TIMEOUT_S), "never retried"
     senders["left"][1].start()  # back on the same port: read again
     api.wait_state(live, 2 * LIVE_TIMEOUT_S)
     assert api.post("/targets", json=taps_of(api.rig)).status_code == 200
