@@ -30,7 +30,7 @@ from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_a
 from protocol.config import load_section
 from protocol.signals import StopSignals
 from protocol.site import SiteConfig
-from protocol.timing import go_realtime
+from protocol.timing import freeze_startup_objects, go_realtime
 
 from .app import Backend, load_cameras
 from .config import BackendConfig
@@ -136,6 +136,7 @@ def _stop_children(children: list[subprocess.Popen], timeout: float = 5.0) -> No
 
 def run_loop(backend: Backend, args: argparse.Namespace) -> int:
     stop = StopSignals()
+    freeze_startup_objects()
     backend.start()
     log.info(
         "backend loop running at %.0f Hz on %s", backend.config.loop_rate_hz, describe_bus(args)
@@ -164,7 +165,11 @@ def read_taps(path: str) -> tuple[Taps, bool]:
 
 def run_assist(args: argparse.Namespace) -> int:
     taps, holding_tool = read_taps(args.taps)
-    backend = open_backend(args)
+    config = load_section("backend", BackendConfig, args.config)
+    # It commands the arm as the backend does: the same priority, before any thread.
+    go_realtime(config.realtime_priority, "uw3hil assist")
+    backend = open_backend(args, config)
+    freeze_startup_objects()
     backend.start()
     try:
         report = assist_once(backend, taps, holding_tool, args.timeout)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import gc
 import logging
 import sys
 
@@ -12,7 +11,7 @@ from protocol.cameras import Cameras
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args, describe_bus
 from protocol.config import load_section
 from protocol.signals import StopSignals
-from protocol.timing import go_realtime
+from protocol.timing import freeze_startup_objects, go_realtime
 
 from .cameras import ScenePublisher, renderer_config
 from .config import EmulatorConfig
@@ -109,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             )
         if config.video.enabled:
             camera_process, publisher = start_cameras(node, config, cameras)
-        gc.freeze()  # start-up objects never need collecting; keeps GC pauses short
+        freeze_startup_objects()
         node.start()
         log.info(
             "UW3 emulator running on %s (%.0f Hz physics, %.0f Hz feedback, %s loop)",

@@ -14,6 +14,7 @@ more than the stated tolerance is an overrun.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import math
 import os
@@ -71,6 +72,14 @@ def go_realtime(priority: int, what: str, reset_on_fork: bool = False) -> bool:
 
 
 _refused: set[str] = set()
+
+
+def freeze_startup_objects() -> None:
+    """Once a process has built what it keeps (modules, models, meshes), take those
+    objects out of the cyclic garbage collector's sweeps: a full collection then walks
+    only what was made since, and its pause stays far below a control period."""
+    gc.collect()
+    gc.freeze()
 
 
 @contextlib.contextmanager

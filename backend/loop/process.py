@@ -15,7 +15,7 @@ from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_a
 from protocol.config import load_section
 from protocol.signals import StopSignals
 from protocol.site import SiteConfig
-from protocol.timing import go_realtime
+from protocol.timing import freeze_startup_objects, go_realtime
 
 from ..app import Backend
 from ..config import BackendConfig
@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     site = load_section("site", SiteConfig, args.config)
     backend = Backend(bus_from_args(args), config, site=site)
     server = LoopServer(backend, args.loop_socket, authkey, config.loop)
+    freeze_startup_objects()
     backend.start(streams=False)
     server.start()
     log.info(
