@@ -277,7 +277,16 @@ function sendVideo() {
 }
 document.addEventListener("visibilitychange", sendVideo);
 
-setInterval(() => tick(views), 250);
+// A window moved to a screen of another pixel density keeps its CSS size, so no resize
+// comes (and not every browser reports the density's media query changing): look.
+let density = window.devicePixelRatio;
+setInterval(() => {
+  tick(views);
+  if (window.devicePixelRatio !== density) {
+    density = window.devicePixelRatio;
+    fit();
+  }
+}, 250);
 
 if (takeTokenFromUrl()) start();
 else askForToken("Paste the access token for this station (the backend prints the page's address with it).", start);

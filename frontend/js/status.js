@@ -131,6 +131,8 @@ function renderCanLink(link) {
   const label = el.querySelector(".k");
   setText(label, `CAN link · ${word}`);
   if (label.dataset.short !== `CAN ${word}`) label.dataset.short = `CAN ${word}`; // narrow screens
+  const unusual = word === "ERROR-ACTIVE" || word === "–" ? "" : word; // beside the icon
+  if (label.dataset.word !== unusual) label.dataset.word = unusual;
   const tail = link.error_frames ? `${num(link.error_frames)} err` : `${num(link.feedback_age_ms)} ms`;
   stat("status-link", `${link.status ?? "–"} · ${tail}`, level);
   const counters = Number.isFinite(link.tx_errors) ? `, tx errors ${link.tx_errors}, rx errors ${link.rx_errors}` : "";

@@ -84,7 +84,8 @@ def test_rtp_cameras_are_drawn_with_their_age_since_arrival(browser: Any, tmp_pa
                 )
                 for side in SIDES:
                     label = page.locator(f"#age-{side}")
-                    assert "since arrival" in label.inner_text(), label.inner_text()
+                    # Shown where the caption has room (1600 px and up), else in its tooltip.
+                    assert "since arrival" in label.text_content(), label.text_content()
                     assert "no capture time" in (label.get_attribute("title") or "")
                 cameras = page.evaluate("() => window.uw3hil.state.cameras")
                 assert all(cameras[s]["source_kind"] == "sdp" for s in SIDES), cameras

@@ -43,6 +43,7 @@ SAME_PLACE_PX = 1.0  # STOP and E-STOP from the screen's bottom-left corner, acr
 FIT_PX = 1.0  # a view's image box against its canvas: no band inside the view
 # E-STOP's left edge and bottom gap, then STOP's, in CSS px (the action bar's padding).
 STOP_CORNER = [12.0, 8.0, 204.0, 8.0]
+ICON_FORM_BELOW_PX = 1100  # the status bar's labels are icons on narrower screens
 PINCH_ANCHOR_PX = 1.0  # image px: the point under a pinch's midpoint stays there
 
 
@@ -55,8 +56,10 @@ def touch_page(browser: Any, sim: Any) -> Iterator[Any]:
     )
     page = context.new_page()
     page.goto(sim.page_url("op"), timeout=PAGE_READY_TIMEOUT_S * 1000)
-    page.wait_for_function(
-        "() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state",
+    page.wait_for_function(  # and both views showing their frames' age, as in use
+        """() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state
+             && ['left', 'right'].every((side) =>
+                  document.getElementById(`age-${side}`).textContent.startsWith('frame age'))""",
         timeout=PAGE_READY_TIMEOUT_S * 1000,
     )
     try:
@@ -77,6 +80,11 @@ def resize(page: Any, width: int, height: int) -> None:
                 })""",
         arg=[width, height],
     )
+    after_two_frames(page)
+
+
+def after_two_frames(page: Any) -> None:
+    """Once the page has drawn twice: what changed is on the glass."""
     page.evaluate("() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
 
 
@@ -109,8 +117,10 @@ MEASURE = """() => {
       return [id, {...rect(el), hit: hit(el)}]; })),
     values: [...document.querySelectorAll('#status-bar .stat')].map((s) => {
       const v = s.querySelector('.v');
+      const k = s.querySelector('.k');
       return {id: s.id, text: v.textContent, scroll: v.scrollWidth, client: v.clientWidth,
-              cell: rect(s)}; }),
+              cell: rect(s), icon: getComputedStyle(k, '::before').maskImage,
+              word: getComputedStyle(k, '::after').content}; }),
     views: [...document.querySelectorAll('.view')].map((f) => ({
       camera: f.dataset.camera, canvas: rect(f.querySelector('canvas')),
       wrap: rect(f.querySelector('.canvas-wrap')), hit: hit(f.querySelector('canvas'))})),
@@ -156,6 +166,11 @@ def test_each_layout_fits_the_screen_and_keeps_stop_in_reach(
         assert value["scroll"] <= value["client"], f"#{value['id']} cut: {value['text']!r}"
         cell = value["cell"]
         assert cell["x"] >= 0 and cell["right"] <= width, f"#{value['id']} off the bar: {cell}"
+        if width < ICON_FORM_BELOW_PX:  # an icon for the label, no words
+            assert value["icon"].startswith('url("data:image/svg+xml'), value
+            assert value["word"] == "none" or value["id"] == "status-link", value
+        else:
+            assert value["icon"] == "none", value  # the words: in full, or the short one
     assert not m["small"], f"controls under {TOUCH_TARGET_PX} px: {m['small']}"
 
     share = VIEW_SHARE_PORTRAIT if height > width else VIEW_SHARE_LANDSCAPE
@@ -170,6 +185,36 @@ def test_each_layout_fits_the_screen_and_keeps_stop_in_reach(
         assert canvas["right"] <= width and canvas["bottom"] <= height, view
         assert view["hit"], f"the {view['camera']} view is covered at its centre"
     save_screenshot(page, f"page-{width}x{height}")
+    assert_side_panel_in_reach(page, width, height)
+
+
+SIDE_PANEL = """() => {
+  const side = document.getElementById('side');
+  const hit = (el) => { const r = el.getBoundingClientRect();
+    const at = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
+    return at !== null && (at === el || el.contains(at)); };
+  return {scroll: [side.scrollHeight, side.clientHeight],
+          out: [...side.querySelectorAll('button:not([hidden]), input')]
+            .filter((b) => b.offsetParent !== null && !hit(b))
+            .map((b) => b.id || b.getAttribute('aria-label') || b.textContent)};
+}"""
+
+
+def assert_side_panel_in_reach(page: Any, width: int, height: int) -> None:
+    """The lock, the mode, every joint, the jaw and the tool: on the screen at once, with
+    no scrolling, in the side column or in the open drawer."""
+    drawer = page.locator("#btn-drawer")
+    opened = drawer.is_visible()
+    if opened:
+        drawer.click()
+    try:
+        side = js(page, SIDE_PANEL)
+    finally:
+        if opened:
+            page.locator("#btn-drawer-close").click()
+    scroll, client = side["scroll"]
+    assert scroll <= client, f"the side panel scrolls at {width}x{height}: {scroll} > {client} px"
+    assert not side["out"], f"side panel controls not on the screen: {side['out']}"
 
 
 TAPPED = [(w, h, 1) for w, h in LAYOUTS] + [(w, h, 2) for w, h in LAYOUTS] + [(1024, 768, 4)]
@@ -331,11 +376,30 @@ def test_on_a_dense_screen_the_views_are_drawn_sharp_and_taps_still_land(
         take_control_in_any_layout(page)
         grasp = handle_grasp_pose(scene, np.array(sim.truth()["world"]["tool"]["pose"]))
         target = tap_pose(page, cameras, grasp)
+        moved_to_a_plain_screen(page, cameras)
     finally:
         context.close()
     mm, deg = frame_error(target["position_m"], np.array(target["rotation"]), grasp)
     assert mm < ESTIMATE_POSITION_TOLERANCE_MM, f"estimate {mm:.1f} mm from the handle"
     assert deg < ESTIMATE_ROTATION_TOLERANCE_DEG, f"estimate {deg:.2f} deg off the handle"
+
+
+def moved_to_a_plain_screen(page: Any, cameras: Any) -> None:
+    """The window on a screen of one device pixel a CSS pixel, at the same size (no resize
+    event): the views' buffers follow the density, down to the camera's own resolution."""
+    cdp = page.context.new_cdp_session(page)
+    try:
+        cdp.send(
+            "Emulation.setDeviceMetricsOverride",
+            {"width": 1024, "height": 768, "deviceScaleFactor": 1, "mobile": False},
+        )
+        page.wait_for_function(
+            """(widths) => window.devicePixelRatio === 1 && Object.entries(widths).every(
+                 ([side, w]) => document.getElementById(`view-${side}`).width === w)""",
+            arg={side: getattr(cameras, side).width for side in SIDES},
+        )
+    finally:
+        cdp.detach()
 
 
 CLOCK_SKEW_MS = 5000  # this browser's clock ahead of the backend's
@@ -364,3 +428,41 @@ def test_a_browser_clock_ahead_of_the_backend_leaves_frame_ages_true(
         page.context.close()
     assert all(drawn.values()), f"no frames drawn: {drawn}"
     assert stale["arrival"] == 0, f"frames dropped as too old on arrival: {stale}"
+
+
+CANVAS_LOOK = """(id) => {
+  const c = document.getElementById(id);
+  const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  const band = Math.round(c.height * 0.12); // the top, where STALE is written
+  let sum = 0, red = 0;
+  for (let i = 0; i < px.length; i += 4) {
+    sum += px[i] + px[i + 1] + px[i + 2];
+    const top = i / 4 / c.width < band;
+    if (top && px[i] > 220 && px[i + 1] > 100 && px[i + 1] < 180 && px[i + 2] > 100
+        && px[i + 2] < 180) red += 1;
+  }
+  return {mean: sum / (px.length / 4) / 3, red};
+}"""
+DIMMED = (0.35, 0.65)  # a stale picture's brightness against the fresh one's (half)
+STALE_LABEL_PX = 30  # pixels of the label's colour at the top of the view, at least
+
+
+def test_a_stale_view_is_dimmed_and_marked_on_the_canvas(browser: Any, sim: Any) -> None:
+    """Frames stop coming to this page (it asks the backend for no video): once the last
+    one is older than the age limit, the picture itself is dimmed and says STALE."""
+    page = open_page(browser, sim.page_url("watch"))
+    try:
+        page.wait_for_function("() => window.uw3hil.stats.frames.left > 0")
+        fresh = js(page, CANVAS_LOOK, "view-left")
+        js(page, """() => window.uw3hil.ws.send(JSON.stringify({type: 'video', enabled: false}))""")
+        page.wait_for_function(
+            "() => document.querySelector('.view[data-camera=left]').dataset.stale === 'true'",
+            timeout=PAGE_READY_TIMEOUT_S * 1000,
+        )
+        after_two_frames(page)
+        stale = js(page, CANVAS_LOOK, "view-left")
+    finally:
+        page.context.close()
+    ratio = stale["mean"] / fresh["mean"]
+    assert DIMMED[0] < ratio < DIMMED[1], f"stale brightness {ratio:.2f} of the fresh picture's"
+    assert stale["red"] >= STALE_LABEL_PX > fresh["red"], f"no STALE drawn: {stale}, {fresh}"
