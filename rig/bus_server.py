@@ -22,7 +22,7 @@ from protocol import bus_token
 from protocol.bus import REMOTE_PORT, VIRTUAL_CHANNEL
 from protocol.errors import ConfigError
 from protocol.signals import StopSignals
-from protocol.timing import go_realtime
+from protocol.timing import freeze_startup_objects, go_realtime
 
 from .bus_relay import BusRelay
 
@@ -129,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
     )
     go_realtime(args.realtime_priority, "the bus server")  # its relay thread inherits it
     stop = StopSignals()
+    freeze_startup_objects()  # every frame of the rig passes here: no long sweeps
     thread = threading.Thread(target=relay.serve_forever, name="relay", daemon=True)
     thread.start()
     log.info(

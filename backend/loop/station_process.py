@@ -14,7 +14,7 @@ import logging
 from protocol.cli_args import add_bus_arguments, add_config_argument, bus_from_args
 from protocol.config import load_section
 from protocol.site import SiteConfig
-from protocol.timing import go_realtime
+from protocol.timing import freeze_startup_objects, go_realtime
 
 from ..app import load_cameras
 from ..config import BackendConfig
@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     site = load_section("site", SiteConfig, args.config)
     client = LoopClient(args.loop_socket, authkey_from_env(), config, bus, cameras, site)
     station = build_station(client, api)  # refuses a configuration without tokens
+    freeze_startup_objects()  # a STOP is not held up by a sweep over FastAPI's modules
     client.start()
     try:
         serve(station)
