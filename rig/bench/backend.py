@@ -4,7 +4,9 @@ over the remote bus."""
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
 import sys
 import time
 
@@ -122,8 +124,28 @@ def assist_figures() -> dict:
     }
 
 
+def gc_figures() -> dict:
+    """The collector's full sweep in a process with a built backend, before and after its
+    start-up objects are frozen (as every rig process does): one probe process, one run."""
+    _progress("garbage collector's full sweep, before and after the start-up freeze")
+    done = subprocess.run(
+        [sys.executable, "-m", "rig.bench.gc_pause"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    probe = json.loads(done.stdout.strip().splitlines()[-1])
+    return {
+        "gc_full_sweep_ms_unfrozen": probe["full_sweep_ms_before"],
+        "gc_full_sweep_ms_frozen": probe["full_sweep_ms_after"],
+        "gc_swept_objects_unfrozen": probe["swept_before"],
+        "gc_swept_objects_frozen": probe["swept_after"],
+    }
+
+
 def backend_figures(jitter_seconds: float = 5.0) -> dict:
-    figures = numeric_figures()
+    figures = numeric_figures() | gc_figures()
     # The backend runs in this process here, so the process runs as `uw3hil backend`
     # does: wholly at real-time priority, or an ordinary thread holding the GIL holds
     # the loop back. Ordinary again after it, before the page's Chromium is started.

@@ -208,31 +208,14 @@ def test_wait_until_gives_the_last_falsy_value_after_asking_at_the_deadline() ->
     assert len(asked) >= 2
 
 
-# In a process of its own (this one's objects stay collectable): a backend is built, then
-# its start-up objects are frozen, and the collector's sweeps are counted either side.
-SWEPT_BEFORE_AND_AFTER = """
-import gc, json
-import can
-from backend.app import Backend
-from backend.config import BackendConfig
-from protocol.cameras import Cameras
-from protocol.config import load_section
-from protocol.timing import freeze_startup_objects
-backend = Backend(can.Bus(interface="virtual", channel="freeze"), BackendConfig(),
-                  load_section("cameras", Cameras))
-gc.collect()
-before = len(gc.get_objects())
-freeze_startup_objects()
-print(json.dumps([before, len(gc.get_objects()), gc.get_freeze_count()]))
-backend.close()
-"""
-
-
 def test_freezing_start_up_objects_leaves_the_collector_little_to_sweep():
+    """In a process of its own with a built backend (the bench's probe): the objects the
+    collector's full sweep walks, before and after the freeze."""
     done = subprocess.run(
-        [sys.executable, "-c", SWEPT_BEFORE_AND_AFTER], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "rig.bench.gc_pause"], capture_output=True, text=True, timeout=120
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    before, after, frozen = json.loads(done.stdout.strip().splitlines()[-1])
-    assert before > 10_000 and frozen > 0.9 * before, (before, frozen)  # many, all frozen
+    swept = json.loads(done.stdout.strip().splitlines()[-1])
+    before, after = swept["swept_before"], swept["swept_after"]
+    assert before > 10_000 and swept["frozen"] > 0.9 * before, swept  # many, all frozen
     assert after < before / 100, f"{after} of {before} objects still swept"
