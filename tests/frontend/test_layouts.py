@@ -10,7 +10,7 @@ Run with ``UW3HIL_SCREENSHOT_DIR=docs/images`` to refresh the screenshots of the
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -18,19 +18,25 @@ import pytest
 
 from emulator.world.tasks import handle_grasp_pose
 from rig.browser import PAGE_READY_TIMEOUT_S, open_page
-from rig.scenes import ideal_taps
+from rig.scenes import DEFAULT_OBJECT, ideal_taps
 
 from .test_page import (
     ESTIMATE_POSITION_TOLERANCE_MM,
     ESTIMATE_ROTATION_TOLERANCE_DEG,
     SIDES,
+    UI_TIMEOUT_S,
     assert_estimate_text,
+    assert_preview_drawn,
+    click,
     frame_error,
     image_to_client,
     js,
     pytestmark,  # noqa: F401 (the same marks and skip)
+    ready_to_move,
+    state,
     take_control,
     tap_pose,
+    wait_until,
 )
 
 LAYOUTS = [(1920, 1080), (1280, 800), (1024, 768), (800, 1280)]
@@ -88,17 +94,22 @@ def after_two_frames(page: Any) -> None:
     page.evaluate("() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
 
 
-def take_control_in_any_layout(page: Any) -> None:
-    """Control for ``op``, through the drawer where the side panel is one (tablets)."""
+def through_the_drawer(page: Any, action: Callable[[], None]) -> None:
+    """``action`` on the side panel, opening the drawer first where it is one (tablets)."""
     drawer = page.locator("#btn-drawer")
     opened = drawer.is_visible() and drawer.get_attribute("aria-expanded") == "false"
     if opened:
         drawer.click()
     try:
-        take_control(page)
+        action()
     finally:
         if opened:
             page.locator("#btn-drawer-close").click()
+
+
+def take_control_in_any_layout(page: Any) -> None:
+    """Control for ``op``, through the drawer where the side panel is one."""
+    through_the_drawer(page, lambda: take_control(page))
 
 
 MEASURE = """() => {
@@ -325,21 +336,31 @@ def test_a_double_tap_zooms_in_and_out_and_places_no_point(touch_page: Any) -> N
     assert back == 1, f"zoom {back} after a second double tap"
 
 
-def test_turning_the_screen_keeps_the_taps_and_the_estimate(
-    touch_page: Any, sim: Any, cameras: Any, scene: Any
+def test_turning_the_screen_keeps_the_taps_the_estimate_and_the_preview(
+    touch_page: Any, cameras: Any
 ) -> None:
     """Landscape to portrait and back: the points stay on their image pixels, the markers
-    on them, and the estimate stays."""
+    on them, the estimate stays, and so does the previewed path, drawn on both views."""
     page = touch_page
     resize(page, 1024, 768)
-    take_control_in_any_layout(page)
-    grasp = handle_grasp_pose(scene, np.array(sim.truth()["world"]["tool"]["pose"]))
-    target = tap_pose(page, cameras, grasp)
+    through_the_drawer(page, lambda: ready_to_move(page, "assist"))
+    target = tap_pose(page, cameras, DEFAULT_OBJECT)
+    js(page, "() => { window.uw3hil.preview = null; }")
+    click(page, "#btn-plan")
+    preview = wait_until(
+        lambda: state(page)["pending_plan"] and js(page, "() => window.uw3hil.preview"),
+        UI_TIMEOUT_S,
+        "the preview of the pending plan",
+        page=page,
+    )
     taps = js(page, "() => window.uw3hil.taps")
     for width, height in ((800, 1280), (1024, 768)):
         resize(page, width, height)
         assert js(page, "() => window.uw3hil.taps") == taps, f"the taps changed at {width}"
         assert js(page, "() => window.uw3hil.target.position_m") == target["position_m"]
+        assert js(page, "() => window.uw3hil.preview") == preview, f"the preview went at {width}"
+        assert state(page)["pending_plan"], f"the plan was dropped at {width}"
+        assert_preview_drawn(page, preview)
         for side in SIDES:
             for key, uv in taps[side].items():
                 x, y = image_to_client(page, side, uv)

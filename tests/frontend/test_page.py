@@ -413,6 +413,11 @@ def test_the_preview_is_drawn_in_magenta(operator_page, cameras):
     page = operator_page
     preview = plan(page, cameras, DEFAULT_OBJECT)
     page.wait_for_timeout(300)  # the next animation frame draws the path
+    assert_preview_drawn(page, preview)
+
+
+def assert_preview_drawn(page: Any, preview: dict) -> None:
+    """The previewed path is magenta on both views' canvases, and little else is."""
     for side in SIDES:
         width, height = canvas_size(page, side)
         samples = path_samples(preview["path"][side], PATH_SPACING_PX)
