@@ -10,6 +10,7 @@ Run with ``UW3HIL_SCREENSHOT_DIR=docs/images`` to refresh the screenshots of the
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -178,7 +179,10 @@ def test_each_layout_fits_the_screen_and_keeps_stop_in_reach(
         cell = value["cell"]
         assert cell["x"] >= 0 and cell["right"] <= width, f"#{value['id']} off the bar: {cell}"
         if width < ICON_FORM_BELOW_PX:  # an icon for the label, no words
-            assert value["icon"].startswith('url("data:image/svg+xml'), value
+            icon = re.fullmatch(r'url\("(.+\.svg)"\)', value["icon"])
+            assert icon, value
+            served = page.request.get(icon[1])
+            assert served.ok and served.headers["content-type"] == "image/svg+xml", icon[1]
             assert value["word"] == "none" or value["id"] == "status-link", value
         else:
             assert value["icon"] == "none", value  # the words: in full, or the short one
