@@ -4,9 +4,7 @@ over the remote bus."""
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
 import sys
 import time
 
@@ -25,6 +23,7 @@ from protocol.timing import FixedRateRunner, realtime
 
 from ..processes import remote_rig
 from ..scenes import DEFAULT_OBJECT, as_taps, ideal_taps
+from . import gc_pause
 
 
 def _progress(text: str) -> None:
@@ -128,14 +127,7 @@ def gc_figures() -> dict:
     """The collector's full sweep in a process with a built backend, before and after its
     start-up objects are frozen (as every rig process does): one probe process, one run."""
     _progress("garbage collector's full sweep, before and after the start-up freeze")
-    done = subprocess.run(
-        [sys.executable, "-m", "rig.bench.gc_pause"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=120,
-    )
-    probe = json.loads(done.stdout.strip().splitlines()[-1])
+    probe = gc_pause.run_probe()
     return {
         "gc_full_sweep_ms_unfrozen": probe["full_sweep_ms_before"],
         "gc_full_sweep_ms_frozen": probe["full_sweep_ms_after"],

@@ -1,14 +1,16 @@
 """The garbage collector's full sweep in a process that has built a backend, before and
 after `freeze_startup_objects`: how many objects it walks and how long it holds the GIL
 (every thread of the process, the control loop's too, waits that long). Run as its own
-process (``python -m rig.bench.gc_pause``), so the caller's objects stay collectable;
-prints one JSON object."""
+process (``python -m rig.bench.gc_pause``, or `run_probe` from another), so the caller's
+objects stay collectable; prints one JSON object."""
 
 from __future__ import annotations
 
 import gc
 import json
 import statistics
+import subprocess
+import sys
 import time
 
 import can
@@ -30,6 +32,17 @@ def full_sweep_ms() -> float:
         gc.collect()
         times.append((time.perf_counter() - start) * 1000)
     return statistics.median(times)
+
+
+def run_probe(timeout_s: float = 120.0) -> dict:
+    """This module as a process of its own: its JSON object (RuntimeError with the
+    probe's error output if it fails)."""
+    done = subprocess.run(
+        [sys.executable, "-m", __name__], capture_output=True, text=True, timeout=timeout_s
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"the collector probe failed: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:

@@ -3,7 +3,6 @@ the test process keeps its policy whatever happens."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -12,6 +11,7 @@ import threading
 import pytest
 
 from protocol.timing import TimedLatenessStats, go_realtime, realtime
+from rig.bench.gc_pause import run_probe
 from tests.fakes import FakeClock
 
 pytestmark = pytest.mark.skipif(
@@ -211,11 +211,7 @@ def test_wait_until_gives_the_last_falsy_value_after_asking_at_the_deadline() ->
 def test_freezing_start_up_objects_leaves_the_collector_little_to_sweep():
     """In a process of its own with a built backend (the bench's probe): the objects the
     collector's full sweep walks, before and after the freeze."""
-    done = subprocess.run(
-        [sys.executable, "-m", "rig.bench.gc_pause"], capture_output=True, text=True, timeout=120
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    swept = json.loads(done.stdout.strip().splitlines()[-1])
+    swept = run_probe()
     before, after = swept["swept_before"], swept["swept_after"]
     assert before > 10_000 and swept["frozen"] > 0.9 * before, swept  # many, all frozen
     assert after < before / 100, f"{after} of {before} objects still swept"
