@@ -154,6 +154,12 @@ class CameraCalibration(Section):
         """The optical centre in the base frame, m, shape (3,)."""
         return np.array(self.position_m, dtype=float)
 
+    def T_base_camera(self) -> np.ndarray:
+        """The camera's pose in the base frame, 4x4 (camera coordinates to base)."""
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R_base_camera(), self.t_base_camera()
+        return T
+
 
 def _default(y_m: float, side: str) -> CameraCalibration:
     return CameraCalibration(

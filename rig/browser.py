@@ -32,9 +32,10 @@ def launch_chromium(playwright: Any) -> Any:
     )
 
 
-def open_page(browser: Any, url: str, init_script: str | None = None) -> Any:
-    """A fresh context at 1280x800 with the page at ``url``, once `window.uw3hil.ready`."""
-    context = browser.new_context(viewport=VIEWPORT)
+def open_page(browser: Any, url: str, init_script: str | None = None, **context: Any) -> Any:
+    """A fresh context (1280x800 unless ``context`` says otherwise: Playwright's
+    `new_context` options) with the page at ``url``, once `window.uw3hil.ready`."""
+    context = browser.new_context(**{"viewport": VIEWPORT, **context})
     if init_script:
         context.add_init_script(init_script)
     page = context.new_page()

@@ -35,6 +35,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from backend.app import load_cameras
+from backend.config import BackendConfig
 from backend.vision import (
     Camera,
     DegenerateTaps,
@@ -48,7 +50,7 @@ from backend.vision.checked import axis_angles, checked_refined
 from backend.vision.taps import AxisTaps
 from backend.vision.uncertainty import CHI2_3_95, refusal
 from protocol.cameras import CameraCalibration, Cameras
-from protocol.config import load_section, read_config
+from protocol.config import load_section
 
 from .scenes import TAP_AXIS_LENGTH_M, as_taps, ideal_taps, object_pose
 
@@ -138,13 +140,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def believed_cameras() -> Cameras:
     """The calibration the backend believes: ``[backend.cameras]`` where the rig's
     configuration gives it (a calibration's result, say), else the true ``[cameras]``."""
-    given = read_config().get("backend", {}).get("cameras")
-    if given is None:
-        return load_section("cameras", Cameras)
-    try:
-        return Cameras.model_validate(given)
-    except ValueError as exc:
-        raise ValueError(f"[backend.cameras]: {exc}") from None
+    return load_cameras(load_section("backend", BackendConfig))
 
 
 def believed(

@@ -172,10 +172,7 @@ def solve_hand_eye(
         rows = r[start_row : start_row + detection.count]
         start_row += detection.count
         per_view.setdefault(i, []).append(rows)
-    view_rms = [
-        float(np.sqrt((np.concatenate(v) ** 2).sum(axis=1).mean()))
-        for _, v in sorted(per_view.items())
-    ]
+    view_rms = [_rms(np.concatenate(v)) for _, v in sorted(per_view.items())]
     T_base_left = inverse(cam_base)
     return HandEye(
         T_base_left=T_base_left,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .detect import Detection
+from .detect import MIN_CORNERS, Detection
 from .errors import CalibrationError
 
 MIN_VIEWS = 8  # of the board, per camera: K, five distortion terms and each view's pose
@@ -83,7 +83,8 @@ def calibrate_camera(
     if len(used) < MIN_VIEWS:
         raise CalibrationError(
             f"{name}: {len(used)} usable view(s) of the board; at least {MIN_VIEWS} are needed "
-            f"(each with {6}+ corners not on one line), at different tilts and across the image"
+            f"(each with {MIN_CORNERS}+ corners not on one line), at different tilts and across "
+            "the image"
         )
     full = sum(detections[i].full for i in used)
     if full < MIN_FULL_VIEWS:
@@ -159,7 +160,7 @@ def calibrate_stereo(
             continue
         a, b = trimmed_left.get(i, a), trimmed_right.get(i, b)
         points, pa, pb = common(a, b)
-        if len(points) < 6:
+        if len(points) < MIN_CORNERS:
             continue
         used.append(i)
         objects.append(points.astype(np.float32).reshape(-1, 1, 3))

@@ -20,13 +20,6 @@ COVERAGE_BACKGROUND = 24
 LABEL_PX = 28
 
 
-def pose_of(calibration: CameraCalibration) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = calibration.R_base_camera()
-    T[:3, 3] = calibration.t_base_camera()
-    return T
-
-
 def angle_deg(R: np.ndarray) -> float:
     return math.degrees(float(np.linalg.norm(Rotation.from_matrix(R).as_rotvec())))
 
@@ -39,7 +32,7 @@ def differences(result: Cameras, reference: Cameras) -> dict[str, Any]:
     for name in ("left", "right"):
         a: CameraCalibration = getattr(result, name)
         b: CameraCalibration = getattr(reference, name)
-        pose = np.linalg.inv(pose_of(b)) @ pose_of(a)
+        pose = np.linalg.inv(b.T_base_camera()) @ a.T_base_camera()
         out[name] = {
             "fx_pct": 100.0 * (a.fx / b.fx - 1.0),
             "fy_pct": 100.0 * (a.fy / b.fy - 1.0),
@@ -51,7 +44,7 @@ def differences(result: Cameras, reference: Cameras) -> dict[str, Any]:
         }
 
     def pair(c: Cameras) -> np.ndarray:
-        return np.linalg.inv(pose_of(c.right)) @ pose_of(c.left)
+        return np.linalg.inv(c.right.T_base_camera()) @ c.left.T_base_camera()
 
     d = np.linalg.inv(pair(reference)) @ pair(result)
     out["stereo"] = {

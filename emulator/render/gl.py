@@ -186,13 +186,13 @@ class GLRenderer:
         self._read_boxes: list[tuple[int, int, int, int]] = []
         self._band_buffer = np.empty((self.pinhole.width * self.pinhole.height, 4), np.uint8)
 
-    def _texture(self, image: np.ndarray) -> tuple[moderngl.Texture, tuple[int, int]]:
+    def _texture(self, image: np.ndarray) -> moderngl.Texture:
         texture = self.gl.ctx.texture((image.shape[1], image.shape[0]), 1, image.tobytes())
         texture.build_mipmaps()
         texture.filter = moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR
         texture.anisotropy = MAX_ANISOTROPY
         texture.repeat_x = texture.repeat_y = False
-        return texture, image.shape
+        return texture
 
     def _uniform_values(self) -> dict[str, bytes]:
         """Every uniform of the programs for this camera and look, as raw floats."""
@@ -388,7 +388,7 @@ class GLRenderer:
         self.gl.ctx.disable(moderngl.CULL_FACE)
         program["u_texture"].value = TEXTURE_UNIT
         for i in index.tolist():
-            texture, _ = self._textures[primitives[i].name]
+            texture = self._textures[primitives[i].name]
             texture.use(TEXTURE_UNIT)
             program["u_texture_size"].write(_f4(primitives[i].size))
             self.gl.parts.write(parts[i : i + 1].tobytes())

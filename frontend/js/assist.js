@@ -87,19 +87,22 @@ export class Assist {
   }
 
   // A point just placed was taken back (the first tap of a double tap): no estimate from
-  // it, and no guide from a T that is gone.
+  // it, no guide from a T that is gone, and no target from taps that are now incomplete.
   tapRemoved(camera, key) {
     this.generation += 1;
-    app.redo = [];
     if (key === "t") app.epipolar[otherCamera(camera)] = null;
-    this.renderEstimate("idle");
-    this.redraw();
+    this.dropTarget();
   }
 
   tapsCleared() {
     this.generation += 1;
     this.clears += 1;
     app.epipolar = { left: null, right: null };
+    this.dropTarget();
+  }
+
+  // The target, its preview and any refusal gone, here and on the backend.
+  dropTarget() {
     const hadTarget = app.target !== null;
     app.target = null;
     app.preview = null;

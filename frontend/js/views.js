@@ -35,8 +35,6 @@ export class View {
     this.origin = [0, 0]; // the image's top-left corner in view, image px from its edge
     this.density = 1; // buffer px per image px at 1x: 1 unless the screen has more
     this.bitmap = null;
-    this.captureTime = null;
-    this.sequence = null;
     this.next = null; // {frame, bitmap}: decoded, waiting for the next animation frame
     this.shownFrame = null; // the frame whose bitmap is on the canvas
     this.drawnStale = false; // the canvas shows it dimmed as the past
@@ -153,8 +151,6 @@ export class View {
     if (!this.sized) this.setSize(bitmap.width, bitmap.height); // no calibration in hello
     this.bitmap?.close();
     this.bitmap = bitmap;
-    this.captureTime = frame.captureTime;
-    this.sequence = frame.sequence;
     this.shownFrame = frame;
     return true;
   }

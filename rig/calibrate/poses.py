@@ -28,19 +28,12 @@ STEREO_TILTS_DEG = ((0, 0, 0), (25, 0, 0), (-25, 0, 0), (0, 25, 0), (0, -25, 0),
 STEREO_DEPTHS_M = (1.7, 2.1)
 
 
-def T_base_camera(camera: CameraCalibration) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = camera.R_base_camera()
-    T[:3, 3] = camera.t_base_camera()
-    return T
-
-
 def corners_in_image(
     camera: CameraCalibration, board: BoardSpec, pose_base: np.ndarray, fraction: float = 1.0
 ) -> bool:
     """At least ``fraction`` of the board's inner corners at ``pose_base`` land inside
     ``camera``'s image (all of them and the board's outline for 1)."""
-    T = np.linalg.inv(T_base_camera(camera)) @ pose_base
+    T = np.linalg.inv(camera.T_base_camera()) @ pose_base
     points = board.corners_m() @ T[:3, :3].T + T[:3, 3]
     outline = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     outline[:, :2] *= board.size_m
@@ -60,7 +53,7 @@ def corners_in_image(
 
 def obliquity_deg(camera: CameraCalibration, board: BoardSpec, pose_base: np.ndarray) -> float:
     """The angle between the board's normal and the line of sight to its centre, deg."""
-    T = np.linalg.inv(T_base_camera(camera)) @ pose_base
+    T = np.linalg.inv(camera.T_base_camera()) @ pose_base
     width, height = board.size_m
     centre = T[:3, :3] @ [width / 2, height / 2, 0.0] + T[:3, 3]
     cosine = abs(float(T[:3, 2] @ centre)) / float(np.linalg.norm(centre))
@@ -83,7 +76,7 @@ def _in_camera(
     pose = np.eye(4)
     pose[:3, :3] = R
     pose[:3, 3] = centre - R @ [width / 2, height / 2, 0.0]
-    return T_base_camera(camera) @ pose
+    return camera.T_base_camera() @ pose
 
 
 def intrinsic_poses(
@@ -117,8 +110,8 @@ def intrinsic_poses(
 def stereo_poses(cameras: Cameras, board: BoardSpec) -> list[np.ndarray]:
     """Board poses (base) whose every corner both cameras see."""
     left, right = cameras.left, cameras.right
-    middle = (T_base_camera(left) + T_base_camera(right)) / 2
-    frame = T_base_camera(left).copy()
+    middle = (left.T_base_camera() + right.T_base_camera()) / 2
+    frame = left.T_base_camera().copy()
     frame[:3, 3] = middle[:3, 3]
     out = []
     for depth in STEREO_DEPTHS_M:

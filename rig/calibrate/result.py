@@ -12,10 +12,10 @@ import cv2
 import numpy as np
 
 from backend.calibration import CalibrationError
-from backend.calibration.handeye import HandEye, solve_hand_eye
+from backend.calibration.handeye import HandEye, matrix, solve_hand_eye
 from backend.calibration.intrinsics import Intrinsics, Stereo, calibrate_camera, calibrate_stereo
 from backend.calibration.output import camera_calibration, camera_info_yaml, cameras_toml
-from backend.calibration.report import coverage_image, differences, pose_of
+from backend.calibration.report import coverage_image, differences
 from protocol.cameras import Cameras
 
 from .session import HandEyeViews, Views
@@ -47,8 +47,8 @@ def solve(
         T_left, T_right = result.T_base_left, result.T_base_right
         source = "hand-eye (the board in the jaw, the arm's joint feedback and FK)"
     else:
-        T_left = pose_of(reference.left)
-        T_right = T_left @ np.linalg.inv(_right_in_left(stereo))
+        T_left = reference.left.T_base_camera()
+        T_right = T_left @ np.linalg.inv(matrix(stereo.R, stereo.T))
         source = "left camera's pose as configured; the right's from the stereo extrinsics"
     left_camera = camera_calibration(size, stereo.left.K, stereo.left.dist, T_left)
     right_camera = camera_calibration(size, stereo.right.K, stereo.right.dist, T_right)
@@ -57,12 +57,6 @@ def solve(
         right=right_camera.model_copy(update={"source": reference.right.source}),
     )
     return Calibration(cameras, stereo, result, source)
-
-
-def _right_in_left(stereo: Stereo) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = stereo.R, stereo.T
-    return T
 
 
 def _camera(intrinsics: Intrinsics) -> dict[str, Any]:

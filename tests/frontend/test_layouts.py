@@ -58,21 +58,17 @@ PINCH_ANCHOR_PX = 1.0  # image px: the point under a pinch's midpoint stays ther
 def touch_page(browser: Any, sim: Any) -> Iterator[Any]:
     """The operator's station in a touch context (has_touch, is_mobile), resized per test."""
     width, height = LAYOUTS[0]
-    context = browser.new_context(
-        viewport={"width": width, "height": height}, has_touch=True, is_mobile=True
-    )
-    page = context.new_page()
-    page.goto(sim.page_url("op"), timeout=PAGE_READY_TIMEOUT_S * 1000)
-    page.wait_for_function(  # and both views showing their frames' age, as in use
-        """() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state
-             && ['left', 'right'].every((side) =>
-                  document.getElementById(`age-${side}`).textContent.startsWith('frame age'))""",
-        timeout=PAGE_READY_TIMEOUT_S * 1000,
-    )
+    viewport = {"width": width, "height": height}
+    page = open_page(browser, sim.page_url("op"), viewport=viewport, has_touch=True, is_mobile=True)
     try:
+        page.wait_for_function(  # both views showing their frames' age, as in use
+            """() => ['left', 'right'].every((side) =>
+                 document.getElementById(`age-${side}`).textContent.startsWith('frame age'))""",
+            timeout=PAGE_READY_TIMEOUT_S * 1000,
+        )
         yield page
     finally:
-        context.close()
+        page.context.close()
 
 
 def resize(page: Any, width: int, height: int) -> None:
@@ -95,14 +91,15 @@ def after_two_frames(page: Any) -> None:
     page.evaluate("() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
 
 
-def through_the_drawer(page: Any, action: Callable[[], None]) -> None:
-    """``action`` on the side panel, opening the drawer first where it is one (tablets)."""
+def through_the_drawer(page: Any, action: Callable[[], Any]) -> Any:
+    """``action`` on the side panel, opening the drawer first where it is one (tablets);
+    what it returns."""
     drawer = page.locator("#btn-drawer")
     opened = drawer.is_visible() and drawer.get_attribute("aria-expanded") == "false"
     if opened:
         drawer.click()
     try:
-        action()
+        return action()
     finally:
         if opened:
             page.locator("#btn-drawer-close").click()
@@ -113,12 +110,17 @@ def take_control_in_any_layout(page: Any) -> None:
     through_the_drawer(page, lambda: take_control(page))
 
 
-MEASURE = """() => {
-  const rect = (el) => { const r = el.getBoundingClientRect();
-    return {x: r.x, y: r.y, w: r.width, h: r.height, right: r.right, bottom: r.bottom}; };
+# Whether an element is what a finger at its centre would touch (JS, inside a function).
+HIT = """
   const hit = (el) => { const r = el.getBoundingClientRect();
     const at = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
     return at !== null && (at === el || el.contains(at)); };
+"""
+MEASURE = (
+    "() => {"
+    + HIT
+    + """  const rect = (el) => { const r = el.getBoundingClientRect();
+    return {x: r.x, y: r.y, w: r.width, h: r.height, right: r.right, bottom: r.bottom}; };
   const shown = (el) => el.offsetParent !== null && getComputedStyle(el).visibility !== 'hidden';
   const doc = document.documentElement;
   return {
@@ -142,6 +144,7 @@ MEASURE = """() => {
     banner: ((b) => b.hidden ? null : rect(b))(document.getElementById('fault-banner')),
   };
 }"""
+)
 
 
 def measure(page: Any) -> dict:
@@ -203,30 +206,22 @@ def test_each_layout_fits_the_screen_and_keeps_stop_in_reach(
     assert_side_panel_in_reach(page, width, height)
 
 
-SIDE_PANEL = """() => {
-  const side = document.getElementById('side');
-  const hit = (el) => { const r = el.getBoundingClientRect();
-    const at = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
-    return at !== null && (at === el || el.contains(at)); };
+SIDE_PANEL = (
+    "() => {"
+    + HIT
+    + """  const side = document.getElementById('side');
   return {scroll: [side.scrollHeight, side.clientHeight],
           out: [...side.querySelectorAll('button:not([hidden]), input')]
             .filter((b) => b.offsetParent !== null && !hit(b))
             .map((b) => b.id || b.getAttribute('aria-label') || b.textContent)};
 }"""
+)
 
 
 def assert_side_panel_in_reach(page: Any, width: int, height: int) -> None:
     """The lock, the mode, every joint, the jaw and the tool: on the screen at once, with
     no scrolling, in the side column or in the open drawer."""
-    drawer = page.locator("#btn-drawer")
-    opened = drawer.is_visible()
-    if opened:
-        drawer.click()
-    try:
-        side = js(page, SIDE_PANEL)
-    finally:
-        if opened:
-            page.locator("#btn-drawer-close").click()
+    side = through_the_drawer(page, lambda: js(page, SIDE_PANEL))
     scroll, client = side["scroll"]
     assert scroll <= client, f"the side panel scrolls at {width}x{height}: {scroll} > {client} px"
     assert not side["out"], f"side panel controls not on the screen: {side['out']}"
@@ -377,16 +372,14 @@ def test_on_a_dense_screen_the_views_are_drawn_sharp_and_taps_still_land(
 ) -> None:
     """At two device pixels a CSS pixel, each view's buffer has at least as many pixels as
     the view has on the glass (a whole multiple of the camera's), and taps land exactly."""
-    context = browser.new_context(
-        viewport={"width": 1024, "height": 768}, device_scale_factor=2, has_touch=True
+    page = open_page(
+        browser,
+        sim.page_url("op"),
+        viewport={"width": 1024, "height": 768},
+        device_scale_factor=2,
+        has_touch=True,
     )
     try:
-        page = context.new_page()
-        page.goto(sim.page_url("op"), timeout=PAGE_READY_TIMEOUT_S * 1000)
-        page.wait_for_function(
-            "() => window.uw3hil && window.uw3hil.ready && window.uw3hil.state",
-            timeout=PAGE_READY_TIMEOUT_S * 1000,
-        )
         resize(page, 1024, 768)
         for side in SIDES:
             buffer, css = js(
@@ -403,7 +396,7 @@ def test_on_a_dense_screen_the_views_are_drawn_sharp_and_taps_still_land(
         target = tap_pose(page, cameras, grasp)
         moved_to_a_plain_screen(page, cameras)
     finally:
-        context.close()
+        page.context.close()
     mm, deg = frame_error(target["position_m"], np.array(target["rotation"]), grasp)
     assert mm < ESTIMATE_POSITION_TOLERANCE_MM, f"estimate {mm:.1f} mm from the handle"
     assert deg < ESTIMATE_ROTATION_TOLERANCE_DEG, f"estimate {deg:.2f} deg off the handle"

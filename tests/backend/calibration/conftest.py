@@ -21,7 +21,7 @@ def project(
 ) -> Detection | None:
     """The board's corners as ``camera`` sees them at ``pose_base`` (cv2.projectPoints),
     those inside the image; None with fewer than six."""
-    T = np.linalg.inv(poses.T_base_camera(camera)) @ pose_base
+    T = np.linalg.inv(camera.T_base_camera()) @ pose_base
     points = DEFAULT_BOARD.corners_m()
     rvec = cv2.Rodrigues(T[:3, :3])[0]
     uv, _ = cv2.projectPoints(points, rvec, T[:3, 3], camera.K(), camera.dist())

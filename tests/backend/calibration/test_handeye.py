@@ -13,7 +13,6 @@ from backend.calibration.intrinsics import Intrinsics, Stereo
 from backend.kinematics import ArmKinematics
 from protocol.board import DEFAULT_BOARD
 from rig.calibrate.arm import board_in_tcp, candidate_postures
-from rig.calibrate.poses import T_base_camera
 
 from .conftest import NOISE_PX, project
 
@@ -27,7 +26,7 @@ def _known(camera) -> Intrinsics:
 
 @pytest.fixture(scope="module")
 def stereo(truth) -> Stereo:
-    T = np.linalg.inv(T_base_camera(truth.right)) @ T_base_camera(truth.left)
+    T = np.linalg.inv(truth.right.T_base_camera()) @ truth.left.T_base_camera()
     return Stereo(T[:3, :3], T[:3, 3], 0.0, [], [], _known(truth.left), _known(truth.right))
 
 
@@ -50,7 +49,7 @@ def test_the_cameras_poses_in_the_base_are_recovered(truth, stereo):
     tcp, views = views_at(candidate_postures(), truth, rng)
     result = solve_hand_eye(tcp, views, stereo)
     for estimate, camera in ((result.T_base_left, truth.left), (result.T_base_right, truth.right)):
-        true = T_base_camera(camera)
+        true = camera.T_base_camera()
         assert np.linalg.norm(estimate[:3, 3] - true[:3, 3]) * 1000 < POSITION_MM
         turn = Rotation.from_matrix(estimate[:3, :3] @ true[:3, :3].T).magnitude()
         assert np.degrees(turn) < ANGLE_DEG

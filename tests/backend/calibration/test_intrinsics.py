@@ -13,7 +13,6 @@ from backend.calibration.intrinsics import (
     calibrate_camera,
     calibrate_stereo,
 )
-from rig.calibrate.poses import T_base_camera
 
 FOCAL_PCT = 0.3
 PRINCIPAL_PX = 1.0
@@ -44,7 +43,7 @@ def test_each_camera_s_intrinsics_are_recovered(solved, truth):
 
 def test_the_stereo_extrinsics_are_recovered(solved, truth):
     stereo = solved[2]
-    T = np.linalg.inv(T_base_camera(truth.right)) @ T_base_camera(truth.left)
+    T = np.linalg.inv(truth.right.T_base_camera()) @ truth.left.T_base_camera()
     assert np.linalg.norm(stereo.T - T[:3, 3]) * 1000 < STEREO_MM
     turn = Rotation.from_matrix(stereo.R @ T[:3, :3].T).magnitude()
     assert np.degrees(turn) < STEREO_DEG

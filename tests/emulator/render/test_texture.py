@@ -20,9 +20,7 @@ CORNER_MAX_PX = 0.6
 def board_pose(calibration, in_camera_xyz_m, euler_deg) -> np.ndarray:
     """The board's frame (base) placed ``in_camera_xyz_m`` in front of the camera (its
     corner), turned by ``euler_deg`` (camera axes) from facing it square on."""
-    T_base_camera = np.eye(4)
-    T_base_camera[:3, :3] = calibration.R_base_camera()
-    T_base_camera[:3, 3] = calibration.t_base_camera()
+    T_base_camera = calibration.T_base_camera()
     board = np.eye(4)
     board[:3, :3] = Rotation.from_euler("xyz", euler_deg, degrees=True).as_matrix()
     board[:3, 3] = in_camera_xyz_m
